@@ -1,0 +1,71 @@
+"""Perception: multi-hypothesis 6D pose estimation and pose-set analysis (Manhardt et al. 2019).
+
+Imports neither MuJoCo nor Stable-Baselines3. Quaternions are w-x-y-z, unit norm; angles are
+radians. Names are resolved lazily so that ``import ambigrasp.perception`` stays cheap and the
+numpy-only analysis never pulls in torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS: dict[str, str] = {
+    # rotations.py
+    "geodesic_distance": "rotations",
+    "to_upper_hemisphere": "rotations",
+    "geodesic_median": "rotations",
+    "karcher_mean": "rotations",
+    "rotation_std": "rotations",
+    "validate_quaternions": "rotations",
+    "quat_multiply": "rotations",
+    "quat_conjugate": "rotations",
+    "quat_to_matrix": "rotations",
+    "matrix_to_quat": "rotations",
+    "axis_angle_to_quat": "rotations",
+    # ambiguity.py
+    "singular_values": "ambiguity",
+    "is_ambiguous": "ambiguity",
+    "ambiguity_axis": "ambiguity",
+    # clustering.py
+    "mean_shift": "clustering",
+    # bingham.py
+    "normalization_constant": "bingham",
+    "fit_bingham": "bingham",
+    "Bingham": "bingham",
+    # metrics.py
+    "add": "metrics",
+    "adi": "metrics",
+    "re": "metrics",
+    "te": "metrics",
+    "mssd": "metrics",
+    "mspd": "metrics",
+    "proj": "metrics",
+    "vss": "metrics",
+    "iou": "metrics",
+    "symmetry_transformations": "metrics",
+    # verify.py
+    "edge_score": "verify",
+    # poseset.py
+    "PoseSet": "poseset",
+    "analyze_hypotheses": "poseset",
+    "backproject": "poseset",
+    # checkpoint.py / model.py / inference.py (torch)
+    "load_estimator": "checkpoint",
+    "save_estimator": "checkpoint",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ambigrasp.perception' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__
