@@ -1,0 +1,28 @@
+"""The one central list of environment ids. A behaviour change gets a new version id."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+# id -> (entry point, registered kwargs (JSON-serialisable), max_episode_steps)
+_REGISTRY: dict[str, tuple[str, dict[str, Any], int | None]] = {
+    "ambigrasp/Grasp-v0": (
+        "ambigrasp.envs.grasp:GraspEnv",
+        {"object": "random", "perception": "oracle"},
+        None,
+    ),
+}
+
+ENV_IDS: tuple[str, ...] = tuple(_REGISTRY)
+
+
+def register_envs() -> None:
+    """Register every ambigrasp id with Gymnasium (idempotent)."""
+    for env_id, (entry_point, kwargs, max_steps) in _REGISTRY.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id, entry_point=entry_point, kwargs=dict(kwargs), max_episode_steps=max_steps
+        )

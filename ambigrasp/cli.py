@@ -1,0 +1,165 @@
+"""The ``ambigrasp`` command line: each subcommand prints a human-readable summary and can
+write machine-readable JSON (``--json PATH``, written atomically)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+
+def write_json_atomic(path: str | os.PathLike[str], payload: Any) -> None:
+    """Write ``payload`` as JSON to ``path`` via a temporary file and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=2, sort_keys=False, default=_json_default)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot serialise {type(obj).__name__} to JSON")
+
+
+def parse_objects(text: str) -> list[str]:
+    """Parse ``--objects`` ("all" or a comma list) and validate every name."""
+    from ambigrasp.envs.objects import OBJECT_NAMES
+
+    if text in ("all", "random"):
+        return list(OBJECT_NAMES)
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in OBJECT_NAMES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown object(s) {bad or [text]}; allowed: 'all' or a comma list of {list(OBJECT_NAMES)}"
+        )
+    return names
+
+
+# ---------------------------------------------------------------- eval-policy
+def _cmd_eval_policy(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    import ambigrasp  # noqa: F401  (registers the ids)
+    from ambigrasp.policies.evaluate import evaluate_policy
+    from ambigrasp.policies.scripted import ScriptedGraspPolicy
+
+    if args.policy != "scripted":
+        from ambigrasp.policies.rl import load_policy_for_env
+
+        def policy_for_env(env: gym.Env) -> Callable:
+            return load_policy_for_env(args.policy, env)
+    else:
+
+        def policy_for_env(env: gym.Env) -> Callable:
+            return ScriptedGraspPolicy(env.unwrapped.class_names).predict
+
+    def make_env(name: str) -> gym.Env:
+        kwargs: dict[str, Any] = {"object": name, "perception": args.perception}
+        if args.checkpoint:
+            kwargs["checkpoint"] = args.checkpoint
+        return gym.make(args.env, **kwargs)
+
+    results = evaluate_policy(
+        make_env, policy_for_env, args.objects, args.episodes, args.seed, progress=not args.quiet
+    )
+    print(f"{'object':<18} {'success':>8} {'95% CI':>16} {'episodes':>9}")
+    for name, r in results.items():
+        lo, hi = r.ci95
+        print(f"{name:<18} {r.success_rate:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>16} {r.episodes:>9}")
+    payload = {
+        "env": args.env,
+        "policy": args.policy,
+        "perception": args.perception,
+        "seed": args.seed,
+        "per_object": {n: r.to_dict() for n, r in results.items()},
+    }
+    if args.json:
+        write_json_atomic(args.json, payload)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _add_eval_policy(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval-policy", help="success rate of a policy per object, with 95% Wilson intervals"
+    )
+    p.add_argument("--env", default="ambigrasp/Grasp-v0", help="environment id")
+    p.add_argument(
+        "--policy", default="scripted", help="'scripted' or a trained policy checkpoint (.zip)"
+    )
+    p.add_argument("--perception", default="oracle", choices=["oracle", "single", "multi"])
+    p.add_argument("--checkpoint", default=None, help="estimator checkpoint for single/multi")
+    p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per object")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    p.add_argument("--json", default=None, help="write results as JSON here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_eval_policy)
+
+
+# ----------------------------------------------------------------------- demo
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from ambigrasp.demo import run_demo
+
+    return run_demo(
+        out_dir=Path(args.out),
+        objects=args.objects,
+        perception=args.perception,
+        seed=args.seed,
+        json_path=args.json,
+    )
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="perceive and grasp one scene per object; write pictures")
+    p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
+    p.add_argument(
+        "--perception",
+        default="auto",
+        choices=["auto", "oracle", "single", "multi"],
+        help="'auto': multi if the shipped checkpoint exists, else oracle",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="demo_output", help="folder for the PNG/GIF outputs")
+    p.add_argument("--json", default=None, help="write the demo summary as JSON here")
+    p.set_defaults(func=_cmd_demo)
+
+
+_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_demo, _add_eval_policy]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ambigrasp", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in _SUBCOMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if isinstance(getattr(args, "objects", None), str):
+        args.objects = parse_objects(args.objects)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Per-view ground truth of pose ambiguity, computed from model info plus rendering.
+
+The paper labelled ambiguous views by hand; here they follow from the object's symmetries
+and from what the camera sees:
+
+* objects without view-dependent features (cube, box, cylinder, the T-LESS-like parts, the
+  control object): every listed visual symmetry gives an identical image, so the view is
+  ambiguous exactly when the object has a symmetry;
+* objects with a feature (the cup's handle, the marked cylinder's mark): if the feature is
+  visible in the segmentation render the pose is unique; otherwise every shape symmetry that
+  keeps the feature hidden gives the same image (an arc for the cup, the whole turn and the
+  flip for the marked cylinder) — found by rendering each candidate.
+
+Rotations are object -> world, quaternions w-x-y-z.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ambigrasp.envs.objects import ObjectModel
+from ambigrasp.envs.rendering import SceneRenderer
+from ambigrasp.envs.scene import Scene
+from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix, to_upper_hemisphere
+
+FEATURE_MIN_PIXELS = 3  # fewer visible feature pixels than this count as hidden
+CANDIDATE_STEP_RAD = np.deg2rad(10.0)  # discretisation of continuous shape symmetries
+
+
+@dataclass(frozen=True)
+class ViewGroundTruth:
+    """Ground truth of one object's ambiguity in one view.
+
+    Attributes:
+        ambiguous: whether more than one pose gives this image.
+        equivalent_quats: (E, 4) world-frame rotations giving the same image (first = true).
+        axis: (3,) world-frame ambiguity axis, unit; NaN when the set has no single axis
+            (unambiguous views, or several symmetry axes as for the cube and box).
+        feature_pixels: visible pixels of the view-dependent feature parts (-1: none exist).
+    """
+
+    ambiguous: bool
+    equivalent_quats: np.ndarray
+    axis: np.ndarray
+    feature_pixels: int
+
+
+def _rotation_axis(R: np.ndarray) -> np.ndarray | None:
+    """Unit rotation axis of R, None for the identity."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    n = np.linalg.norm(w)
+    angle = np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    if angle < 1e-6:
+        return None
+    if n < 1e-6:  # half turn: axis from the symmetric part R + I
+        M = R + np.eye(3)
+        col = M[:, int(np.argmax(np.linalg.norm(M, axis=0)))]
+        return col / np.linalg.norm(col)
+    return w / n
+
+
+def common_axis(rotations: list[np.ndarray], tol_rad: float = 1e-3) -> np.ndarray | None:
+    """The rotation axis shared by every non-identity rotation, or None if there is none."""
+    axis = None
+    for R in rotations:
+        a = _rotation_axis(R)
+        if a is None:
+            continue
+        if axis is None:
+            axis = a
+        elif abs(float(a @ axis)) < np.cos(tol_rad):
+            return None
+    return axis
+
+
+def feature_geom_ids(scene: Scene, name: str) -> list[int]:
+    obj = scene.objects[name]
+    handles = scene.handles[name]
+    return [handles.visual_geom_ids[p] for p in obj.feature_parts]
+
+
+def count_feature_pixels(scene: Scene, renderer: SceneRenderer, name: str) -> int:
+    """Visible pixels of ``name``'s feature parts in the current state (-1 if it has none)."""
+    ids = feature_geom_ids(scene, name)
+    if not ids:
+        return -1
+    seg = renderer.segmentation(scene.data)
+    return int(np.isin(seg, ids).sum())
+
+
+def view_ground_truth(scene: Scene, renderer: SceneRenderer, name: str) -> ViewGroundTruth:
+    """Compute the ambiguity ground truth of object ``name`` in the renderer's current view.
+
+    The scene state is restored before returning.
+    """
+    obj: ObjectModel = scene.objects[name]
+    pos, quat = scene.object_pose(name)
+    R = np.asarray(quat_to_matrix(quat))
+    if not obj.feature_parts:
+        syms = obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD)
+        rots = [S[:3, :3] for S in syms]
+        eq = np.stack([matrix_to_quat(R @ S) for S in rots])
+        axis_obj = obj.continuous_axes[0] if obj.continuous_axes else common_axis(rots)
+        axis = R @ axis_obj if axis_obj is not None and len(rots) > 1 else np.full(3, np.nan)
+        return ViewGroundTruth(len(rots) > 1, to_upper_hemisphere(eq), axis, -1)
+
+    visible = count_feature_pixels(scene, renderer, name)
+    if visible >= FEATURE_MIN_PIXELS:
+        return ViewGroundTruth(False, to_upper_hemisphere(quat[None]), np.full(3, np.nan), visible)
+
+    kept = [np.eye(3)]
+    try:
+        for S in obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD, shape=True)[1:]:
+            R_c = R @ S[:3, :3]
+            # The shape symmetry keeps the body's surface in place; the origin moves by R t.
+            t_c = pos + R @ S[:3, 3]
+            scene.set_object_pose(name, t_c, matrix_to_quat(R_c))
+            scene.forward()
+            if count_feature_pixels(scene, renderer, name) < FEATURE_MIN_PIXELS:
+                kept.append(S[:3, :3])
+    finally:
+        scene.set_object_pose(name, pos, quat)
+        scene.forward()
+    eq = np.stack([matrix_to_quat(R @ S) for S in kept])
+    axis_obj = obj.shape_continuous_axes[0] if obj.shape_continuous_axes else common_axis(kept)
+    ambiguous = len(kept) > 1
+    axis = R @ axis_obj if (ambiguous and axis_obj is not None) else np.full(3, np.nan)
+    return ViewGroundTruth(ambiguous, to_upper_hemisphere(eq), axis, visible)

@@ -1,0 +1,82 @@
+"""Scripted top-down grasp planner: from a pose and an object model to a grasp.
+
+The planner closes across the object's narrowest horizontal extent, centred, at a height
+that keeps the pads on the object and off the table. It works from the model's surface points
+transformed by whichever pose it is given (true or estimated), so feeding it an estimated
+pose is exactly how a real pipeline would trust a pose estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ambigrasp.envs.objects import ObjectModel
+
+MAX_GRASP_WIDTH_M = 0.075  # jaw opens to 0.08 m; keep a 5 mm margin
+PAD_BELOW_TCP_M = 0.012  # pad tip below the tool centre point
+PAD_ABOVE_TCP_M = 0.038  # pad top above the tool centre point
+MIN_TCP_HEIGHT_M = 0.014  # the pad tips stay clear of the table
+_YAW_STEP_RAD = np.deg2rad(2.0)
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A top-down grasp in the world frame.
+
+    Attributes:
+        position_m: (3,) tool-centre-point position at closure (world, metres).
+        yaw_rad: hand yaw in [-pi/2, pi/2); the jaw closes along (-sin yaw, cos yaw, 0).
+        width_m: object extent across the jaw at that yaw (m); inf when nothing fits.
+    """
+
+    position_m: np.ndarray
+    yaw_rad: float
+    width_m: float
+
+
+def wrap_half_turn(yaw: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle into [-pi/2, pi/2): a parallel jaw is the same after a half turn."""
+    return (np.asarray(yaw) + np.pi / 2) % np.pi - np.pi / 2
+
+
+def plan_top_down_grasp(
+    obj: ObjectModel, R_world_obj: np.ndarray, t_world_obj: np.ndarray, table_z: float = 0.0
+) -> Grasp:
+    """Plan a centred top-down grasp across the narrowest horizontal extent.
+
+    Args:
+        obj: the object model (its surface points are used).
+        R_world_obj: (3, 3) rotation object -> world of the pose to trust.
+        t_world_obj: (3,) position of the object frame in the world (m).
+        table_z: height of the table top (m).
+    """
+    pts = obj.points_m @ np.asarray(R_world_obj).T + np.asarray(t_world_obj)
+    heights = pts[:, 2] - table_z
+    top = float(heights.max())
+    com_world = np.asarray(R_world_obj) @ obj.com_m + np.asarray(t_world_obj)
+    # Centre the pads on the centre of mass height where possible (less torque when lifting),
+    # but never lower than the table allows nor so high that the pads miss the top.
+    tcp_h = float(
+        np.clip(com_world[2] - table_z - 0.012, MIN_TCP_HEIGHT_M, max(MIN_TCP_HEIGHT_M, top - 0.02))
+    )
+    band = pts[(heights >= tcp_h - PAD_BELOW_TCP_M) & (heights <= tcp_h + PAD_ABOVE_TCP_M)]
+    if len(band) < 3:
+        band = pts
+    xy = band[:, :2]
+    yaws = np.arange(-np.pi / 2, np.pi / 2, _YAW_STEP_RAD)
+    closing = np.stack([-np.sin(yaws), np.cos(yaws)], axis=1)  # (Y, 2)
+    proj = xy @ closing.T  # (P, Y)
+    widths = proj.max(axis=0) - proj.min(axis=0)
+    best = int(np.argmin(widths))
+    yaw = float(yaws[best])
+    d = closing[best]
+    perp = np.array([d[1], -d[0]])
+    mid_d = 0.5 * (proj[:, best].max() + proj[:, best].min())
+    along = float(com_world[:2] @ perp)
+    centre_xy = mid_d * d + along * perp
+    width = float(widths[best])
+    if width > MAX_GRASP_WIDTH_M:
+        width = float("inf")
+    return Grasp(np.array([centre_xy[0], centre_xy[1], table_z + tcp_h]), yaw, width)

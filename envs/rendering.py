@@ -1,0 +1,110 @@
+"""Offscreen rendering through ``mujoco.Renderer``: RGB, depth and segmentation.
+
+The GL backend follows ``MUJOCO_GL`` (``egl`` by default on Linux, set in
+``ambigrasp.envs`` before MuJoCo is imported). Rendering settings are chosen for software
+rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the scene MJCF.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+
+from ambigrasp.envs.camera import CameraPose, intrinsics_from_fovy
+
+_SETUP_HELP = (
+    "MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL={backend!r}): {error}.\n"
+    "On a headless Linux machine set MUJOCO_GL=egl (needs libEGL, Debian/Ubuntu package "
+    "'libegl1', plus Mesa 'libgl1-mesa-dri' for software rendering) or MUJOCO_GL=osmesa "
+    "(package 'libosmesa6'); on a desktop MUJOCO_GL=glfw works."
+)
+
+
+class RenderSetupError(RuntimeError):
+    """No OpenGL backend could be started for offscreen rendering."""
+
+
+class SceneRenderer:
+    """One offscreen renderer bound to a model and a camera.
+
+    Args:
+        model: the compiled model.
+        camera: camera name.
+        width, height: image size in pixels.
+    """
+
+    def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int):
+        if not (16 <= width <= 1024 and 16 <= height <= 1024):
+            raise ValueError(f"image size must be within 16..1024 px, got {width}x{height}")
+        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+        model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+        try:
+            self._renderer = mujoco.Renderer(model, height=height, width=width)
+        except Exception as exc:  # MuJoCo raises several types depending on the backend
+            backend = os.environ.get("MUJOCO_GL", "<unset>")
+            raise RenderSetupError(_SETUP_HELP.format(backend=backend, error=exc)) from exc
+        self.model = model
+        self.camera = camera
+        self.camera_id = model.camera(camera).id
+        self.width = width
+        self.height = height
+        self.option = mujoco.MjvOption()
+        self._closed = False
+
+    @property
+    def K(self) -> np.ndarray:
+        """OpenCV intrinsics of the camera at this image size."""
+        return intrinsics_from_fovy(
+            float(self.model.cam_fovy[self.camera_id]), self.width, self.height
+        )
+
+    def camera_pose(self, data: mujoco.MjData) -> CameraPose:
+        return CameraPose.from_mujoco(data.cam_xmat[self.camera_id], data.cam_xpos[self.camera_id])
+
+    def _check(self) -> None:
+        if self._closed:
+            raise RuntimeError("SceneRenderer was closed")
+
+    def rgb(self, data: mujoco.MjData) -> np.ndarray:
+        """RGB image, uint8 (H, W, 3)."""
+        self._check()
+        self._renderer.update_scene(data, self.camera, self.option)
+        return self._renderer.render()
+
+    def depth(self, data: mujoco.MjData) -> np.ndarray:
+        """Depth along the optical axis in metres, float32 (H, W)."""
+        self._check()
+        self._renderer.enable_depth_rendering()
+        try:
+            self._renderer.update_scene(data, self.camera, self.option)
+            return self._renderer.render().astype(np.float32)
+        finally:
+            self._renderer.disable_depth_rendering()
+
+    def segmentation(
+        self, data: mujoco.MjData, option: mujoco.MjvOption | None = None
+    ) -> np.ndarray:
+        """Geom id per pixel, int32 (H, W); -1 where no geom is seen."""
+        self._check()
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(data, self.camera, option or self.option)
+            seg = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        ids = seg[..., 0].astype(np.int32)
+        ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
+        return ids
+
+    def close(self) -> None:
+        if not self._closed:
+            self._renderer.close()
+            self._closed = True
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
