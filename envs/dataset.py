@@ -1,0 +1,274 @@
+"""Rendering training and evaluation data for the pose estimator from the tabletop scene.
+
+Scenes hold one to three library objects in stable resting poses (the others parked), with
+the env's domain randomisation plus wider camera variation (distance and tilt) so the detector
+sees objects at several scales. Each sample follows the contract of
+:mod:`ambigrasp.perception.data`: exactly one ground-truth pose per object even when the view
+is ambiguous (as the paper), and — for evaluation only — the ground-truth ambiguity label,
+the set of equivalent poses and the ambiguity axis, computed by
+:func:`ambigrasp.envs.ground_truth.view_ground_truth`.
+
+Every sample is a pure function of ``(seed, split, index)``: its generator is
+``numpy.random.default_rng([seed, SPLIT_IDS[split], index])``, so the splits never share a
+scene and on-the-fly training is reproducible.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ambigrasp.envs.camera import project
+from ambigrasp.envs.ground_truth import view_ground_truth
+from ambigrasp.envs.objects import OBJECT_NAMES, load_object
+from ambigrasp.envs.rendering import SceneRenderer
+from ambigrasp.envs.scene import AppearanceRandomization, Scene
+from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+
+SPLIT_IDS: dict[str, int] = {"train": 0, "val": 1, "test": 2}
+DATASET_WORKSPACE_HALF_EXTENT_M = 0.09
+MIN_VISIBLE_PIXELS = 24  # objects seen by fewer pixels are not labelled
+_MAX_TRIES = 50
+
+
+def default_cache_dir() -> Path:
+    """Where rendered data lives: ``$AMBIGRASP_CACHE`` or ``~/.cache/ambigrasp`` (never the repo)."""
+    return Path(os.environ.get("AMBIGRASP_CACHE", Path.home() / ".cache" / "ambigrasp"))
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What the rendered scenes contain.
+
+    Attributes:
+        objects: library objects that may appear (class ids index ``OBJECT_NAMES``).
+        image_size: square image side in pixels.
+        max_objects: objects per scene are drawn from 1..max_objects (weights 0.6, 0.3, 0.1).
+        camera_distance_jitter_m: camera moved along its optical axis by up to this.
+        camera_jitter_m, camera_jitter_rad: further position/rotation jitter of the camera.
+        ground_truth: add the evaluation-only ambiguity labels, equivalent poses and masks.
+    """
+
+    objects: tuple[str, ...] = OBJECT_NAMES
+    image_size: int = 128
+    max_objects: int = 3
+    camera_distance_jitter_m: float = 0.08
+    camera_jitter_m: float = 0.02
+    camera_jitter_rad: float = 0.06
+    ground_truth: bool = False
+
+    def __post_init__(self) -> None:
+        bad = [o for o in self.objects if o not in OBJECT_NAMES]
+        if bad or not self.objects:
+            raise ValueError(f"unknown objects {bad}; allowed: {list(OBJECT_NAMES)}")
+        if not 32 <= self.image_size <= 512:
+            raise ValueError(f"image_size must be in [32, 512] px, got {self.image_size}")
+        if not 1 <= self.max_objects <= min(3, len(self.objects)):
+            raise ValueError(
+                f"max_objects must be in [1, {min(3, len(self.objects))}], got {self.max_objects}"
+            )
+
+
+class SceneSampler:
+    """Renders dataset samples; one MuJoCo model and renderer, reused for every sample.
+
+    Call it as ``sampler(rng)`` (the on-the-fly form used by training) or use
+    :meth:`sample` with ``(seed, split, index)``.
+    """
+
+    def __init__(self, config: DatasetConfig = DatasetConfig()):
+        self.config = config
+        self.scene = Scene([load_object(n) for n in config.objects])
+        self.renderer = SceneRenderer(
+            self.scene.model, "perception", config.image_size, config.image_size
+        )
+        self.randomization = AppearanceRandomization(
+            camera_jitter_m=config.camera_jitter_m, camera_jitter_rad=config.camera_jitter_rad
+        )
+        self.class_names = OBJECT_NAMES
+        self._cam_id = self.scene.camera_id
+        self._cam_pos0 = self.scene.model.cam_pos[self._cam_id].copy()
+
+    def sample(self, seed: int, split: str, index: int) -> dict[str, Any]:
+        if split not in SPLIT_IDS:
+            raise ValueError(f"split must be one of {list(SPLIT_IDS)}, got {split!r}")
+        return self(np.random.default_rng([seed, SPLIT_IDS[split], index]))
+
+    def __call__(self, rng: np.random.Generator) -> dict[str, Any]:
+        cfg = self.config
+        sc = self.scene
+        while True:
+            sc.reset()
+            sc.randomize_appearance(rng, self.randomization)
+            # Move the camera along its optical axis (multi-scale detection, as the paper's
+            # varying view-sphere radius); the optical axis is the MuJoCo camera's -z.
+            mj_R = quat_to_matrix(sc.model.cam_quat[self._cam_id])
+            shift = rng.uniform(-1.0, 1.0) * cfg.camera_distance_jitter_m
+            sc.model.cam_pos[self._cam_id] = sc.model.cam_pos[self._cam_id] - shift * mj_R[:, 2]
+            n = int(rng.choice([1, 2, 3][: cfg.max_objects], p=_count_probs(cfg.max_objects)))
+            names = list(rng.choice(cfg.objects, size=n, replace=False))
+            if self._place(names, rng):
+                break
+        sc.forward()
+        sample = self._label(names)
+        if not len(sample["classes"]):
+            return self(rng)
+        return sample
+
+    def _place(self, names: Sequence[str], rng: np.random.Generator) -> bool:
+        sc = self.scene
+        placed: list[tuple[np.ndarray, float]] = []
+        for name in names:
+            obj = sc.objects[name]
+            probs = np.asarray(obj.stable_pose_probs, dtype=np.float64)
+            probs = probs / probs.sum()
+            for _ in range(_MAX_TRIES):
+                T = obj.stable_poses[int(rng.choice(len(probs), p=probs))]
+                yaw = rng.uniform(-np.pi, np.pi)
+                Rz = np.array(
+                    [
+                        [np.cos(yaw), -np.sin(yaw), 0.0],
+                        [np.sin(yaw), np.cos(yaw), 0.0],
+                        [0.0, 0.0, 1.0],
+                    ]
+                )
+                xy = rng.uniform(
+                    -DATASET_WORKSPACE_HALF_EXTENT_M, DATASET_WORKSPACE_HALF_EXTENT_M, size=2
+                )
+                radius = 0.5 * obj.diameter_m
+                if all(np.linalg.norm(xy - c) > radius + r for c, r in placed):
+                    pos = np.array([xy[0], xy[1], T[2, 3]]) + Rz @ np.array([T[0, 3], T[1, 3], 0.0])
+                    sc.set_object_pose(name, pos, matrix_to_quat(Rz @ T[:3, :3]))
+                    placed.append((xy, radius))
+                    break
+            else:
+                return False
+        sc.forward()
+        return sc.max_penetration(list(names)) < 0.004
+
+    def _label(self, names: Sequence[str]) -> dict[str, Any]:
+        sc = self.scene
+        image = self.renderer.rgb(sc.data)
+        seg = self.renderer.segmentation(sc.data)
+        cam = self.renderer.camera_pose(sc.data)
+        K = self.renderer.K
+        cols: dict[str, list[Any]] = {
+            k: [] for k in ("boxes", "classes", "quaternions", "depths_m", "centers_px")
+        }
+        extra: dict[str, list[Any]] = {k: [] for k in ("ambiguous", "axes", "masks", "eq")}
+        for name in names:
+            ids = list(sc.handles[name].visual_geom_ids.values())
+            mask = np.isin(seg, ids)
+            if mask.sum() < MIN_VISIBLE_PIXELS:
+                continue
+            vs, us = np.nonzero(mask)
+            t_w, q_w = sc.object_pose(name)
+            R_cam = cam.R_world_cam.T @ quat_to_matrix(q_w)
+            t_cam = cam.world_to_cam(t_w)
+            cols["boxes"].append([us.min() - 0.5, vs.min() - 0.5, us.max() + 0.5, vs.max() + 0.5])
+            cols["classes"].append(self.class_names.index(name))
+            cols["quaternions"].append(matrix_to_quat(R_cam))
+            cols["depths_m"].append(t_cam[2])
+            cols["centers_px"].append(project(K, t_cam))
+            if self.config.ground_truth:
+                gt = view_ground_truth(sc, self.renderer, name)
+                R_cw = cam.R_world_cam.T
+                eq_cam = np.stack(
+                    [matrix_to_quat(R_cw @ quat_to_matrix(q)) for q in gt.equivalent_quats]
+                )
+                extra["ambiguous"].append(gt.ambiguous)
+                extra["axes"].append(R_cw @ gt.axis)
+                extra["masks"].append(mask)
+                extra["eq"].append(eq_cam)
+        n = len(cols["classes"])
+        size = self.config.image_size
+        sample: dict[str, Any] = {
+            "image": image,
+            "K": K,
+            "boxes": np.asarray(cols["boxes"], np.float32).reshape(n, 4),
+            "classes": np.asarray(cols["classes"], np.int64).reshape(n),
+            "quaternions": np.asarray(cols["quaternions"], np.float32).reshape(n, 4),
+            "depths_m": np.asarray(cols["depths_m"], np.float32).reshape(n),
+            "centers_px": np.asarray(cols["centers_px"], np.float32).reshape(n, 2),
+        }
+        if self.config.ground_truth:
+            sample["ambiguous"] = np.asarray(extra["ambiguous"], bool).reshape(n)
+            sample["axes"] = np.asarray(extra["axes"], np.float32).reshape(n, 3)
+            sample["masks"] = np.asarray(extra["masks"], bool).reshape(n, size, size)
+            eqs = extra["eq"]
+            sample["equivalent_quaternions"] = (
+                np.concatenate(eqs).astype(np.float32) if eqs else np.zeros((0, 4), np.float32)
+            )
+            sample["equivalent_offsets"] = np.concatenate(
+                [[0], np.cumsum([len(e) for e in eqs])]
+            ).astype(np.int64)
+        return sample
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def _count_probs(max_objects: int) -> np.ndarray:
+    p = np.array([0.6, 0.3, 0.1][:max_objects])
+    return p / p.sum()
+
+
+def render_dataset(
+    out_dir: Path,
+    split: str,
+    num_images: int,
+    seed: int,
+    config: DatasetConfig,
+    shard_size: int = 500,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Render ``num_images`` samples of ``split`` into shards under ``out_dir``.
+
+    Shards that already exist (complete, since they are written atomically) are skipped, so
+    an interrupted run resumes where it stopped.
+    """
+    from tqdm import tqdm
+
+    from ambigrasp.perception.data import write_shard
+
+    if num_images < 1:
+        raise ValueError(f"num_images must be >= 1, got {num_images}")
+    if shard_size < 1:
+        raise ValueError(f"shard_size must be >= 1, got {shard_size}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sampler = SceneSampler(config)
+    meta = {
+        "class_names": list(OBJECT_NAMES),
+        "seed": seed,
+        "split": split,
+        "objects": list(config.objects),
+        "ground_truth": config.ground_truth,
+        "generator": "ambigrasp.envs.dataset",
+    }
+    shards = []
+    try:
+        bar = tqdm(total=num_images, disable=not progress, desc=f"render {split}", unit="img")
+        for start in range(0, num_images, shard_size):
+            stop = min(num_images, start + shard_size)
+            path = out_dir / f"{split}_{start:07d}.npz"
+            if not path.exists():
+                samples = [sampler.sample(seed, split, i) for i in range(start, stop)]
+                write_shard(path, samples, {**meta, "first_index": start})
+            shards.append(path.name)
+            bar.update(stop - start)
+        bar.close()
+    finally:
+        sampler.close()
+    return {
+        "out_dir": str(out_dir),
+        "split": split,
+        "num_images": num_images,
+        "shards": shards,
+        "seed": seed,
+    }
