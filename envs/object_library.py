@@ -12,6 +12,10 @@ transforms (``x' = R x + t``); the BOP ``models_info.json`` lists the *visual* o
 (the cup's handle, the marked cylinder's mark).
 
 Run ``python -m ambigrasp.envs.object_library [--out DIR] [--check]``.
+
+The module is longer than most because it is the library's single source: primitives, the
+eight specifications, mass properties, resting poses and the fixed-format writers live together
+so that one file determines every committed byte.
 """
 
 from __future__ import annotations
@@ -822,18 +826,25 @@ def generate(out_dir: Path) -> None:
 
 
 def compare(out_dir: Path) -> list[str]:
-    """Differences between the generator's output and ``out_dir`` (empty when identical)."""
+    """Differences between a fresh regeneration (in a temporary folder) and ``out_dir``."""
     problems = []
-    for name, files in build_all().items():
-        folder = Path(out_dir) / name
-        present = {p.name for p in folder.iterdir() if p.is_file()} if folder.is_dir() else set()
-        for fname, data in files.items():
-            path = folder / fname
-            if not path.is_file():
-                problems.append(f"missing {path}")
-            elif path.read_bytes() != data:
-                problems.append(f"differs {path}")
-        problems += [f"unexpected {folder / extra}" for extra in sorted(present - set(files))]
+    with tempfile.TemporaryDirectory(prefix="ambigrasp_objects_") as tmp:
+        generate(Path(tmp))
+        for name in OBJECT_NAMES:
+            fresh, folder = Path(tmp) / name, Path(out_dir) / name
+            expected = sorted(p.name for p in fresh.iterdir())
+            present = (
+                {p.name for p in folder.iterdir() if p.is_file()} if folder.is_dir() else set()
+            )
+            for fname in expected:
+                path = folder / fname
+                if not path.is_file():
+                    problems.append(f"missing {path}")
+                elif path.read_bytes() != (fresh / fname).read_bytes():
+                    problems.append(f"differs {path}")
+            problems += [
+                f"unexpected {folder / extra}" for extra in sorted(present - set(expected))
+            ]
     return problems
 
 
