@@ -1,0 +1,325 @@
+"""Checkpoint IO: safetensors tensors plus JSON, written atomically; nothing is ever pickled.
+
+Two formats:
+
+* The exported estimator, ``<stem>.safetensors`` (model weights and BatchNorm buffers) beside
+  ``<stem>.json`` (format version, :class:`~.model.EstimatorConfig`, class names, the command
+  that trained it, its metrics). :func:`save_estimator` / :func:`load_estimator`.
+* The training state, a directory ``<out>/checkpoints/step-XXXXXXXX/`` with ``state.safetensors``
+  (model, Adam moments, torch RNG state) and ``state.json`` (step, configs, optimizer param
+  groups and the index of its flattened state, numpy RNG states), published by an atomic
+  directory rename and ``latest.json``. :func:`save_training_state` /
+  :func:`load_training_state`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import struct
+import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from .inference import Estimator
+from .model import EstimatorConfig, MultiHypothesisSSD
+
+__all__ = [
+    "ESTIMATOR_FORMAT_VERSION",
+    "latest_training_state",
+    "load_estimator",
+    "load_training_state",
+    "read_safetensors",
+    "save_estimator",
+    "save_training_state",
+]
+
+ESTIMATOR_FORMAT_VERSION = 1
+_MAX_HEADER_BYTES = 100 * 1024 * 1024
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_save_tensors(path: Path, tensors: Mapping[str, torch.Tensor]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file({k: v.detach().contiguous().clone() for k, v in tensors.items()}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_safetensors(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
+    """Tensors of a safetensors file, checking its header first.
+
+    Raises:
+        OSError: the file is missing or unreadable (the message names it).
+        ValueError: the file is not a safetensors file -- e.g. a pickle or zip renamed -- or is
+            truncated or corrupt (the message names it).
+    """
+    path = Path(path)
+    size = path.stat().st_size  # OSError (FileNotFoundError) names the file
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if len(head) < 8:
+            raise ValueError(f"{path} is not a safetensors file: only {size} bytes")
+        if head[:1] == b"\x80" or head[:2] == b"PK":
+            kind = "a pickle" if head[:1] == b"\x80" else "a zip (torch.save) archive"
+            raise ValueError(f"{path} is not a safetensors file: it looks like {kind}; refusing")
+        (header_len,) = struct.unpack("<Q", head)
+        if header_len > min(_MAX_HEADER_BYTES, size - 8):
+            raise ValueError(
+                f"{path} is not a valid safetensors file: header of {header_len} bytes in a "
+                f"file of {size} bytes (truncated or another format)"
+            )
+        try:
+            header = json.loads(f.read(header_len))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path} is not a safetensors file: bad header ({exc})") from exc
+    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__"]
+    if 8 + header_len + max(ends, default=0) > size:
+        raise ValueError(
+            f"{path} is truncated: its header needs {8 + header_len + max(ends)} bytes, the file "
+            f"has {size}"
+        )
+    try:
+        return load_file(str(path))
+    except Exception as exc:
+        raise ValueError(f"{path} could not be read as safetensors: {exc}") from exc
+
+
+def _stem(path: str | os.PathLike[str]) -> Path:
+    p = Path(path)
+    if p.suffix in (".safetensors", ".json"):
+        return p.with_suffix("")
+    return p
+
+
+def save_estimator(
+    estimator_or_model: Estimator | MultiHypothesisSSD | nn.Module,
+    est_cfg: EstimatorConfig,
+    path: str | os.PathLike[str],
+    metrics: Mapping[str, Any] | None = None,
+    command: str | None = None,
+) -> tuple[Path, Path]:
+    """Export weights and config as ``<stem>.safetensors`` + ``<stem>.json``.
+
+    Args:
+        estimator_or_model: an :class:`~.inference.Estimator`, the model, or a DDP wrapper.
+        est_cfg: the config the model was built with.
+        path: the stem, or either file name.
+        metrics: JSON-serialisable metrics to record (e.g. the training log's last validation).
+        command: the command that produced the model (default: this process's ``sys.argv``).
+
+    Returns:
+        The two paths written. Each is written atomically; the weights go first, so a JSON on
+        disk always describes complete weights.
+    """
+    model = estimator_or_model
+    if isinstance(model, Estimator):
+        model = model.model
+    model = getattr(model, "module", model)
+    stem = _stem(path)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    weights, meta = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+    _atomic_save_tensors(weights, model.state_dict())
+    doc = {
+        "format_version": ESTIMATOR_FORMAT_VERSION,
+        "config": est_cfg.to_dict(),
+        "class_names": list(est_cfg.class_names),
+        "command": command if command is not None else shlex.join(sys.argv),
+        "metrics": dict(metrics) if metrics is not None else {},
+    }
+    _atomic_write(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    return weights, meta
+
+
+def load_estimator(path: str | os.PathLike[str]) -> Estimator:
+    """Load an estimator exported by :func:`save_estimator`.
+
+    Args:
+        path: the stem, ``<stem>.safetensors`` or ``<stem>.json``.
+
+    Raises:
+        OSError: a file is missing or unreadable; the message names it.
+        ValueError: a file is not what it should be (not safetensors -- e.g. a renamed pickle,
+            which is never unpickled --, truncated, invalid JSON, or tensor names/shapes that
+            do not match the config); the message names the file.
+    """
+    stem = _stem(path)
+    weights, meta = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
+    for p in (meta, weights):
+        if not p.is_file():
+            raise FileNotFoundError(f"estimator file {p} does not exist (looked for {stem}.*)")
+    try:
+        doc = json.loads(meta.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{meta} is not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format_version") != ESTIMATOR_FORMAT_VERSION:
+        got = doc.get("format_version") if isinstance(doc, dict) else type(doc).__name__
+        raise ValueError(f"{meta} has format_version={got!r}; allowed: {ESTIMATOR_FORMAT_VERSION}")
+    try:
+        cfg = EstimatorConfig.from_dict(doc["config"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{meta} holds an invalid estimator config: {exc}") from exc
+    tensors = read_safetensors(weights)
+    model = MultiHypothesisSSD(cfg)
+    _load_state_checked(model, tensors, weights)
+    return Estimator(model, cfg)
+
+
+def _load_state_checked(model: nn.Module, tensors: Mapping[str, torch.Tensor], where: Path) -> None:
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(tensors))
+    unexpected = sorted(set(tensors) - set(expected))
+    wrong = sorted(
+        f"{k}: file {tuple(tensors[k].shape)} vs config {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in tensors and (tensors[k].shape != v.shape or tensors[k].dtype != v.dtype)
+    )
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"missing tensors {missing[:5]}{' ...' if len(missing) > 5 else ''}")
+        if unexpected:
+            parts.append(
+                f"unexpected tensors {unexpected[:5]}{' ...' if len(unexpected) > 5 else ''}"
+            )
+        if wrong:
+            parts.append(f"mismatched shapes/dtypes {wrong[:5]}")
+        raise ValueError(f"{where} does not match its config: " + "; ".join(parts))
+    model.load_state_dict(dict(tensors), strict=True)
+
+
+def save_training_state(
+    out_dir: str | os.PathLike[str],
+    step: int,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    info: Mapping[str, Any],
+    keep: int = 2,
+) -> Path:
+    """Write the training state of ``step`` under ``out_dir/checkpoints`` and publish it.
+
+    The step directory is filled under a temporary name, renamed into place, then
+    ``latest.json`` is replaced atomically; an interruption at any point leaves the previous
+    checkpoint intact. Older step directories beyond ``keep`` are removed.
+
+    Args:
+        out_dir: the training output directory.
+        step: optimizer steps taken.
+        model: the (unwrapped) model.
+        optimizer: its optimizer; Adam-style state (tensors and scalars) is flattened into
+            ``optim/<param index>/<name>`` tensors with a JSON index.
+        info: JSON-serialisable extras (configs, numpy RNG states, metrics).
+        keep: how many step directories to keep.
+
+    Returns:
+        The step directory.
+    """
+    root = Path(out_dir) / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    tensors: dict[str, torch.Tensor] = {f"model/{k}": v for k, v in model.state_dict().items()}
+    opt = optimizer.state_dict()
+    index: dict[str, dict[str, Any]] = {}
+    for pid, state in opt["state"].items():
+        entry: dict[str, Any] = {}
+        for name, value in state.items():
+            if isinstance(value, torch.Tensor):
+                tensors[f"optim/{pid}/{name}"] = value
+                entry[name] = "tensor"
+            else:
+                entry[name] = {"value": value}
+        index[str(pid)] = entry
+    tensors["rng/torch"] = torch.get_rng_state()
+    doc = {
+        "step": int(step),
+        "optimizer": {"param_groups": opt["param_groups"], "state_index": index},
+        **dict(info),
+    }
+    name = f"step-{step:08d}"
+    tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=root))
+    try:
+        save_file(
+            {k: v.detach().contiguous().clone() for k, v in tensors.items()},
+            str(tmp / "state.safetensors"),
+        )
+        (tmp / "state.json").write_text(json.dumps(doc, indent=2, sort_keys=True))
+        final = root / name
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _atomic_write(root / "latest.json", json.dumps({"step": int(step), "dir": name}).encode())
+    steps = sorted(p for p in root.glob("step-*") if p.is_dir() and p.name != name)
+    for old in steps[: max(0, len(steps) - (keep - 1))]:
+        shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def latest_training_state(out_dir: str | os.PathLike[str]) -> Path | None:
+    """The step directory ``latest.json`` points to, or None when there is no checkpoint."""
+    latest = Path(out_dir) / "checkpoints" / "latest.json"
+    if not latest.exists():
+        return None
+    try:
+        doc = json.loads(latest.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{latest} is not valid JSON: {exc}") from exc
+    path = latest.parent / str(doc["dir"])
+    if not (path / "state.safetensors").is_file() or not (path / "state.json").is_file():
+        raise OSError(f"{latest} points to {path}, which lacks state.safetensors/state.json")
+    return path
+
+
+def load_training_state(
+    step_dir: str | os.PathLike[str], model: nn.Module, optimizer: torch.optim.Optimizer
+) -> dict[str, Any]:
+    """Restore model, optimizer and torch RNG from a step directory; returns its JSON."""
+    step_dir = Path(step_dir)
+    doc_path = step_dir / "state.json"
+    try:
+        doc = json.loads(doc_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{doc_path} is not valid JSON: {exc}") from exc
+    weights = step_dir / "state.safetensors"
+    tensors = read_safetensors(weights)
+    _load_state_checked(
+        model,
+        {k[len("model/") :]: v for k, v in tensors.items() if k.startswith("model/")},
+        weights,
+    )
+    state: dict[int, dict[str, Any]] = {}
+    for pid, entry in doc["optimizer"]["state_index"].items():
+        state[int(pid)] = {
+            name: tensors[f"optim/{pid}/{name}"] if spec == "tensor" else spec["value"]
+            for name, spec in entry.items()
+        }
+    optimizer.load_state_dict({"state": state, "param_groups": doc["optimizer"]["param_groups"]})
+    torch.set_rng_state(tensors["rng/torch"])
+    return doc

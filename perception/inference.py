@@ -1,0 +1,267 @@
+"""Raw inference of the multi-hypothesis detector and the hand-off to pose-set analysis.
+
+:meth:`Estimator.detect` runs the CNN on a batch and decodes it (Algorithm 1, supplement, up to
+"Extract Rotation and Depth hypotheses"): softmax, confidence threshold, top-k, class-wise NMS,
+then the M hypotheses of every kept anchor. :meth:`Estimator.perceive` hands each detection to
+``poseset.analyze_hypotheses`` for the rest of Algorithm 1 (PCA ambiguity test, mean shift or
+geodesic median, median depth, back-projection).
+
+Quaternions are w-x-y-z, unit, rotation object -> camera in the OpenCV camera frame (x right,
+y down, z forward), in either hemisphere (``analyze_hypotheses`` maps them to w >= 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .anchors import batched_nms, decode_boxes, decode_centers
+from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
+
+__all__ = ["Candidates", "Estimator", "RawDetection", "select_candidates"]
+
+
+class RawDetection(NamedTuple):
+    """One detection with its M pose hypotheses (numpy, float32 unless noted)."""
+
+    class_id: int
+    """Object class in [0, C)."""
+    score: float
+    """Softmax confidence of ``class_id``."""
+    box_xyxy: np.ndarray
+    """(4,) 2-D box, pixels of the input image."""
+    center_px: np.ndarray
+    """(2,) predicted projection of the object origin, pixels."""
+    quaternions: np.ndarray
+    """(M, 4) unit w-x-y-z hypotheses, object -> camera (OpenCV)."""
+    depths_m: np.ndarray
+    """(M,) depth (z of the object origin in the camera frame) per hypothesis, metres."""
+
+
+class Candidates(NamedTuple):
+    """Detections of a batch after threshold and NMS, before the pose hypotheses."""
+
+    image_index: torch.Tensor  # (K,) int64
+    anchor_index: torch.Tensor  # (K,) int64
+    class_id: torch.Tensor  # (K,) int64 in [0, C)
+    score: torch.Tensor  # (K,) float32
+    box_xyxy: torch.Tensor  # (K, 4) pixels
+    center_px: torch.Tensor  # (K, 2) pixels
+
+
+def select_candidates(
+    logits: torch.Tensor,
+    box_offsets: torch.Tensor,
+    center_offsets: torch.Tensor,
+    anchors: torch.Tensor,
+    config: EstimatorConfig,
+) -> Candidates:
+    """Confidence threshold, per-image top-k, class-wise NMS and ``max_detections``.
+
+    Args:
+        logits: ``(B, A, C + 1)`` class logits (0 = background).
+        box_offsets: ``(B, A, 4)`` SSD offsets.
+        center_offsets: ``(B, A, 2)`` object-origin offsets.
+        anchors: ``(A, 4)`` cxcywh anchors, pixels.
+        config: thresholds and variances.
+
+    Returns:
+        :class:`Candidates`, grouped by image and within an image by decreasing score.
+    """
+    probs = F.softmax(logits, dim=-1)[..., 1:]  # (B, A, C)
+    b, _, c = probs.shape
+    out: list[tuple[torch.Tensor, ...]] = []
+    for i in range(b):
+        p = probs[i].reshape(-1)
+        keep = torch.nonzero(p >= config.score_threshold).squeeze(1)
+        if keep.numel() > config.pre_nms_top_k:
+            keep = keep[torch.topk(p[keep], config.pre_nms_top_k).indices]
+        anchor_idx, cls = keep // c, keep % c
+        boxes = decode_boxes(box_offsets[i, anchor_idx], anchors[anchor_idx], config.box_variances)
+        kept = batched_nms(boxes, p[keep], cls, config.nms_iou)[: config.max_detections]
+        anchor_idx, cls = anchor_idx[kept], cls[kept]
+        centers = decode_centers(
+            center_offsets[i, anchor_idx], anchors[anchor_idx], config.box_variances[0]
+        )
+        out.append(
+            (
+                torch.full_like(anchor_idx, i),
+                anchor_idx,
+                cls,
+                p[keep][kept],
+                boxes[kept],
+                centers,
+            )
+        )
+    fields = [torch.cat([o[j] for o in out]) for j in range(6)]
+    return Candidates(*fields)
+
+
+class Estimator:
+    """The trained network with its config: batched detection and pose-set perception.
+
+    Build it with :func:`~.checkpoint.load_estimator` or directly from a model. It runs in
+    eval mode under ``torch.inference_mode``; the caller chooses the thread count
+    (``torch.set_num_threads``).
+    """
+
+    def __init__(self, model: MultiHypothesisSSD, config: EstimatorConfig | None = None) -> None:
+        self.config = config if config is not None else model.config
+        if model.config != self.config:
+            raise ValueError("the model was built with a different EstimatorConfig than given")
+        self.model = model.eval()
+        self._depth_anchor_m = model.depth_anchor_m()
+
+    @property
+    def num_hypotheses(self) -> int:
+        """M, hypotheses per detection."""
+        return self.config.num_hypotheses
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        """Class names, index = ``class_id``."""
+        return self.config.class_names
+
+    def _check_images(self, images: np.ndarray) -> tuple[np.ndarray, bool]:
+        s = self.config.image_size
+        if not isinstance(images, np.ndarray):
+            raise ValueError(
+                f"images is a {type(images).__name__}; allowed: a numpy uint8 array "
+                f"(H, W, 3) or (B, H, W, 3) with H = W = {s}"
+            )
+        if images.dtype != np.uint8:
+            raise ValueError(f"images has dtype {images.dtype}; allowed: uint8 RGB")
+        single = images.ndim == 3
+        batch = images[None] if single else images
+        if batch.ndim != 4 or batch.shape[1:] != (s, s, 3) or batch.shape[0] == 0:
+            raise ValueError(
+                f"images has shape {images.shape}; allowed: ({s}, {s}, 3) or (B, {s}, {s}, 3) "
+                "with B >= 1 (the estimator's image_size)"
+            )
+        return batch, single
+
+    def forward(self, images: np.ndarray) -> ModelOutput:
+        """Dense network outputs of ``(B, H, W, 3)`` uint8 images (no decoding)."""
+        batch, _ = self._check_images(images)
+        with torch.inference_mode():
+            return self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch))))
+
+    def detect(self, images: np.ndarray) -> list[list[RawDetection]]:
+        """Detections with their M pose hypotheses.
+
+        Args:
+            images: ``(H, W, 3)`` or ``(B, H, W, 3)`` uint8 RGB, ``H = W = image_size``.
+
+        Returns:
+            Per image (one list even for a single image), detections by decreasing score.
+        """
+        batch, _ = self._check_images(images)
+        model, cfg = self.model, self.config
+        with torch.inference_mode():
+            x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)))
+            feats = model.head_features(x)
+            det = [
+                pred(f).permute(0, 2, 3, 1).reshape(x.shape[0], -1, model.num_det)
+                for f, pred in zip(feats, model.det_predictors, strict=True)
+            ]
+            d = torch.cat(det, dim=1)
+            c1 = cfg.num_classes + 1
+            cand = select_candidates(
+                d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], model.anchors, cfg
+            )
+            # Only the kept anchors need their 5 M pose outputs (see MultiHypothesisSSD.pose_at).
+            quats, depth_enc = model.pose_at(feats, cand.image_index, cand.anchor_index)
+            depths = self._depth_anchor_m[cand.anchor_index][:, None] * torch.exp(
+                depth_enc * cfg.depth_variance
+            )
+        return _to_detections(cand, quats, depths, batch.shape[0])
+
+    def perceive(
+        self,
+        images: np.ndarray,
+        K: np.ndarray,
+        mode_scorer: Callable[..., Any] | Sequence[Callable[..., Any] | None] | None = None,
+    ) -> list[list[Any]]:
+        """Detections analysed into pose sets (Algorithm 1).
+
+        Args:
+            images: ``(H, W, 3)`` or ``(B, H, W, 3)`` uint8 RGB.
+            K: ``(3, 3)`` intrinsics shared by all images, or ``(B, 3, 3)``; OpenCV convention,
+                pixels of the network input.
+            mode_scorer: passed to ``analyze_hypotheses`` (best mode by the edge check against
+                renders); one callable for all images, or a sequence with one per image (a mode
+                scorer usually needs its own image).
+
+        Returns:
+            Per image, one ``PoseSet`` per detection (see ``poseset.analyze_hypotheses``).
+        """
+        from .poseset import analyze_hypotheses
+
+        batch, _ = self._check_images(images)
+        b = batch.shape[0]
+        k = np.asarray(K, dtype=np.float64)
+        if k.shape == (3, 3):
+            k = np.broadcast_to(k, (b, 3, 3))
+        if k.shape != (b, 3, 3) or not np.all(np.isfinite(k)):
+            raise ValueError(
+                f"K has shape {np.shape(K)}; allowed: finite (3, 3) or ({b}, 3, 3) for {b} images"
+            )
+        if mode_scorer is None or callable(mode_scorer):
+            scorers: Sequence[Callable[..., Any] | None] = [mode_scorer] * b
+        else:
+            scorers = list(mode_scorer)
+            if len(scorers) != b:
+                raise ValueError(
+                    f"mode_scorer has {len(scorers)} entries; allowed: one callable, or one "
+                    f"per image ({b})"
+                )
+        cfg = self.config
+        results: list[list[Any]] = []
+        for i, dets in enumerate(self.detect(batch)):
+            results.append(
+                [
+                    analyze_hypotheses(
+                        d.quaternions,
+                        d.depths_m,
+                        d.center_px,
+                        k[i],
+                        threshold=cfg.ambiguity_threshold,
+                        bandwidth=cfg.meanshift_bandwidth,
+                        mode_scorer=scorers[i],
+                        class_id=d.class_id,
+                        score=d.score,
+                        box_xyxy=d.box_xyxy,
+                    )
+                    for d in dets
+                ]
+            )
+        return results
+
+
+def _to_detections(
+    cand: Candidates, quats: torch.Tensor, depths: torch.Tensor, batch: int
+) -> list[list[RawDetection]]:
+    out: list[list[RawDetection]] = [[] for _ in range(batch)]
+    image_index = cand.image_index.tolist()
+    class_id = cand.class_id.tolist()
+    score = cand.score.tolist()
+    boxes = cand.box_xyxy.numpy().astype(np.float32)
+    centers = cand.center_px.numpy().astype(np.float32)
+    q = quats.numpy().astype(np.float32)
+    dm = depths.numpy().astype(np.float32)
+    for j, i in enumerate(image_index):
+        out[i].append(
+            RawDetection(
+                class_id=int(class_id[j]),
+                score=float(score[j]),
+                box_xyxy=boxes[j],
+                center_px=centers[j],
+                quaternions=q[j],
+                depths_m=dm[j],
+            )
+        )
+    return out

@@ -1,0 +1,361 @@
+"""The multi-hypothesis SSD detector and pose estimator (Manhardt et al., ICCV 2019, Sec. 3.2).
+
+Per anchor the network predicts C + 1 class logits (index 0 is background), 4 SSD box offsets,
+2 offsets of the projected object origin from the anchor centre, and M pose hypotheses of
+P = 5 values each: an explicitly normalised quaternion (w-x-y-z, rotation object -> camera,
+OpenCV camera frame) and a depth.
+
+Two documented departures from the paper, both for a small CPU budget:
+
+* The backbone is a small plain CNN trained from scratch (no pretrained InceptionV4 exists
+  here), with a light top-down pathway so that the finest map sees context.
+* Translation: the paper back-projects the 2-D box centre. The projection of the object origin
+  is generally not the box centre (perspective, asymmetric shapes, occlusion), so two extra
+  outputs regress the projected origin ``centers_px`` with SSD's centre encoding (variance 0.1).
+  Back-projecting that point with the predicted depth gives the translation.
+
+Depth is encoded relative to the anchor: an object of a fixed size at depth ``d`` appears with a
+size proportional to ``1 / d``, so the anchor size gives a prior
+``d_anchor = depth_reference_m * depth_reference_px / sqrt(w_anchor * h_anchor)`` and the net
+predicts ``t_d = log(depth / d_anchor) / depth_variance``. The loss is smooth-L1 on ``t_d``
+(Eq. 10's depth term, in this encoding), so depth errors are relative, as the apparent size is.
+
+Input size: 128 x 128 RGB. CPU cost grows with the pixel count (a 1.2M-parameter CNN measured
+6.5 ms per image at 128 px and 3 ms at 64 px on these machines); at 64 px a 5 cm object 0.5 m
+away spans only ~10 px, too few for its in-plane orientation and for 2-D detection of several
+objects, while 128 px gives ~20 px at the same distance and still fits the 10 ms budget of
+CNN + Algorithm 1 with this backbone.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .anchors import generate_anchors
+
+__all__ = ["EstimatorConfig", "ModelOutput", "MultiHypothesisSSD", "preprocess"]
+
+_CONFIG_VERSION = 1
+
+
+def _check_range(name: str, value: float, low: float, high: float) -> None:
+    if not (low <= value <= high):
+        raise ValueError(f"{name}={value!r} is out of range; allowed: [{low}, {high}]")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Architecture and inference settings of the estimator; JSON round-trips via
+    :meth:`to_dict` / :meth:`from_dict` and is stored beside every checkpoint.
+
+    Lengths are pixels of the network input unless the name says otherwise.
+    """
+
+    num_classes: int
+    """Number of object classes C (background is added internally)."""
+    class_names: tuple[str, ...]
+    """One name per class, index = class id."""
+    image_size: int = 128
+    """Side of the square RGB input, pixels (multiple of ``2 ** len(widths)``)."""
+    num_hypotheses: int = 30
+    """M, the number of pose hypotheses per anchor (M = 1 is the single-hypothesis baseline)."""
+    widths: tuple[int, ...] = (16, 32, 64, 96, 128)
+    """Channels of each backbone stage; every stage halves the resolution."""
+    head_width: int = 64
+    """Channels of the top-down pathway and of the prediction heads."""
+    anchor_sizes: tuple[tuple[float, ...], ...] = ((16.0, 24.0), (32.0, 48.0), (64.0, 96.0))
+    """Square anchor sides per feature map, for the last ``len(anchor_sizes)`` stages."""
+    aspect_ratios: tuple[float, ...] = (2.0, 0.5)
+    """Extra anchor shapes (width / height) at every cell, see :func:`generate_anchors`."""
+    box_variances: tuple[float, float] = (0.1, 0.2)
+    """SSD variances of the centre and size offsets."""
+    depth_variance: float = 0.2
+    """Variance of the log-depth offset."""
+    depth_reference_m: float = 0.5
+    """Depth prior: an anchor of ``depth_reference_px`` side predicts this depth at offset 0."""
+    depth_reference_px: float = 32.0
+    """See ``depth_reference_m``."""
+    match_iou: float = 0.5
+    """IoU at which an anchor is a positive for a ground-truth box (training)."""
+    score_threshold: float = 0.5
+    """Class confidence a detection needs (Algorithm 1's threshold)."""
+    nms_iou: float = 0.45
+    """IoU above which class-wise NMS suppresses the lower-scoring box."""
+    pre_nms_top_k: int = 100
+    """Candidates per image kept before NMS."""
+    max_detections: int = 10
+    """Detections per image kept after NMS."""
+    ambiguity_threshold: float = 0.1
+    """Threshold of the pose-set ambiguity test (see ``poseset.analyze_hypotheses``)."""
+    meanshift_bandwidth: float = 0.35
+    """Mean-shift bandwidth, radians of rotation angle."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.num_classes, int) or self.num_classes < 1:
+            raise ValueError(f"num_classes={self.num_classes!r}; allowed: an integer >= 1")
+        object.__setattr__(self, "class_names", tuple(str(c) for c in self.class_names))
+        if len(self.class_names) != self.num_classes:
+            raise ValueError(
+                f"class_names has {len(self.class_names)} entries {self.class_names!r}; "
+                f"allowed: exactly num_classes={self.num_classes}"
+            )
+        if not isinstance(self.num_hypotheses, int) or not 1 <= self.num_hypotheses <= 256:
+            raise ValueError(
+                f"num_hypotheses={self.num_hypotheses!r}; allowed: integer in [1, 256]"
+            )
+        object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
+        object.__setattr__(
+            self, "anchor_sizes", tuple(tuple(float(s) for s in lv) for lv in self.anchor_sizes)
+        )
+        object.__setattr__(self, "aspect_ratios", tuple(float(r) for r in self.aspect_ratios))
+        object.__setattr__(self, "box_variances", tuple(float(v) for v in self.box_variances))
+        if not 2 <= len(self.widths) <= 8 or any(w < 4 or w > 1024 for w in self.widths):
+            raise ValueError(
+                f"widths={self.widths!r}; allowed: 2 to 8 stage widths, each in [4, 1024]"
+            )
+        _check_range("head_width", self.head_width, 4, 1024)
+        if not 1 <= len(self.anchor_sizes) <= len(self.widths):
+            raise ValueError(
+                f"anchor_sizes has {len(self.anchor_sizes)} levels; allowed: 1 to "
+                f"len(widths)={len(self.widths)}"
+            )
+        for level in self.anchor_sizes:
+            if not level or any(s <= 0 for s in level):
+                raise ValueError(
+                    f"anchor_sizes={self.anchor_sizes!r}; allowed: a non-empty tuple of "
+                    "positive sizes per level"
+                )
+        if any(r <= 0 for r in self.aspect_ratios):
+            raise ValueError(f"aspect_ratios={self.aspect_ratios!r}; allowed: positive ratios")
+        divisor = 2 ** len(self.widths)
+        if self.image_size % divisor or not 16 <= self.image_size <= 1024:
+            raise ValueError(
+                f"image_size={self.image_size!r}; allowed: a multiple of {divisor} "
+                "(2 ** len(widths)) in [16, 1024]"
+            )
+        if len(self.box_variances) != 2 or any(v <= 0 for v in self.box_variances):
+            raise ValueError(f"box_variances={self.box_variances!r}; allowed: two positive floats")
+        _check_range("depth_variance", self.depth_variance, 1e-3, 10.0)
+        _check_range("depth_reference_m", self.depth_reference_m, 1e-3, 1e3)
+        _check_range("depth_reference_px", self.depth_reference_px, 1e-3, 1e4)
+        _check_range("match_iou", self.match_iou, 0.05, 0.95)
+        _check_range("score_threshold", self.score_threshold, 0.0, 1.0)
+        _check_range("nms_iou", self.nms_iou, 0.0, 1.0)
+        _check_range("pre_nms_top_k", self.pre_nms_top_k, 1, 100_000)
+        _check_range("max_detections", self.max_detections, 1, 10_000)
+        _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, 2.0)
+        _check_range("meanshift_bandwidth", self.meanshift_bandwidth, 1e-4, math.pi)
+
+    @property
+    def strides(self) -> tuple[int, ...]:
+        """Stride (pixels) of each feature map that carries anchors."""
+        n = len(self.widths)
+        return tuple(2 ** (i + 1) for i in range(n - len(self.anchor_sizes), n))
+
+    @property
+    def anchors_per_cell(self) -> tuple[int, ...]:
+        """Anchor shapes per cell of each feature map."""
+        return tuple(len(lv) + len(self.aspect_ratios) for lv in self.anchor_sizes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable dict (tuples become lists) with a format version."""
+        d = asdict(self)
+        d["config_version"] = _CONFIG_VERSION
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EstimatorConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError naming them."""
+        data = dict(data)
+        version = data.pop("config_version", _CONFIG_VERSION)
+        if version != _CONFIG_VERSION:
+            raise ValueError(
+                f"EstimatorConfig config_version={version!r}; allowed: {_CONFIG_VERSION}"
+            )
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown EstimatorConfig keys {unknown}; allowed: {sorted(known)}")
+        if "anchor_sizes" in data:
+            data["anchor_sizes"] = tuple(tuple(lv) for lv in data["anchor_sizes"])
+        for key in ("class_names", "widths", "aspect_ratios", "box_variances"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return cls(**data)
+
+
+class ModelOutput(NamedTuple):
+    """Dense per-anchor outputs for a batch of B images and A anchors."""
+
+    logits: torch.Tensor
+    """(B, A, C + 1) class logits, index 0 = background."""
+    box_offsets: torch.Tensor
+    """(B, A, 4) SSD box offsets (see :func:`.anchors.encode_boxes`)."""
+    center_offsets: torch.Tensor
+    """(B, A, 2) offsets of the projected object origin (see :func:`.anchors.encode_centers`)."""
+    quaternions: torch.Tensor
+    """(B, A, M, 4) unit quaternions w-x-y-z, object -> camera (OpenCV), either hemisphere."""
+    depth_offsets: torch.Tensor
+    """(B, A, M) encoded log-depths ``log(depth / d_anchor) / depth_variance``."""
+
+
+def preprocess(images: torch.Tensor) -> torch.Tensor:
+    """``(B, H, W, 3)`` uint8 RGB -> ``(B, 3, H, W)`` float32 in [-1, 1] (the network input)."""
+    return images.permute(0, 3, 1, 2).to(torch.float32).mul_(2.0 / 255.0).sub_(1.0)
+
+
+def _conv_bn(c_in: int, c_out: int, stride: int = 1, kernel: int = 3) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class MultiHypothesisSSD(nn.Module):
+    """Small SSD-style detector with M pose hypotheses per anchor.
+
+    Backbone: a strided 3x3 stem, then one stage per further entry of ``widths`` (a strided and a
+    plain 3x3 conv, BatchNorm, ReLU). The last ``len(anchor_sizes)`` stages feed a top-down
+    pathway (1x1 laterals + nearest upsampling, as FPN), then per level a 3x3 conv and two 1x1
+    predictors: detection (C + 1 + 4 + 2 per anchor) and pose (5 M per anchor).
+
+    Input: ``(B, 3, H, W)`` from :func:`preprocess`. Output: :class:`ModelOutput`.
+    """
+
+    def __init__(self, config: EstimatorConfig) -> None:
+        super().__init__()
+        self.config = config
+        w = config.widths
+        stages: list[nn.Module] = [_conv_bn(3, w[0], stride=2)]
+        for c_in, c_out in itertools.pairwise(w):
+            stages.append(nn.Sequential(_conv_bn(c_in, c_out, stride=2), _conv_bn(c_out, c_out)))
+        self.stages = nn.ModuleList(stages)
+        num_levels = len(config.anchor_sizes)
+        level_widths = w[-num_levels:]
+        h = config.head_width
+        self.laterals = nn.ModuleList(nn.Conv2d(c, h, 1) for c in level_widths)
+        self.heads = nn.ModuleList(_conv_bn(h, h) for _ in level_widths)
+        self.num_det = config.num_classes + 1 + 4 + 2
+        self.num_pose = 5 * config.num_hypotheses
+        self.det_predictors = nn.ModuleList(
+            nn.Conv2d(h, a * self.num_det, 1) for a in config.anchors_per_cell
+        )
+        self.pose_predictors = nn.ModuleList(
+            nn.Conv2d(h, a * self.num_pose, 1) for a in config.anchors_per_cell
+        )
+        self.register_buffer(
+            "anchors",
+            generate_anchors(
+                config.image_size, config.strides, config.anchor_sizes, config.aspect_ratios
+            ),
+            persistent=False,
+        )
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+        # Background prior 0.99 so the untrained net does not flood the loss with false
+        # positives (as RetinaNet); the pose predictors start small and near-random.
+        prior = math.log(0.99 * self.config.num_classes / 0.01)
+        for pred, a in zip(self.det_predictors, self.config.anchors_per_cell, strict=True):
+            nn.init.normal_(pred.weight, std=0.01)
+            bias = pred.bias.detach().view(a, self.num_det)
+            bias[:, 0] = prior
+        for pred in self.pose_predictors:
+            nn.init.normal_(pred.weight, std=0.01)
+            nn.init.normal_(pred.bias, std=1.0)
+
+    def head_features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """``(B, 3, H, W)`` -> per level ``(B, head_width, H_l, W_l)`` head features."""
+        feats: list[torch.Tensor] = []
+        for stage in self.stages:
+            x = stage(x)
+            feats.append(x)
+        feats = feats[-len(self.laterals) :]
+        tops: list[torch.Tensor] = []
+        top: torch.Tensor | None = None
+        for lateral, f in zip(reversed(self.laterals), reversed(feats), strict=True):
+            y = lateral(f)
+            if top is not None:
+                y = y + F.interpolate(top, size=y.shape[-2:], mode="nearest")
+            top = y
+            tops.append(y)
+        return [head(t) for head, t in zip(self.heads, reversed(tops), strict=True)]
+
+    def forward(self, x: torch.Tensor) -> ModelOutput:
+        b = x.shape[0]
+        m = self.config.num_hypotheses
+        det: list[torch.Tensor] = []
+        pose: list[torch.Tensor] = []
+        for f, dp, pp in zip(
+            self.head_features(x), self.det_predictors, self.pose_predictors, strict=True
+        ):
+            det.append(dp(f).permute(0, 2, 3, 1).reshape(b, -1, self.num_det))
+            pose.append(pp(f).permute(0, 2, 3, 1).reshape(b, -1, m, 5))
+        d = torch.cat(det, dim=1)
+        p = torch.cat(pose, dim=1)
+        c1 = self.config.num_classes + 1
+        return ModelOutput(
+            logits=d[..., :c1],
+            box_offsets=d[..., c1 : c1 + 4],
+            center_offsets=d[..., c1 + 4 : c1 + 6],
+            quaternions=F.normalize(p[..., :4], dim=-1, eps=1e-8),
+            depth_offsets=p[..., 4],
+        )
+
+    def pose_at(
+        self, features: list[torch.Tensor], image_index: torch.Tensor, anchor_index: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pose outputs of selected anchors only (the pose predictor is a 1x1 conv, i.e. a linear
+        map of one cell's feature), which keeps inference cheap at large M.
+
+        Args:
+            features: :meth:`head_features` of the batch.
+            image_index: ``(K,)`` int64 image of each selected anchor.
+            anchor_index: ``(K,)`` int64 anchor index into :attr:`anchors`.
+
+        Returns:
+            ``(K, M, 4)`` unit quaternions (w-x-y-z) and ``(K, M)`` encoded log-depths.
+        """
+        m = self.config.num_hypotheses
+        k = anchor_index.shape[0]
+        quats = torch.empty(k, m, 4)
+        depth = torch.empty(k, m)
+        start = 0
+        for f, pp, a in zip(
+            features, self.pose_predictors, self.config.anchors_per_cell, strict=True
+        ):
+            cells = f.shape[-2] * f.shape[-1]
+            stop = start + cells * a
+            sel = (anchor_index >= start) & (anchor_index < stop)
+            if bool(sel.any()):
+                local = anchor_index[sel] - start
+                cell, shape = local // a, local % a
+                vec = f.flatten(2)[image_index[sel], :, cell]  # (k_l, head_width)
+                weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, head_width)
+                bias = pp.bias.view(a, self.num_pose)[shape]
+                out = (torch.bmm(weight, vec[:, :, None])[..., 0] + bias).view(-1, m, 5)
+                quats[sel] = F.normalize(out[..., :4], dim=-1, eps=1e-8)
+                depth[sel] = out[..., 4]
+            start = stop
+        return quats, depth
+
+    def depth_anchor_m(self) -> torch.Tensor:
+        """``(A,)`` depth prior of every anchor, metres (see the module docstring)."""
+        wh = self.anchors[:, 2] * self.anchors[:, 3]
+        cfg = self.config
+        return cfg.depth_reference_m * cfg.depth_reference_px / torch.sqrt(wh)

@@ -1,0 +1,597 @@
+"""Training loop of the multi-hypothesis estimator (Manhardt et al., ICCV 2019; supplement,
+"Implementation Details": Adam, lr 1e-4, epsilon 0.05 -> 0.01, beta 3 -> 10, hypotheses dropout).
+
+Determinism: every random draw of step ``t`` comes from generators seeded by ``(seed, t, rank)``
+(the epoch permutation, the augmentation of each sample, the hypotheses dropout), so a run
+resumed from a checkpoint repeats the uninterrupted run exactly, and the samples of a step do
+not depend on which process or worker loads them.
+
+Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) it uses DDP with the gloo backend; every
+rank takes its own ``batch_size`` slice of each global step (rank-strided indices), gradients
+are averaged, and only rank 0 validates and writes files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Dataset
+
+from .anchors import box_iou
+from .checkpoint import (
+    latest_training_state,
+    load_training_state,
+    save_estimator,
+    save_training_state,
+)
+from .data import Batch, Sample, augment_image, collate
+from .inference import select_candidates
+from .loss import LossSchedule, WTASchedule, loss_schedule, multi_hypothesis_loss, rotation_angle
+from .model import EstimatorConfig, MultiHypothesisSSD, preprocess
+
+__all__ = ["PRESETS", "TrainConfig", "evaluate", "preset", "train"]
+
+PresetName = Literal["smoke", "default", "custom"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of one training run (JSON-serialisable with :func:`dataclasses.asdict`)."""
+
+    preset: PresetName = "custom"
+    """Name of the preset these values came from."""
+    steps: int = 1000
+    """Optimizer steps."""
+    batch_size: int = 32
+    """Images per step and per process."""
+    lr: float = 1e-4
+    """Adam learning rate (paper: 1e-4)."""
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    """Constant (paper) or cosine decay to 5% after a 2% linear warm-up."""
+    weight_decay: float = 0.0
+    """Adam (L2) weight decay."""
+    num_hypotheses: int | None = None
+    """M; overrides the estimator config's when given."""
+    wta: WTASchedule = "relaxed"
+    """Pose meta-loss: relaxed WTA (Eq. 7, paper) or annealed EWTA (Makansi et al. 2019)."""
+    dropout_p: float = 0.5
+    """Hypotheses dropout probability (paper: 0.5)."""
+    alpha: float = 1.0
+    """Box-fit weight (Eq. 8, paper: 1)."""
+    lam: float = 3.0
+    """Depth weight (Eq. 10, paper: 3)."""
+    augment: bool = True
+    """Photometric augmentation of training images (:func:`~.data.augment_image`)."""
+    eval_interval: int = 500
+    """Steps between validations (and at the end)."""
+    checkpoint_interval: int = 500
+    """Steps between training checkpoints (and at the end or on a signal)."""
+    log_interval: int = 50
+    """Steps between training-metric lines in ``metrics.jsonl``."""
+    val_images: int = 256
+    """Validation images used (the first ones of the validation set)."""
+    seed: int = 0
+    """Seed of initialisation, sampling, augmentation and dropout."""
+    threads: int = 2
+    """torch intra-op threads per process."""
+    num_workers: int = 0
+    """DataLoader worker processes (0 loads in the training process)."""
+    grad_clip_norm: float = 0.0
+    """Clip the gradient norm to this (0 = off, as the paper)."""
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[str, bool, str]] = [
+            ("steps", self.steps >= 1, ">= 1"),
+            ("batch_size", self.batch_size >= 1, ">= 1"),
+            ("lr", 0 < self.lr <= 1, "(0, 1]"),
+            ("weight_decay", self.weight_decay >= 0, ">= 0"),
+            ("dropout_p", 0 <= self.dropout_p < 1, "[0, 1)"),
+            ("alpha", self.alpha >= 0, ">= 0"),
+            ("lam", self.lam >= 0, ">= 0"),
+            ("eval_interval", self.eval_interval >= 1, ">= 1"),
+            ("checkpoint_interval", self.checkpoint_interval >= 1, ">= 1"),
+            ("log_interval", self.log_interval >= 1, ">= 1"),
+            ("val_images", self.val_images >= 0, ">= 0"),
+            ("threads", self.threads >= 1, ">= 1"),
+            ("num_workers", self.num_workers >= 0, ">= 0"),
+            ("grad_clip_norm", self.grad_clip_norm >= 0, ">= 0"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
+        if self.num_hypotheses is not None and not 1 <= self.num_hypotheses <= 256:
+            raise ValueError(f"num_hypotheses={self.num_hypotheses!r}; allowed: None or [1, 256]")
+        if self.wta not in ("relaxed", "annealed"):
+            raise ValueError(f"wta={self.wta!r}; allowed: 'relaxed', 'annealed'")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule={self.lr_schedule!r}; allowed: 'constant', 'cosine'")
+        if self.preset not in ("smoke", "default", "custom"):
+            raise ValueError(f"preset={self.preset!r}; allowed: 'smoke', 'default', 'custom'")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable dict."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError."""
+        unknown = sorted(set(data) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"unknown TrainConfig keys {unknown}")
+        return cls(**data)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # End-to-end check used by the tests: well under 2 minutes on one core.
+    "smoke": TrainConfig(
+        preset="smoke",
+        steps=20,
+        batch_size=8,
+        eval_interval=10,
+        checkpoint_interval=10,
+        log_interval=5,
+        val_images=16,
+    ),
+    # The shipped checkpoints: 6,000 steps of 32 images at 128 px. Measured ~150 images/s on
+    # the 2 cores alone (~21 min), ~25-35 min when the cores are shared, so the M = 30 model
+    # and its M = 1 twin fit one session. The 64-px feasibility probe reached good
+    # multi-hypothesis results after 3k steps of 32.
+    "default": TrainConfig(
+        preset="default",
+        steps=6000,
+        batch_size=32,
+        eval_interval=1000,
+        checkpoint_interval=500,
+        log_interval=50,
+        val_images=256,
+    ),
+}
+
+
+def preset(name: str, **overrides: Any) -> TrainConfig:
+    """A preset by name, with fields replaced by ``overrides``."""
+    if name not in PRESETS:
+        raise ValueError(f"preset {name!r} is unknown; allowed: {sorted(PRESETS)}")
+    return dataclasses.replace(PRESETS[name], **overrides)
+
+
+def _seed_int(*parts: int) -> int:
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class _StepBatches(Dataset[Batch]):
+    """Item ``t`` is this rank's batch of global step ``t`` (a deterministic function of
+    ``(seed, t, rank)``): sample positions ``t * B * W + r * B + i`` walk through per-epoch
+    permutations of the dataset."""
+
+    def __init__(
+        self,
+        data: Dataset[Sample],
+        batch_size: int,
+        world: int,
+        rank: int,
+        seed: int,
+        augment: bool,
+    ) -> None:
+        self.data = data
+        self.n = len(data)  # type: ignore[arg-type]
+        self.batch_size, self.world, self.rank = batch_size, world, rank
+        self.seed, self.augment = seed, augment
+        self._perm_epoch = -1
+        self._perm = np.zeros(0, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return 2**62
+
+    def _index(self, position: int) -> int:
+        epoch = position // self.n
+        if epoch != self._perm_epoch:
+            self._perm = np.random.default_rng([self.seed, 1, epoch]).permutation(self.n)
+            self._perm_epoch = epoch
+        return int(self._perm[position % self.n])
+
+    def __getitem__(self, step: int) -> Batch:
+        base = step * self.batch_size * self.world + self.rank * self.batch_size
+        samples = []
+        for i in range(self.batch_size):
+            s = dict(self.data[self._index(base + i)])
+            if self.augment:
+                rng = np.random.default_rng([self.seed, 2, step, self.rank * self.batch_size + i])
+                s["image"] = augment_image(np.asarray(s["image"]), rng)
+            samples.append(s)
+        return collate(samples)
+
+
+class _StopFlag:
+    """Records SIGINT/SIGTERM so the loop can finish the step, checkpoint and return."""
+
+    def __init__(self) -> None:
+        self.raised = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopFlag:
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.raised = True
+
+    def __exit__(self, *exc: Any) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _identity(batch: Batch) -> Batch:
+    return batch
+
+
+def _lr_at(cfg: TrainConfig, step: int) -> float:
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    warm = max(1, int(0.02 * cfg.steps))
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    t = (step - warm) / max(1, cfg.steps - warm)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def evaluate(
+    model: MultiHypothesisSSD,
+    data: Dataset[Sample],
+    num_images: int,
+    schedule: LossSchedule,
+    train_cfg: TrainConfig,
+    batch_size: int = 32,
+) -> dict[str, float]:
+    """Validation metrics on the first ``num_images`` samples of ``data`` (no augmentation, no
+    hypotheses dropout, the given loss schedule).
+
+    Returns:
+        ``loss``, ``loss_class``, ``loss_fit``, ``loss_pose`` (per positive anchor);
+        ``best_angle_deg``: mean over positive anchors of the smallest hypothesis rotation
+        error to the single ground truth; ``recall``: fraction of ground-truth objects with a
+        detection of their class at IoU >= 0.5; ``det_best_angle_deg``: mean over those
+        objects of the best hypothesis of their best-IoU detection; ``precision``.
+    """
+    cfg = model.config
+    was_training = model.training
+    model.eval()
+    depth_anchor = model.depth_anchor_m()
+    n = min(num_images, len(data))  # type: ignore[arg-type]
+    sums = dict.fromkeys(("loss", "loss_class", "loss_fit", "loss_pose", "angle"), 0.0)
+    positives = num_gt = hits = num_det = true_det = 0
+    det_angles: list[float] = []
+    with torch.inference_mode():
+        for start in range(0, n, batch_size):
+            batch = collate([data[i] for i in range(start, min(n, start + batch_size))])
+            out = model(preprocess(batch.images))
+            terms = multi_hypothesis_loss(
+                out,
+                batch.targets,
+                model.anchors,
+                depth_anchor,
+                cfg,
+                schedule,
+                wta=train_cfg.wta,
+                alpha=train_cfg.alpha,
+                lam=train_cfg.lam,
+                dropout_p=0.0,
+            )
+            p = terms.num_positives
+            positives += p
+            for key, value in (
+                ("loss", terms.total),
+                ("loss_class", terms.classification),
+                ("loss_fit", terms.fit),
+                ("loss_pose", terms.pose),
+                ("angle", terms.best_angle_rad),
+            ):
+                sums[key] += float(value) * p
+            cand = select_candidates(
+                out.logits, out.box_offsets, out.center_offsets, model.anchors, cfg
+            )
+            for i, t in enumerate(batch.targets):
+                sel = cand.image_index == i
+                num_det += int(sel.sum())
+                num_gt += t.boxes.shape[0]
+                if not bool(sel.any()) or t.boxes.shape[0] == 0:
+                    continue
+                iou = box_iou(t.boxes, cand.box_xyxy[sel])
+                same = t.classes[:, None] == cand.class_id[sel][None, :]
+                iou = torch.where(same, iou, torch.zeros_like(iou))
+                best_iou, best = iou.max(dim=1)
+                found = best_iou >= 0.5
+                hits += int(found.sum())
+                true_det += int((iou >= 0.5).any(dim=0).sum())
+                anchors_sel = cand.anchor_index[sel][best[found]]
+                if anchors_sel.numel():
+                    q = out.quaternions[i, anchors_sel]  # (F, M, 4)
+                    ang = rotation_angle(q, t.quaternions[found][:, None, :]).min(dim=1).values
+                    det_angles.extend(ang.tolist())
+    if was_training:
+        model.train()
+    denom = max(positives, 1)
+    return {
+        "loss": sums["loss"] / denom,
+        "loss_class": sums["loss_class"] / denom,
+        "loss_fit": sums["loss_fit"] / denom,
+        "loss_pose": sums["loss_pose"] / denom,
+        "best_angle_deg": math.degrees(sums["angle"] / denom),
+        "recall": hits / max(num_gt, 1),
+        "precision": true_det / max(num_det, 1),
+        "det_best_angle_deg": math.degrees(float(np.mean(det_angles))) if det_angles else 180.0,
+        "val_images": float(n),
+    }
+
+
+def _world() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1:
+        if not dist.is_initialized():
+            dist.init_process_group("gloo")
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines after ``step`` (written after the checkpoint a resume starts from)."""
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= step]
+    tmp = path.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(ln + "\n" for ln in keep))
+    os.replace(tmp, path)
+
+
+def train(
+    train_cfg: TrainConfig,
+    est_cfg: EstimatorConfig,
+    train_data: Dataset[Sample],
+    val_data: Dataset[Sample] | None,
+    out_dir: str | os.PathLike[str],
+    resume: bool = False,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Train an estimator; returns the final metrics.
+
+    Writes to ``out_dir``: ``metrics.jsonl`` (one JSON object per line: ``kind`` = "train" or
+    "val", ``step``, values), ``checkpoints/`` (training state, see
+    :func:`~.checkpoint.save_training_state`), ``train_config.json``, and at the end the
+    exported ``estimator.safetensors`` + ``estimator.json``.
+
+    Args:
+        train_cfg: training settings.
+        est_cfg: the estimator architecture (``num_hypotheses`` replaced by
+            ``train_cfg.num_hypotheses`` when that is set).
+        train_data: map-style dataset of samples (:mod:`.data`), e.g.
+            :class:`~.data.ShardDataset` or :class:`~.data.OnTheFlyDataset`.
+        val_data: validation samples, or None.
+        out_dir: output directory (created).
+        resume: continue from ``out_dir``'s latest checkpoint (bit-for-bit the same run);
+            starts afresh when there is none.
+        progress: show a tqdm bar (rank 0).
+        command: the command line recorded in the export (default ``sys.argv``).
+
+    Returns:
+        ``step`` (steps done), ``interrupted`` (a signal stopped it), ``images_per_s``
+        (training throughput of this process), ``elapsed_s`` and the last validation metrics
+        prefixed ``val_``.
+
+    SIGINT/SIGTERM finish the current step, write a checkpoint and return (``interrupted``).
+    """
+    from tqdm.auto import tqdm
+
+    if train_cfg.num_hypotheses is not None and train_cfg.num_hypotheses != est_cfg.num_hypotheses:
+        est_cfg = dataclasses.replace(est_cfg, num_hypotheses=train_cfg.num_hypotheses)
+    if len(train_data) == 0:  # type: ignore[arg-type]
+        raise ValueError("train_data is empty; allowed: at least one sample")
+    torch.set_num_threads(train_cfg.threads)
+    rank, world = _world()
+    out = Path(out_dir)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+
+    torch.manual_seed(train_cfg.seed)
+    model = MultiHypothesisSSD(est_cfg)
+    optimizer = torch.optim.Adam(
+        model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
+    )
+    start = 0
+    log_path = out / "metrics.jsonl"
+    if resume:
+        state_dir = latest_training_state(out)
+        if state_dir is not None:
+            doc = load_training_state(state_dir, model, optimizer)
+            if doc.get("est_config") != est_cfg.to_dict():
+                raise ValueError(
+                    f"{state_dir} was trained with another EstimatorConfig; refusing to resume"
+                )
+            start = int(doc["step"])
+            if rank == 0:
+                _truncate_log(log_path, start)
+    elif rank == 0 and log_path.exists():
+        log_path.unlink()
+    if rank == 0:
+        (out / "train_config.json").write_text(
+            json.dumps(
+                {"train": train_cfg.to_dict(), "estimator": est_cfg.to_dict(), "world": world},
+                indent=2,
+                sort_keys=True,
+            )
+        )
+    net: torch.nn.Module = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    depth_anchor = model.depth_anchor_m()
+
+    batches = _StepBatches(
+        train_data, train_cfg.batch_size, world, rank, train_cfg.seed, train_cfg.augment
+    )
+    loader = DataLoader(
+        batches,
+        batch_size=None,
+        sampler=range(start, train_cfg.steps),
+        num_workers=train_cfg.num_workers,
+        collate_fn=_identity,
+    )
+    info = {"train_config": train_cfg.to_dict(), "est_config": est_cfg.to_dict()}
+
+    def checkpoint(step: int) -> None:
+        if rank == 0:
+            save_training_state(out, step, model, optimizer, info)
+
+    last_val: dict[str, float] = {}
+
+    def validate(step: int) -> None:
+        nonlocal last_val
+        if rank == 0 and val_data is not None and train_cfg.val_images > 0:
+            sched = loss_schedule(step / train_cfg.steps, est_cfg.num_hypotheses, train_cfg.wta)
+            last_val = evaluate(model, val_data, train_cfg.val_images, sched, train_cfg)
+            _append_jsonl(log_path, {"kind": "val", "step": step, **last_val})
+        if world > 1:
+            dist.barrier()
+
+    bar = tqdm(
+        total=train_cfg.steps,
+        initial=start,
+        disable=not progress or rank != 0,
+        desc=f"train M={est_cfg.num_hypotheses}",
+        dynamic_ncols=True,
+    )
+    t0 = time.perf_counter()
+    images = 0
+    step = start
+    interrupted = False
+    window: dict[str, float] = {}
+    model.train()
+    with _StopFlag() as stop:
+        for batch in loader:
+            sched = loss_schedule(step / train_cfg.steps, est_cfg.num_hypotheses, train_cfg.wta)
+            for group in optimizer.param_groups:
+                group["lr"] = _lr_at(train_cfg, step)
+            gen = torch.Generator().manual_seed(_seed_int(train_cfg.seed, 3, step, rank))
+            output = net(preprocess(batch.images))
+            terms = multi_hypothesis_loss(
+                output,
+                batch.targets,
+                model.anchors,
+                depth_anchor,
+                est_cfg,
+                sched,
+                wta=train_cfg.wta,
+                alpha=train_cfg.alpha,
+                lam=train_cfg.lam,
+                dropout_p=train_cfg.dropout_p,
+                generator=gen,
+            )
+            optimizer.zero_grad(set_to_none=True)
+            terms.total.backward()
+            if train_cfg.grad_clip_norm > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip_norm)
+            optimizer.step()
+            step += 1
+            images += batch.images.shape[0]
+            for key, value in (
+                ("loss", terms.total.detach()),
+                ("loss_class", terms.classification),
+                ("loss_fit", terms.fit),
+                ("loss_pose", terms.pose),
+                ("best_angle_deg", torch.rad2deg(terms.best_angle_rad)),
+            ):
+                window[key] = window.get(key, 0.0) + float(value)
+            window["n"] = window.get("n", 0.0) + 1
+            bar.update(1)
+            if step % train_cfg.log_interval == 0 or step == train_cfg.steps:
+                n = window.pop("n")
+                record = {k: v / n for k, v in window.items()}
+                window = {}
+                rate = images / max(time.perf_counter() - t0, 1e-9)
+                bar.set_postfix(loss=f"{record['loss']:.3f}", img_s=f"{rate:.0f}")
+                if rank == 0:
+                    _append_jsonl(
+                        log_path,
+                        {
+                            "kind": "train",
+                            "step": step,
+                            "lr": _lr_at(train_cfg, step - 1),
+                            "epsilon": sched.epsilon,
+                            "beta": sched.beta,
+                            "top_k": sched.top_k,
+                            "images_per_s": rate,
+                            **record,
+                        },
+                    )
+            stop_now = stop.raised
+            if world > 1:
+                flag = torch.tensor([int(stop_now)])
+                dist.all_reduce(flag)
+                stop_now = bool(flag.item())
+            if step % train_cfg.eval_interval == 0 or step == train_cfg.steps:
+                validate(step)
+            if stop_now:
+                interrupted = True
+                checkpoint(step)
+                break
+            if step % train_cfg.checkpoint_interval == 0 or step == train_cfg.steps:
+                checkpoint(step)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    result: dict[str, Any] = {
+        "step": step,
+        "interrupted": interrupted,
+        "elapsed_s": elapsed,
+        "images_per_s": images / max(elapsed, 1e-9),
+        "world_size": world,
+        **{f"val_{k}": v for k, v in last_val.items()},
+    }
+    if rank == 0 and not interrupted and step == train_cfg.steps:
+        save_estimator(model, est_cfg, out / "estimator", metrics=result, command=command)
+    if world > 1:
+        dist.barrier()
+    return result
+
+
+def train_samples_per_second(
+    est_cfg: EstimatorConfig, samples: Sequence[Sample], steps: int = 5, threads: int = 2
+) -> float:
+    """Measured training throughput (images/s) on ``samples`` as one batch, for reports."""
+    torch.set_num_threads(threads)
+    model = MultiHypothesisSSD(est_cfg).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    batch = collate(samples)
+    depth_anchor = model.depth_anchor_m()
+    sched = loss_schedule(0.0, est_cfg.num_hypotheses)
+    times = []
+    for _ in range(steps + 2):
+        t = time.perf_counter()
+        out = model(preprocess(batch.images))
+        terms = multi_hypothesis_loss(
+            out, batch.targets, model.anchors, depth_anchor, est_cfg, sched
+        )
+        optimizer.zero_grad()
+        terms.total.backward()
+        optimizer.step()
+        times.append(time.perf_counter() - t)
+    return len(samples) / float(np.median(times[2:]))
