@@ -117,7 +117,7 @@ def _add_eval_policy(sub: argparse._SubParsersAction) -> None:
 
 # ----------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from ambigrasp.demo import run_demo
+    from ambigrasp.policies.demo import run_demo
 
     return run_demo(
         out_dir=Path(args.out),

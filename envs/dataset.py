@@ -27,7 +27,7 @@ from ambigrasp.envs.camera import project
 from ambigrasp.envs.ground_truth import view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
-from ambigrasp.envs.scene import AppearanceRandomization, Scene
+from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
 
 SPLIT_IDS: dict[str, int] = {"train": 0, "val": 1, "test": 2}
@@ -125,26 +125,12 @@ class SceneSampler:
         placed: list[tuple[np.ndarray, float]] = []
         for name in names:
             obj = sc.objects[name]
-            probs = np.asarray(obj.stable_pose_probs, dtype=np.float64)
-            probs = probs / probs.sum()
             for _ in range(_MAX_TRIES):
-                T = obj.stable_poses[int(rng.choice(len(probs), p=probs))]
-                yaw = rng.uniform(-np.pi, np.pi)
-                Rz = np.array(
-                    [
-                        [np.cos(yaw), -np.sin(yaw), 0.0],
-                        [np.sin(yaw), np.cos(yaw), 0.0],
-                        [0.0, 0.0, 1.0],
-                    ]
-                )
-                xy = rng.uniform(
-                    -DATASET_WORKSPACE_HALF_EXTENT_M, DATASET_WORKSPACE_HALF_EXTENT_M, size=2
-                )
+                pos, R = sample_resting_pose(obj, rng, DATASET_WORKSPACE_HALF_EXTENT_M)
                 radius = 0.5 * obj.diameter_m
-                if all(np.linalg.norm(xy - c) > radius + r for c, r in placed):
-                    pos = np.array([xy[0], xy[1], T[2, 3]]) + Rz @ np.array([T[0, 3], T[1, 3], 0.0])
-                    sc.set_object_pose(name, pos, matrix_to_quat(Rz @ T[:3, :3]))
-                    placed.append((xy, radius))
+                if all(np.linalg.norm(pos[:2] - c) > radius + r for c, r in placed):
+                    sc.set_object_pose(name, pos, matrix_to_quat(R))
+                    placed.append((pos[:2].copy(), radius))
                     break
             else:
                 return False

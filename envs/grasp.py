@@ -25,7 +25,7 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
@@ -38,7 +38,7 @@ from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.perception_modes import oracle_pose_set, validate_mode
 from ambigrasp.envs.planner import Grasp, wrap_half_turn
 from ambigrasp.envs.rendering import SceneRenderer
-from ambigrasp.envs.scene import AppearanceRandomization, Scene
+from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
 from ambigrasp.perception.poseset import PoseSet
 from ambigrasp.perception.rotations import geodesic_distance, matrix_to_quat, quat_to_matrix
 
@@ -112,7 +112,9 @@ class GraspEnv(gym.Env):
         randomize: domain randomisation of lights, table, camera pose and colours.
         ground_truth: compute the per-view ambiguity ground truth for ``info`` (costs a few
             segmentation renders for the cup and marked cylinder).
-        render_mode: None or "rgb_array".
+        render_mode: None or "rgb_array" (a 256 px view from the overview camera).
+        render_overlay: draw the perceived hypotheses (thin axes), the robust pose (thick) and
+            the true pose (white) on the rendered frames.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -129,8 +131,10 @@ class GraspEnv(gym.Env):
         randomize: bool = True,
         ground_truth: bool = True,
         render_mode: str | None = None,
+        render_overlay: bool = False,
     ):
         self._init_kwargs = dict(
+            render_overlay=render_overlay,
             object=object,
             perception=perception,
             checkpoint=checkpoint,
@@ -179,6 +183,8 @@ class GraspEnv(gym.Env):
         self._pose_set: PoseSet | None = None
         self._truth: ViewGroundTruth | None = None
         self._last_image: np.ndarray | None = None
+        self._frame_callback: Callable[[], None] | None = None
+        self.render_overlay = bool(render_overlay)
 
     # ------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -236,7 +242,14 @@ class GraspEnv(gym.Env):
             return None
         if self._viewer is None:
             self._viewer = SceneRenderer(self.scene.model, "overview", 256, 256)
-        return self._viewer.rgb(self.scene.data)
+        frame = self._viewer.rgb(self.scene.data)
+        if not self.render_overlay:
+            return frame
+        from ambigrasp.envs.overlay import draw_pose_set
+
+        truth = self.scene.object_pose(self._object) if self._object is not None else None
+        cam = self._viewer.camera_pose(self.scene.data)
+        return draw_pose_set(frame, self._pose_set, self._viewer.K, cam, scale=1, truth=truth)
 
     def close(self) -> None:
         for r in (self.renderer, self._viewer):
@@ -269,8 +282,14 @@ class GraspEnv(gym.Env):
             return np.asarray(self._pose_set.translation_m, dtype=np.float64)
         return self.scene.object_pose(self._object)[0]
 
-    def execute_grasp(self, grasp: Grasp) -> dict[str, Any]:
-        """Run approach, close, lift and hold with physics; report what happened."""
+    def execute_grasp(
+        self, grasp: Grasp, frame_callback: Callable[[], None] | None = None
+    ) -> dict[str, Any]:
+        """Run approach, close, lift and hold with physics; report what happened.
+
+        ``frame_callback`` (e.g. a video recorder) is called every 0.1 s of simulated time.
+        """
+        self._frame_callback = frame_callback
         sc = self.scene
         name = self._object
         start_z = sc.object_pose(name)[0][2]
@@ -289,9 +308,11 @@ class GraspEnv(gym.Env):
         self._move(hand_at, lifted_to, yaw, 0.75, n)
         held = True
         steps = round(HOLD_S / _CONTROL_DT_S)
-        for _ in range(steps):
+        for k in range(steps):
             sc.step(n)
             held &= any(sc.pads_touching(name))
+            self._tick(k)
+        self._frame_callback = None
         lift = float(sc.object_pose(name)[0][2] - start_z)
         success = bool(held and all(sc.pads_touching(name)) and lift >= LIFT_SUCCESS_M)
         return {"success": success, "lift_m": lift, "grasped": bool(grasped)}
@@ -303,6 +324,11 @@ class GraspEnv(gym.Env):
         for k in range(1, steps + 1):
             self.scene.set_gripper_target(start + (end - start) * (k / steps), yaw)
             self.scene.step(n)
+            self._tick(k)
+
+    def _tick(self, k: int) -> None:
+        if self._frame_callback is not None and k % 5 == 0:
+            self._frame_callback()
 
     # ------------------------------------------------------------- reward
     def _reward_terms(self, outcome: dict[str, Any]) -> dict[str, float]:
@@ -321,18 +347,9 @@ class GraspEnv(gym.Env):
         """Rejection-sample a resting pose until the object settles without interpenetration."""
         obj = self.scene.objects[name]
         sc = self.scene
-        probs = np.asarray(obj.stable_pose_probs, dtype=np.float64)
-        probs = probs / probs.sum()  # stored rounded; renormalise exactly
         for _ in range(_MAX_PLACEMENT_TRIES):
-            k = int(rng.choice(len(obj.stable_poses), p=probs))
-            T = obj.stable_poses[k]
-            yaw = rng.uniform(-np.pi, np.pi)
-            Rz = np.array(
-                [[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0, 0, 1]]
-            )
-            R = Rz @ T[:3, :3]
-            xy = rng.uniform(-WORKSPACE_HALF_EXTENT_M, WORKSPACE_HALF_EXTENT_M, size=2)
-            pos = np.array([xy[0], xy[1], T[2, 3] + 0.002]) + Rz @ np.array([T[0, 3], T[1, 3], 0.0])
+            pos, R = sample_resting_pose(obj, rng, WORKSPACE_HALF_EXTENT_M)
+            pos = pos + np.array([0.0, 0.0, 0.002])  # drop from 2 mm: no initial contact
             sc.park_object(name)
             sc.set_object_pose(name, pos, matrix_to_quat(R))
             sc.forward()

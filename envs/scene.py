@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from ambigrasp.envs.objects import ObjectModel
+from ambigrasp.envs.objects import ObjectModel, axis_rotation
 
 SCENE_XML = Path(__file__).resolve().parent.parent / "assets" / "scene" / "scene.xml"
 
@@ -388,3 +388,25 @@ def unnamed_elements(model: mujoco.MjModel) -> list[str]:
             if not name or not _NAME_RE.match(name):
                 missing.append(f"{kind} {i}")
     return missing
+
+
+def sample_resting_pose(
+    obj: ObjectModel, rng: np.random.Generator, half_extent_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw a resting pose on the table: a stable pose (by probability), its free roll if it
+    has one (a lying cylinder), a uniform yaw and a uniform position within +-``half_extent_m``.
+
+    Returns (position (3,) of the object frame, rotation (3, 3) object -> world).
+    """
+    probs = np.asarray(obj.stable_pose_probs, dtype=np.float64)
+    k = int(rng.choice(len(probs), p=probs / probs.sum()))  # stored rounded: renormalise
+    T = np.asarray(obj.stable_poses[k], dtype=np.float64)
+    roll = obj.stable_pose_roll_axes[k]
+    if roll is not None:
+        T = T @ axis_rotation(roll[0], roll[1], rng.uniform(-np.pi, np.pi))
+    yaw = rng.uniform(-np.pi, np.pi)
+    c, s = np.cos(yaw), np.sin(yaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    xy = rng.uniform(-half_extent_m, half_extent_m, size=2)
+    pos = Rz @ T[:3, 3] + np.array([xy[0], xy[1], 0.0])
+    return pos, Rz @ T[:3, :3]

@@ -1,0 +1,137 @@
+"""``single``/``multi`` perception: the trained estimator on the rendered image (Algorithm 1).
+
+The best mode of an ambiguous detection is chosen as the paper does (its supplement: SSD-6D's
+``verify_6D_poses``): every mode is rendered with the simulator's renderer at the estimated
+pose, and the mode whose rendered edges agree best with the observed image wins
+(:func:`ambigrasp.perception.verify.edge_score`). Perception never reads the true pose.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from ambigrasp.envs.camera import CameraPose
+from ambigrasp.perception.poseset import PoseSet
+from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+from ambigrasp.perception.verify import edge_score
+
+if TYPE_CHECKING:
+    from ambigrasp.envs.grasp import GraspEnv
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
+SHIPPED = {"single": "single", "multi": "multi"}
+
+
+def shipped_checkpoint(kind: str) -> Path | None:
+    """Stem of the shipped ``single`` or ``multi`` checkpoint, or None if it is not installed."""
+    if kind not in SHIPPED:
+        raise ValueError(f"kind must be one of {list(SHIPPED)}, got {kind!r}")
+    stem = CHECKPOINT_DIR / SHIPPED[kind]
+    return stem if stem.with_suffix(".safetensors").exists() else None
+
+
+class EstimatorPerceiver:
+    """Runs a checkpointed estimator on an env's perception image and picks the target.
+
+    Args:
+        estimator: a loaded :class:`ambigrasp.perception.inference.Estimator`.
+        env: the env whose scene renders the candidate modes.
+        verify_modes: choose the best mode by the edge score against renders (else by weight).
+    """
+
+    def __init__(self, estimator: Any, env: GraspEnv, verify_modes: bool = True):
+        self.estimator = estimator
+        self.env = env
+        self.verify_modes = verify_modes
+        self._scratch = mujoco.MjData(env.scene.model)
+        missing = [n for n in env.class_names if n not in estimator.class_names]
+        if missing:
+            raise ValueError(f"the estimator does not know the env's objects {missing}")
+
+    @classmethod
+    def from_mode(cls, mode: str, checkpoint: str | None, env: GraspEnv) -> EstimatorPerceiver:
+        from ambigrasp.perception.checkpoint import load_estimator
+
+        if checkpoint is None:
+            stem = shipped_checkpoint(mode)
+            if stem is None:
+                raise ValueError(
+                    f"perception={mode!r} needs an estimator checkpoint, and the shipped one "
+                    f"({CHECKPOINT_DIR / SHIPPED[mode]}.safetensors) is not installed; pass "
+                    "checkpoint=PATH (see `ambigrasp train-estimator`)"
+                )
+            checkpoint = str(stem)
+        est = load_estimator(checkpoint)
+        if mode == "single" and est.num_hypotheses != 1:
+            raise ValueError(
+                f"perception='single' needs an M = 1 checkpoint; {checkpoint} has M = {est.num_hypotheses}"
+            )
+        if mode == "multi" and est.num_hypotheses < 2:
+            raise ValueError(
+                f"perception='multi' needs an M >= 2 checkpoint; {checkpoint} has M = 1"
+            )
+        return cls(est, env)
+
+    def perceive(
+        self, image: np.ndarray, K: np.ndarray, cam: CameraPose, target: str
+    ) -> PoseSet | None:
+        """World-frame pose set of the most confident detection (None: nothing detected)."""
+        scorer = self._mode_scorer(image, cam) if self.verify_modes else None
+        sets = self.estimator.perceive(image, K, mode_scorer=scorer)[0]
+        if not sets:
+            return None
+        best = max(sets, key=lambda ps: ps.score)
+        return best.transformed(cam.T_world_cam)
+
+    def _mode_scorer(self, image: np.ndarray, cam: CameraPose):
+        env = self.env
+        names = self.estimator.class_names
+
+        def score(
+            mode_quats: np.ndarray, mode_translations: np.ndarray, class_id: int | None = None
+        ) -> np.ndarray:
+            name = names[class_id] if class_id is not None else env.object_name
+            if name not in env.scene.objects:
+                return np.zeros(len(mode_quats))
+            return self.render_scores(image, cam, name, mode_quats, mode_translations)
+
+        return score
+
+    def render_scores(
+        self,
+        image: np.ndarray,
+        cam: CameraPose,
+        name: str,
+        quats_cam: np.ndarray,
+        translations_cam: np.ndarray,
+    ) -> np.ndarray:
+        """Edge agreement between ``image`` and renders of ``name`` at each camera-frame pose."""
+        sc = self.env.scene
+        d = self._scratch
+        m = sc.model
+        mujoco.mj_resetData(m, d)
+        # Copy the scene, then move every object out of view but the one to verify.
+        d.qpos[:] = sc.data.qpos
+        d.mocap_pos[:] = sc.data.mocap_pos
+        d.mocap_quat[:] = sc.data.mocap_quat
+        h = sc.handles[name]
+        geoms = list(h.visual_geom_ids.values())
+        scores = np.zeros(len(quats_cam))
+        for k, (q, t) in enumerate(zip(quats_cam, translations_cam, strict=True)):
+            R_w = cam.R_world_cam @ quat_to_matrix(q)
+            t_w = cam.R_world_cam @ np.asarray(t) + cam.t_world_cam
+            d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_w
+            d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            rendered = self.env.renderer.rgb(d)
+            mask = np.isin(self.env.renderer.segmentation(d), geoms)
+            scores[k] = edge_score(image, rendered, mask) if mask.any() else 0.0
+        return scores
+
+    def close(self) -> None:
+        """Nothing to release: the renderer belongs to the env."""
