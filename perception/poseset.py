@@ -1,0 +1,337 @@
+"""From M pose hypotheses of one detection to a pose set (seed paper, supplement Alg. "Pose
+Inference", Sec. 3.4).
+
+``PoseSet`` is the one type that crosses from perception to the environments. Conventions:
+quaternions w-x-y-z, unit norm, upper hemisphere (w >= 0); rotations map object coordinates
+to the frame named by ``frame`` (the OpenCV camera frame, x right, y down, z forward, unless
+``transformed`` moved the set to the world); metres and radians.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .ambiguity import DEFAULT_AMBIGUITY_THRESHOLD, axis_from_reference, scatter_eigh
+from .clustering import DEFAULT_BANDWIDTH_RAD, _mean_shift
+from .rotations import (
+    FloatArray,
+    _geodesic,
+    _karcher,
+    _qmul,
+    _upper,
+    _weiszfeld,
+    matrix_to_quat,
+    quat_to_matrix,
+    validate_quaternion_set,
+)
+
+# The RMS spread is stationary at the Karcher mean: a mean to 1e-7 rad changes it by ~1e-14.
+_STD_MEAN_TOL_RAD = 1e-7
+_AMBIGUOUS_MEAN_ITERS = 8
+
+ModeScorer = Callable[[FloatArray, FloatArray], ArrayLike]
+"""``(mode_rotations (K, 4), mode_translations_m (K, 3)) -> scores (K,)``; highest wins."""
+
+
+def _intrinsics(k: ArrayLike) -> FloatArray:
+    kk = np.asarray(k, dtype=np.float64)
+    if kk.shape != (3, 3) or not np.all(np.isfinite(kk)):
+        raise ValueError(f"K must be a finite (3, 3) camera matrix, got shape {kk.shape}")
+    if abs(np.linalg.det(kk)) < 1e-12:
+        raise ValueError("K must be invertible")
+    return kk
+
+
+def backproject(center_px: ArrayLike, depth_m: ArrayLike, K: ArrayLike) -> FloatArray:
+    """Translation of the object origin in the OpenCV camera frame: ``t = d K^-1 [u, v, 1]``.
+
+    Args:
+        center_px: ``(2,)`` pixel ``(u, v)`` of the projected object origin (box centre).
+        depth_m: the z coordinate of the object origin in the camera frame (metres); a scalar
+            gives ``(3,)``, an array ``(...)`` gives ``(..., 3)``.
+        K: ``(3, 3)`` intrinsics.
+    """
+    c = np.asarray(center_px, dtype=np.float64)
+    if c.shape != (2,) or not np.all(np.isfinite(c)):
+        raise ValueError(f"center_px must be 2 finite pixel coordinates, got {c}")
+    d = np.asarray(depth_m, dtype=np.float64)
+    if not np.all(np.isfinite(d)):
+        raise ValueError(f"depth_m must be finite, got {d}")
+    ray = np.linalg.solve(_intrinsics(K), np.array([c[0], c[1], 1.0]))
+    return d[..., None] * ray
+
+
+def _frozen(value: ArrayLike, shape: tuple[int | None, ...], name: str, dtype: type) -> NDArray:
+    arr = np.array(value, dtype=dtype, copy=True)
+    ok = arr.ndim == len(shape) and all(
+        s is None or a == s for a, s in zip(arr.shape, shape, strict=True)
+    )
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"PoseSet.{name} must have shape {want}, got {arr.shape}")
+    if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        raise ValueError(f"PoseSet.{name} must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSet:
+    """The analysed hypotheses of one detection (arrays are read-only copies).
+
+    Attributes:
+        hypotheses: ``(M, 4)`` rotations, upper hemisphere.
+        depths_m: ``(M,)`` predicted depths (z of the object origin in the camera frame).
+        translations_m: ``(M, 3)`` back-projected translation of each hypothesis.
+        ambiguous: the PCA ambiguity flag (``singular_values[1] > threshold``).
+        singular_values: ``(4,)`` normalised singular values (see ``ambiguity``).
+        axis: ``(3,)`` unit ambiguity axis in ``frame`` (always computed; meaningful when
+            ``ambiguous``).
+        modes: ``(K, 4)`` per-mode median rotations (K = 1 when unambiguous).
+        mode_labels: ``(M,)`` mode index of each hypothesis.
+        mode_translations_m: ``(K, 3)`` per-mode translation (median depth of its members).
+        mode_weights: ``(K,)`` fraction of hypotheses in each mode (sums to 1).
+        best_mode: index of the selected mode.
+        rotation: ``(4,)`` the robust rotation (``modes[best_mode]``).
+        translation_m: ``(3,)`` the robust translation.
+        rotation_std_rad: RMS angle of the hypotheses to their Karcher mean: the paper's
+            reliability measure (Sec. 4.5).
+        class_id: detected class; score: detection score; box_xyxy: ``(4,)`` pixels;
+        center_px: ``(2,)`` pixels (the back-projected point).
+        frame: ``"camera"`` (OpenCV) or the name given to ``transformed``.
+    """
+
+    hypotheses: FloatArray
+    depths_m: FloatArray
+    translations_m: FloatArray
+    ambiguous: bool
+    singular_values: FloatArray
+    axis: FloatArray
+    modes: FloatArray
+    mode_labels: NDArray[np.int64]
+    mode_translations_m: FloatArray
+    mode_weights: FloatArray
+    best_mode: int
+    rotation: FloatArray
+    translation_m: FloatArray
+    rotation_std_rad: float
+    class_id: int = 0
+    score: float = 1.0
+    box_xyxy: FloatArray = field(default_factory=lambda: np.zeros(4))
+    center_px: FloatArray = field(default_factory=lambda: np.zeros(2))
+    frame: str = "camera"
+
+    def __post_init__(self) -> None:
+        f, i = np.float64, np.int64
+        m = np.shape(self.hypotheses)[0] if np.ndim(self.hypotheses) == 2 else -1
+        k = np.shape(self.modes)[0] if np.ndim(self.modes) == 2 else -1
+        if m < 1 or k < 1:
+            raise ValueError(
+                "PoseSet.hypotheses must be (M, 4) and modes (K, 4) with M, K >= 1, got "
+                f"{np.shape(self.hypotheses)} and {np.shape(self.modes)}"
+            )
+        specs: dict[str, tuple[tuple[int | None, ...], type]] = {
+            "hypotheses": ((m, 4), f),
+            "depths_m": ((m,), f),
+            "translations_m": ((m, 3), f),
+            "singular_values": ((4,), f),
+            "axis": ((3,), f),
+            "modes": ((k, 4), f),
+            "mode_labels": ((m,), i),
+            "mode_translations_m": ((k, 3), f),
+            "mode_weights": ((k,), f),
+            "rotation": ((4,), f),
+            "translation_m": ((3,), f),
+            "box_xyxy": ((4,), f),
+            "center_px": ((2,), f),
+        }
+        for name, (shape, dtype) in specs.items():
+            object.__setattr__(self, name, _frozen(getattr(self, name), shape, name, dtype))
+        for name in ("hypotheses", "modes", "rotation"):
+            arr = getattr(self, name)
+            if np.abs(np.einsum("...i,...i->...", arr, arr) - 1.0).max() > 2e-6:
+                raise ValueError(f"PoseSet.{name} must hold unit quaternions")
+        if np.any(self.mode_labels < 0) or np.any(self.mode_labels >= k):
+            raise ValueError(f"PoseSet.mode_labels must lie in [0, {k}), got {self.mode_labels}")
+        if not 0 <= int(self.best_mode) < k:
+            raise ValueError(f"PoseSet.best_mode must lie in [0, {k}), got {self.best_mode}")
+        object.__setattr__(self, "best_mode", int(self.best_mode))
+        object.__setattr__(self, "ambiguous", bool(self.ambiguous))
+        object.__setattr__(self, "class_id", int(self.class_id))
+        object.__setattr__(self, "score", float(self.score))
+        object.__setattr__(self, "rotation_std_rad", float(self.rotation_std_rad))
+
+    @property
+    def num_hypotheses(self) -> int:
+        """M."""
+        return int(self.hypotheses.shape[0])
+
+    @property
+    def num_modes(self) -> int:
+        """K."""
+        return int(self.modes.shape[0])
+
+    def as_matrix(self) -> FloatArray:
+        """``(4, 4)`` homogeneous ``T_frame_obj`` of the robust pose (``T_cam_obj`` by default)."""
+        t = np.eye(4)
+        t[:3, :3] = quat_to_matrix(self.rotation)
+        t[:3, 3] = self.translation_m
+        return t
+
+    def transformed(self, T_new_frame: ArrayLike, frame: str = "world") -> PoseSet:
+        """The same pose set expressed in another frame, e.g. ``T_world_cam`` -> world frame.
+
+        Rotations are left-multiplied (``q' = q_T * q``), translations mapped as points, the
+        axis rotated; singular values, weights, labels and the spread are invariant; pixel
+        quantities (box, centre) are unchanged.
+        """
+        t = np.asarray(T_new_frame, dtype=np.float64)
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+            raise ValueError(f"T_new_frame must be a finite (4, 4) transform, got {t.shape}")
+        rot = t[:3, :3]
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+            raise ValueError("T_new_frame[:3, :3] must be a rotation matrix")
+        qt = matrix_to_quat(rot)
+
+        def rotate(q: FloatArray) -> FloatArray:
+            return _upper(_qmul(qt, q))
+
+        def move(p: FloatArray) -> FloatArray:
+            return p @ rot.T + t[:3, 3]
+
+        return PoseSet(
+            hypotheses=rotate(self.hypotheses),
+            depths_m=self.depths_m,
+            translations_m=move(self.translations_m),
+            ambiguous=self.ambiguous,
+            singular_values=self.singular_values,
+            axis=rot @ self.axis,
+            modes=rotate(self.modes),
+            mode_labels=self.mode_labels,
+            mode_translations_m=move(self.mode_translations_m),
+            mode_weights=self.mode_weights,
+            best_mode=self.best_mode,
+            rotation=rotate(self.rotation),
+            translation_m=move(self.translation_m),
+            rotation_std_rad=self.rotation_std_rad,
+            class_id=self.class_id,
+            score=self.score,
+            box_xyxy=self.box_xyxy,
+            center_px=self.center_px,
+            frame=frame,
+        )
+
+
+def _grouped_median(values: FloatArray, labels: NDArray[np.int64], counts: NDArray) -> FloatArray:
+    """Median of ``values[labels == k]`` for every k at once (one lexsort, no Python loop)."""
+    ordered = values[np.lexsort((values, labels))]
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    return 0.5 * (ordered[starts + (counts - 1) // 2] + ordered[starts + counts // 2])
+
+
+def analyze_hypotheses(
+    quats: ArrayLike,
+    depths_m: ArrayLike,
+    center_px: ArrayLike,
+    K: ArrayLike,
+    *,
+    threshold: float = DEFAULT_AMBIGUITY_THRESHOLD,
+    bandwidth: float = DEFAULT_BANDWIDTH_RAD,
+    mode_scorer: ModeScorer | None = None,
+    class_id: int = 0,
+    score: float = 1.0,
+    box_xyxy: ArrayLike | None = None,
+) -> PoseSet:
+    """Algorithm "Pose Inference" (seed paper supplement) for one detection.
+
+    1. map the hypotheses to the upper hemisphere; PCA (normalised singular values) ->
+       ``ambiguous = sigma_2 > threshold``; the ambiguity axis;
+    2. ambiguous: mean shift (``bandwidth`` radians); per mode the geodesic median of its members
+       and the median depth of its members only; back-projection of the box centre per mode;
+       best mode = argmax of ``mode_scorer(modes, mode_translations)`` (the contour check;
+       envs render each mode and call ``edge_score``) or, without a scorer, the largest mode;
+    3. unambiguous: geodesic median (Weiszfeld) of all hypotheses, median of all depths;
+    4. confidence: RMS angle of all hypotheses to their Karcher mean.
+
+    Args:
+        quats: ``(M, 4)`` w-x-y-z rotation hypotheses (object -> camera), any signs.
+        depths_m: ``(M,)`` depth hypotheses, metres, > 0.
+        center_px: ``(2,)`` box centre in pixels.
+        K: ``(3, 3)`` camera intrinsics.
+        threshold: ambiguity threshold on the normalised ``sigma_2``.
+        bandwidth: mean-shift bandwidth, radians of rotation angle.
+        mode_scorer: optional ``(K, 4), (K, 3) -> (K,)`` scores, highest wins.
+        class_id, score, box_xyxy: carried into the ``PoseSet`` (box defaults to zeros).
+    """
+    q = _upper(validate_quaternion_set(quats, "quats"))
+    m = q.shape[0]
+    d = np.asarray(depths_m, dtype=np.float64)
+    if d.shape != (m,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise ValueError(f"depths_m must be ({m},) finite and > 0 (one per hypothesis), got {d}")
+    if not (np.isfinite(threshold) and 0.0 <= threshold <= np.sqrt(0.5)):
+        raise ValueError(f"threshold must be in [0, 1/sqrt(2)], got {threshold!r}")
+    if not (np.isfinite(bandwidth) and 0.0 < bandwidth <= np.pi):
+        raise ValueError(f"bandwidth must be in (0, pi] radians, got {bandwidth!r}")
+    ray = backproject(center_px, 1.0, K)
+    vals, vecs = scatter_eigh(q)
+    sv = np.sqrt(vals)
+    ambiguous = bool(sv[1] > threshold)
+    axis = axis_from_reference(q, vecs[:, 0])
+    ones = np.ones(m)
+    if ambiguous:
+        modes, labels = _mean_shift(q, float(bandwidth), 300)
+        k = modes.shape[0]
+        counts = np.bincount(labels, minlength=k)
+        mode_t = _grouped_median(d, labels, counts)[:, None] * ray
+        weights = counts / m
+        if mode_scorer is None:
+            best = int(np.argmax(weights))
+        else:
+            scores = np.asarray(mode_scorer(modes.copy(), mode_t.copy()), dtype=np.float64)
+            if scores.shape != (k,) or not np.all(np.isfinite(scores)):
+                raise ValueError(
+                    f"mode_scorer must return {k} finite scores (one per mode), got {scores}"
+                )
+            best = int(np.argmax(scores))
+        # The Karcher mean for the spread starts from the chordal mean (the top eigenvector).
+        # Multi-modal sets converge slowly and the RMS angle is flat near the mean, so the
+        # iterations are capped: the spread only needs to say "large".
+        mean = _karcher(q, ones, _upper(vecs[:, 0]), _AMBIGUOUS_MEAN_ITERS, _STD_MEAN_TOL_RAD)
+    else:
+        median = _weiszfeld(q, ones[None, :], _upper(vecs[:, 0])[None, :], 200, 1e-10)
+        modes = median
+        labels = np.zeros(m, dtype=np.int64)
+        mode_t = np.median(d) * ray[None, :]
+        weights = np.ones(1)
+        best = 0
+        # Start the Karcher mean at the median: both sit in the cluster, so ~2 steps suffice.
+        mean = _karcher(q, ones, median[0], 100, _STD_MEAN_TOL_RAD)
+    spread = _geodesic(mean[None, :], q)
+    box = np.zeros(4) if box_xyxy is None else box_xyxy
+    return PoseSet(
+        hypotheses=q,
+        depths_m=d,
+        translations_m=d[:, None] * ray,
+        ambiguous=ambiguous,
+        singular_values=sv,
+        axis=axis,
+        modes=modes,
+        mode_labels=labels,
+        mode_translations_m=mode_t,
+        mode_weights=weights,
+        best_mode=best,
+        rotation=modes[best],
+        translation_m=mode_t[best],
+        rotation_std_rad=float(np.sqrt(np.mean(spread * spread))),
+        class_id=class_id,
+        score=score,
+        box_xyxy=box,
+        center_px=center_px,
+    )
+
+
+__all__ = ["ModeScorer", "PoseSet", "analyze_hypotheses", "backproject"]

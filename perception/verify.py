@@ -1,0 +1,118 @@
+"""Edge-agreement score between an observed image and a rendering of a candidate pose.
+
+The seed paper picks the best mean-shift cluster "with simple contour checks" (Sec. 3.4), using
+``verify_6D_poses`` from SSD-6D (Kehl et al., ICCV 2017, ``rendering/utils.py``): Sobel
+gradients of both images are normalised to unit vectors and the score is the mean, over the
+rendered edge pixels, of ``|cos|`` of the angle between rendered and observed gradients.
+Perception computes the score; the environments supply the renders (``mode_scorer`` in
+``analyze_hypotheses``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+_LUMA = np.array([0.299, 0.587, 0.114])  # ITU-R BT.601, as OpenCV's BGR2GRAY
+_OBS_EPS = 1e-3  # observed gradient magnitudes below this count as "no edge" (contribute 0)
+
+
+def _gray(image: ArrayLike, name: str) -> FloatArray:
+    """``(H, W)`` float grayscale in [0, 1] from uint8 RGB ``(H, W, 3)`` or float ``(H, W)``."""
+    arr = np.asarray(image)
+    if arr.ndim == 3 and arr.shape[2] == 3:
+        rgb = arr.astype(np.float64)
+        if arr.dtype == np.uint8:
+            rgb /= 255.0
+        gray = rgb @ _LUMA
+    elif arr.ndim == 2:
+        gray = arr.astype(np.float64) / (255.0 if arr.dtype == np.uint8 else 1.0)
+    else:
+        raise ValueError(
+            f"{name} must be an RGB image (H, W, 3) or a grayscale image (H, W), got {arr.shape}"
+        )
+    if gray.shape[0] < 3 or gray.shape[1] < 3:
+        raise ValueError(f"{name} must be at least 3x3 pixels, got {gray.shape}")
+    if not np.all(np.isfinite(gray)):
+        raise ValueError(f"{name} contains non-finite values")
+    return gray
+
+
+def sobel(gray: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """3x3 Sobel gradients ``(gx, gy)`` of ``gray (H, W)``, edge-replicated borders.
+
+    Separable smoothing and differencing with array slicing (no per-pixel loops).
+    """
+    p = np.pad(gray, 1, mode="edge")
+    smooth_v = p[:-2, :] + 2.0 * p[1:-1, :] + p[2:, :]  # (H, W + 2): vertical [1, 2, 1]
+    smooth_h = p[:, :-2] + 2.0 * p[:, 1:-1] + p[:, 2:]  # (H + 2, W): horizontal [1, 2, 1]
+    gx = smooth_v[:, 2:] - smooth_v[:, :-2]
+    gy = smooth_h[2:, :] - smooth_h[:-2, :]
+    return gx, gy
+
+
+def _mask_contour(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Pixels on either side of the mask boundary (4-neighbourhood)."""
+    p = np.pad(mask, 1, mode="edge")
+    nb = (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:])
+    differs = np.zeros_like(mask)
+    for n in nb:
+        differs |= n != mask
+    return differs
+
+
+def edge_score(
+    observed: ArrayLike,
+    rendered: ArrayLike,
+    rendered_mask: ArrayLike | None = None,
+    *,
+    edge_threshold: float = 0.1,
+) -> float:
+    """Agreement in ``[0, 1]`` of image gradients at the rendered edges (SSD-6D verification).
+
+    Args:
+        observed: camera image, uint8 RGB ``(H, W, 3)`` or float grayscale ``(H, W)`` in [0, 1].
+        rendered: rendering of the candidate pose, same size, same conventions.
+        rendered_mask: optional boolean ``(H, W)`` silhouette of the rendering. When given, the
+            edge pixels are the silhouette contour (the paper's contour check) and, where the
+            rendered image is flat there, the silhouette normal gives the rendered direction.
+        edge_threshold: without a mask, rendered pixels whose 3x3 Sobel magnitude exceeds this
+            (on [0, 1] intensities; a step of height h gives 4h) are edge pixels.
+
+    Returns:
+        Mean over edge pixels of ``|cos(angle(g_rendered, g_observed))|``; pixels where the
+        observed gradient is ~0 contribute 0. 0.0 if the rendering has no edge pixels.
+    """
+    obs = _gray(observed, "observed")
+    ren = _gray(rendered, "rendered")
+    if obs.shape != ren.shape:
+        raise ValueError(
+            f"observed and rendered must have the same size, got {obs.shape} and {ren.shape}"
+        )
+    ox, oy = sobel(obs)
+    rx, ry = sobel(ren)
+    r_mag = np.hypot(rx, ry)
+    if rendered_mask is not None:
+        mask = np.asarray(rendered_mask).astype(bool)
+        if mask.shape != obs.shape:
+            raise ValueError(
+                f"rendered_mask must have shape {obs.shape} (the image size), got {mask.shape}"
+            )
+        edges = _mask_contour(mask)
+        mx, my = sobel(mask.astype(np.float64))
+        flat = r_mag <= edge_threshold
+        rx = np.where(flat, mx, rx)
+        ry = np.where(flat, my, ry)
+        r_mag = np.hypot(rx, ry)
+        edges &= r_mag > 0
+    else:
+        edges = r_mag > edge_threshold
+    count = int(np.count_nonzero(edges))
+    if count == 0:
+        return 0.0
+    o_mag = np.hypot(ox, oy)[edges]
+    dot = np.abs(rx[edges] * ox[edges] + ry[edges] * oy[edges])
+    cos = np.divide(dot, r_mag[edges] * o_mag, out=np.zeros(count), where=o_mag > _OBS_EPS)
+    return float(np.clip(cos, 0.0, 1.0).sum() / count)
