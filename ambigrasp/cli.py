@@ -115,6 +115,104 @@ def _add_eval_policy(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_eval_policy)
 
 
+# ------------------------------------------------------------- render-dataset
+def _cmd_render_dataset(args: argparse.Namespace) -> int:
+    from ambigrasp.envs.dataset import DatasetConfig, default_cache_dir, render_dataset
+
+    out = (
+        Path(args.out)
+        if args.out
+        else default_cache_dir() / f"dataset-seed{args.seed}" / args.split
+    )
+    cfg = DatasetConfig(
+        objects=tuple(args.objects),
+        image_size=args.image_size,
+        max_objects=min(args.max_objects, len(args.objects)),
+        ground_truth=args.ground_truth or args.split != "train",
+    )
+    result = render_dataset(
+        out, args.split, args.num_images, args.seed, cfg, args.shard_size, progress=not args.quiet
+    )
+    print(f"rendered {args.num_images} {args.split} images (seed {args.seed}) into {out}")
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0
+
+
+def _add_render_dataset(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "render-dataset", help="render estimator training/evaluation shards (outside the repo)"
+    )
+    p.add_argument("--split", default="train", choices=["train", "val", "test"])
+    p.add_argument("--num-images", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0, help="dataset seed; splits never share a scene")
+    p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
+    p.add_argument("--image-size", type=int, default=128)
+    p.add_argument("--max-objects", type=int, default=3, help="objects per scene: 1..this")
+    p.add_argument("--shard-size", type=int, default=500)
+    p.add_argument(
+        "--ground-truth",
+        action="store_true",
+        help="add ambiguity labels/equivalent poses/masks (always on for val/test)",
+    )
+    p.add_argument("--out", default=None, help="default: $AMBIGRASP_CACHE/dataset-seed<S>/<split>")
+    p.add_argument("--json", default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_render_dataset)
+
+
+# ------------------------------------------------------------ train-estimator
+def _cmd_train_estimator(args: argparse.Namespace) -> int:
+    from ambigrasp.envs.estimator_training import run_training
+
+    result = run_training(args)
+    print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=2))
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0 if not result.get("interrupted") else 130
+
+
+def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-estimator", help="train the multi-hypothesis detector/pose estimator")
+    p.add_argument("--preset", default="default", choices=["smoke", "default"])
+    p.add_argument(
+        "--hypotheses", type=int, default=30, help="M (1 = the single-hypothesis baseline)"
+    )
+    p.add_argument(
+        "--wta",
+        default="relaxed",
+        choices=["relaxed", "annealed"],
+        help="relaxed WTA as the paper (Eq. 7) or annealed/evolving WTA (Makansi et al. 2019)",
+    )
+    p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--data", default=None, help="training shards (render-dataset); default: render on the fly"
+    )
+    p.add_argument(
+        "--val",
+        default=None,
+        help="validation shards with ground truth (calibrates the ambiguity threshold)",
+    )
+    p.add_argument(
+        "--on-the-fly-images",
+        type=int,
+        default=20000,
+        help="distinct scenes cycled through when training on the fly",
+    )
+    p.add_argument("--out", default="runs/estimator", help="run folder (metrics, checkpoints)")
+    p.add_argument("--export", default=None, help="also write the final estimator to this stem")
+    p.add_argument(
+        "--resume", action="store_true", help="continue from the run folder's last checkpoint"
+    )
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--json", default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train_estimator)
+
+
 # ----------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ambigrasp.policies.demo import run_demo
@@ -143,7 +241,12 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_demo)
 
 
-_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_demo, _add_eval_policy]
+_SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
+    _add_demo,
+    _add_render_dataset,
+    _add_train_estimator,
+    _add_eval_policy,
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

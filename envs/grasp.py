@@ -411,13 +411,16 @@ class GraspEnv(gym.Env):
             info.update(
                 gt_ambiguous=self._truth.ambiguous,
                 gt_equivalent_quats=self._truth.equivalent_quats,
-                gt_axis=self._truth.axis,
+                # NaN would break equality checks of infos: undefined axes are zeros + a flag.
+                gt_axis=np.nan_to_num(self._truth.axis),
+                gt_axis_defined=bool(np.all(np.isfinite(self._truth.axis))),
             )
         ps = self._pose_set
         if ps is not None:
             info["pred_ambiguous"] = bool(ps.ambiguous)
             info.update(self._pose_errors(ps, t, q))
-        return info
+        # Users keep what we return: never hand out an array that a later call also returns.
+        return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in info.items()}
 
     def _pose_errors(self, ps: PoseSet, t: np.ndarray, q: np.ndarray) -> dict[str, float]:
         """Errors of the robust pose and of the best hypothesis, modulo the visual symmetries."""

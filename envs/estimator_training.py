@@ -1,0 +1,147 @@
+"""``ambigrasp train-estimator``: train on rendered shards or on the fly, calibrate, export.
+
+Training itself is :func:`ambigrasp.perception.train.train` (MuJoCo-free); this module feeds it
+renders of the tabletop scene and, after training, calibrates the ambiguity threshold of
+Algorithm 1 on validation renders with ground-truth ambiguity labels (the paper picked its
+sigma threshold by hand) and records it in the exported checkpoint's config.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
+from ambigrasp.envs.objects import OBJECT_NAMES
+from ambigrasp.perception.ambiguity import singular_values
+from ambigrasp.perception.checkpoint import load_estimator, save_estimator
+from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
+from ambigrasp.perception.metrics import iou
+from ambigrasp.perception.model import EstimatorConfig
+from ambigrasp.perception.train import preset, train
+
+VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
+
+
+def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+    """Threshold on the second singular value that maximises balanced accuracy.
+
+    Returns (threshold, balanced accuracy). With one class only, returns the midpoint rule
+    that classifies it all correctly.
+    """
+    s = np.asarray(sigma2, dtype=np.float64)
+    y = np.asarray(labels, dtype=bool)
+    if s.shape != y.shape or s.ndim != 1 or len(s) == 0:
+        raise ValueError(
+            f"sigma2 {s.shape} and labels {y.shape} must be equal non-empty 1-D arrays"
+        )
+    cands = np.unique(np.concatenate([s, [0.0, 1.0]]))
+    mids = (cands[:-1] + cands[1:]) / 2.0
+    best_t, best_acc = float(mids[0]), -1.0
+    for t in mids:
+        pred = s > t
+        tpr = (pred & y).sum() / max(y.sum(), 1) if y.any() else 1.0
+        tnr = (~pred & ~y).sum() / max((~y).sum(), 1) if (~y).any() else 1.0
+        acc = 0.5 * (tpr + tnr)
+        if acc > best_acc + 1e-12:
+            best_t, best_acc = float(t), float(acc)
+    return best_t, best_acc
+
+
+def ambiguity_statistics(estimator: Any, data: Any, limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """sigma2 of each ground-truth object's matched detection, and its true ambiguity label."""
+    sig, lab = [], []
+    for i in range(min(limit, len(data))):
+        s = data[i]
+        if "ambiguous" not in s:
+            raise ValueError(
+                "validation data lacks ground-truth ambiguity labels (render val/test splits)"
+            )
+        dets = estimator.detect(s["image"])[0]
+        for j in range(len(s["classes"])):
+            same = [d for d in dets if d.class_id == int(s["classes"][j])]
+            if not same:
+                continue
+            ious = [float(iou(np.asarray(d.box_xyxy), s["boxes"][j])) for d in same]
+            k = int(np.argmax(ious))
+            if ious[k] < 0.5:
+                continue
+            sig.append(float(singular_values(same[k].quaternions)[1]))
+            lab.append(bool(s["ambiguous"][j]))
+    return np.asarray(sig), np.asarray(lab, dtype=bool)
+
+
+def run_training(args: argparse.Namespace) -> dict[str, Any]:
+    overrides: dict[str, Any] = {
+        "seed": args.seed,
+        "num_hypotheses": args.hypotheses,
+        "wta": args.wta,
+    }
+    for key in ("steps", "batch_size", "lr", "threads"):
+        if getattr(args, key, None) is not None:
+            overrides[key] = getattr(args, key)
+    train_cfg = preset(args.preset, **overrides)
+    est_cfg = EstimatorConfig(
+        num_classes=len(OBJECT_NAMES), class_names=OBJECT_NAMES, num_hypotheses=args.hypotheses
+    )
+    samplers: list[SceneSampler] = []
+    if args.data:
+        train_data: Any = ShardDataset(args.data)
+    else:
+        sampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size))
+        samplers.append(sampler)
+        train_data = OnTheFlyDataset(sampler, args.on_the_fly_images, args.seed)
+    if args.val:
+        val_data: Any = ShardDataset(args.val)
+    else:
+        vsampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size, ground_truth=True))
+        samplers.append(vsampler)
+        val_data = OnTheFlyDataset(
+            vsampler, max(train_cfg.val_images, 32), args.seed + VAL_SEED_OFFSET
+        )
+    command = (
+        "ambigrasp " + shlex.join(sys.argv[1:]) if sys.argv and "ambigrasp" in sys.argv[0] else None
+    )
+    try:
+        result = train(
+            train_cfg,
+            est_cfg,
+            train_data,
+            val_data,
+            args.out,
+            resume=args.resume,
+            progress=not args.quiet,
+            command=command,
+        )
+        if result.get("interrupted"):
+            return result
+        out = Path(args.out)
+        est = load_estimator(out / "estimator")
+        sigma2, labels = ambiguity_statistics(est, val_data, limit=train_cfg.val_images)
+        if len(sigma2):
+            threshold, bal_acc = calibrate_threshold(sigma2, labels)
+        else:
+            threshold, bal_acc = est.config.ambiguity_threshold, float("nan")
+        calibrated = dataclasses.replace(est.config, ambiguity_threshold=threshold)
+        doc = json.loads((out / "estimator.json").read_text())
+        metrics = {
+            **doc.get("metrics", {}),
+            "ambiguity_threshold": threshold,
+            "ambiguity_balanced_accuracy_val": bal_acc,
+            "ambiguity_calibration_objects": int(len(sigma2)),
+        }
+        targets = [out / "estimator"] + ([Path(args.export)] if args.export else [])
+        for stem in targets:
+            save_estimator(est, calibrated, stem, metrics=metrics, command=doc.get("command"))
+        result.update(ambiguity_threshold=threshold, ambiguity_balanced_accuracy_val=bal_acc)
+        return result
+    finally:
+        for s in samplers:
+            s.close()
