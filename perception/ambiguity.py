@@ -17,7 +17,7 @@ eigenvalues of the sign-invariant scatter matrix ``S = (1/M) sum_i q_i q_i^T``. 
   (the chordal mean): for a cluster with per-axis rotation spread ``s`` radians,
   ``sigma_2 ~ sin(s / 2)``; two equally weighted modes 180 deg apart give ``sigma = (1/sqrt 2,
   1/sqrt 2, 0, 0)``; a uniform arc of total rotation angle ``Phi`` about one axis gives
-  ``sigma_2^2 = 1/2 - sin(Phi/2) / (2 Phi)`` (0.22 for 90 deg, 0.43 for 180 deg, 0.71 for 360 deg).
+  ``sigma_2^2 = 1/2 - sin(Phi/2) / Phi`` (0.22 for 90 deg, 0.43 for 180 deg, 0.71 for 360 deg).
 
 Default threshold: ``DEFAULT_AMBIGUITY_THRESHOLD = 0.2`` on ``sigma_2``, i.e. a spread
 orthogonal to the main direction equivalent to ~23 deg of rotation (``2 asin 0.2``), or a

@@ -1,0 +1,110 @@
+"""Ambiguity: normalised singular values, the threshold, the axis for arcs and discrete modes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ambigrasp.perception import ambiguity as A
+from ambigrasp.perception import rotations as R
+
+
+def noisy(center: np.ndarray, n: int, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
+    """``n`` quaternions ``(n, 4)`` scattered about ``center`` by left-multiplied small rotations."""
+    return R.quat_multiply(R.quat_exp(rng.normal(scale=sigma_rad, size=(n, 3))), center)
+
+
+def about_axis(axis: list[float], angles: np.ndarray, q0: np.ndarray) -> np.ndarray:
+    """``r(theta_i, axis) * q0`` for every angle: hypotheses differing about one axis."""
+    return R.quat_multiply(R.axis_angle_to_quat(np.asarray(axis, float), np.asarray(angles)), q0)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def q0() -> np.ndarray:
+    return R.axis_angle_to_quat(np.array([0.3, -0.5, 0.8]), 1.1)
+
+
+def test_tight_cluster_is_not_ambiguous(q0: np.ndarray, rng: np.random.Generator) -> None:
+    sv = A.singular_values(noisy(q0, 30, 0.05, rng))
+    assert sv[0] > 0.99 and sv[1] < 0.05
+    assert np.sum(sv**2) == pytest.approx(1.0)
+    assert not A.is_ambiguous(noisy(q0, 30, 0.05, rng))
+
+
+def test_straddling_cluster_is_not_ambiguous(rng: np.random.Generator) -> None:
+    center = R.axis_angle_to_quat(np.array([0.0, 1.0, 0.0]), np.pi)
+    q = R.to_upper_hemisphere(noisy(center, 30, 0.05, rng))
+    assert (q[:, 1:] @ [0, 1.0, 0] > 0).any() and (q[:, 1:] @ [0, 1.0, 0] < 0).any()
+    assert A.singular_values(q)[1] < 0.05
+    assert not A.is_ambiguous(q)
+
+
+def test_two_modes_180_deg(q0: np.ndarray) -> None:
+    q = about_axis([1, 0, 0], np.repeat([0.0, np.pi], 10), q0)
+    sv = A.singular_values(q)
+    np.testing.assert_allclose(sv, [np.sqrt(0.5), np.sqrt(0.5), 0, 0], atol=1e-7)
+    assert A.is_ambiguous(q)
+    np.testing.assert_allclose(np.abs(A.ambiguity_axis(q)), [1, 0, 0], atol=1e-7)
+
+
+@pytest.mark.parametrize("phi", [np.pi / 2, np.pi, 2 * np.pi])
+def test_uniform_arc_sigma2_closed_form(q0: np.ndarray, phi: float) -> None:
+    q = about_axis([0, 1, 0], np.linspace(-phi / 2, phi / 2, 2001), q0)
+    expected = np.sqrt(0.5 - np.sin(phi / 2) / phi)
+    assert A.singular_values(q)[1] == pytest.approx(expected, abs=2e-3)
+
+
+@pytest.mark.parametrize("axis", [[0, 0, 1], [1, 1, 0], [0.2, -0.7, 0.4]])
+def test_axis_of_arc_and_four_modes(
+    q0: np.ndarray, axis: list[float], rng: np.random.Generator
+) -> None:
+    s = np.asarray(axis) / np.linalg.norm(axis)
+    arc = about_axis(axis, rng.uniform(-0.8, 0.8, 30), q0)
+    four = about_axis(axis, np.repeat(np.arange(4) * np.pi / 2, 8), q0)
+    for q in (arc, four):
+        assert abs(A.ambiguity_axis(q) @ s) == pytest.approx(1.0, abs=1e-9)
+    noisy_arc = R.quat_multiply(R.quat_exp(rng.normal(scale=0.01, size=(30, 3))), arc)
+    assert abs(A.ambiguity_axis(noisy_arc) @ s) > 0.99
+
+
+def test_axis_degenerate_and_threshold_validation(q0: np.ndarray) -> None:
+    np.testing.assert_array_equal(A.ambiguity_axis(np.tile(q0, (5, 1))), [0, 0, 1])
+    with pytest.raises(ValueError, match="threshold"):
+        A.is_ambiguous(np.tile(q0, (5, 1)), threshold=0.9)
+    with pytest.raises(ValueError, match="zero-norm"):
+        A.singular_values(np.zeros((3, 4)))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_invariances(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    q0 = R.to_upper_hemisphere(rng.normal(size=4))
+    s = rng.normal(size=3)
+    s /= np.linalg.norm(s)
+    q = about_axis(s, rng.uniform(-1.0, 1.0, 20), q0)
+    g = R.to_upper_hemisphere(rng.normal(size=4))
+    sv = A.singular_values(q)
+    signs = rng.choice([-1.0, 1.0], size=(20, 1))
+    perm = rng.permutation(20)
+    np.testing.assert_allclose(
+        A.singular_values(q[perm] * signs), sv, atol=1e-6
+    )  # sqrt of ~1e-16 eigenvalues
+    np.testing.assert_allclose(
+        A.singular_values(R.quat_multiply(g, q)), sv, atol=1e-6
+    )  # sqrt of ~1e-16 eigenvalues
+    np.testing.assert_allclose(
+        A.singular_values(R.quat_multiply(q, g)), sv, atol=1e-6
+    )  # sqrt of ~1e-16 eigenvalues
+    # left-rotating the set rotates the axis; right-multiplying (other object frame) keeps it
+    rot = R.quat_to_matrix(g)
+    assert abs(A.ambiguity_axis(R.quat_multiply(g, q)) @ (rot @ s)) == pytest.approx(1, abs=1e-7)
+    assert abs(A.ambiguity_axis(R.quat_multiply(q, g)) @ s) == pytest.approx(1, abs=1e-7)
+    assert abs(A.ambiguity_axis(q[perm] * signs) @ s) == pytest.approx(1, abs=1e-7)
