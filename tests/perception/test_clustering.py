@@ -70,7 +70,7 @@ def test_order_by_size_and_outlier(q0: np.ndarray, rng: np.random.Generator) -> 
             R.quat_exp([[2.0, 0, 0]]),
         ]
     )
-    centers, lab = C.mean_shift(q, 0.4)
+    _centers, lab = C.mean_shift(q, 0.4)
     assert np.bincount(lab).tolist() == [20, 5, 1]
     assert lab[-1] == 2 and np.all(lab[5:25] == 0)
 
@@ -85,7 +85,7 @@ def test_connected_arc_is_one_cluster(q0: np.ndarray) -> None:
 
 def test_straddling_cluster(rng: np.random.Generator) -> None:
     q = noisy(R.axis_angle_to_quat(np.array([0, 0, 1.0]), np.pi), 30, 0.05, rng)
-    centers, lab = C.mean_shift(q, 0.5)
+    centers, _lab = C.mean_shift(q, 0.5)
     assert centers.shape == (1, 4)
 
 
@@ -101,7 +101,7 @@ def test_bandwidth_validation(q0: np.ndarray) -> None:
 def test_invariances(seed: int) -> None:
     rng = np.random.default_rng(seed)
     q0 = R.to_upper_hemisphere(rng.normal(size=4))
-    q, labels, _ = _modes(q0, 4, rng)
+    q, _labels, _ = _modes(q0, 4, rng)
     centers, lab = C.mean_shift(q, 0.5)
     g = R.to_upper_hemisphere(rng.normal(size=4))
     perm = rng.permutation(30)
