@@ -15,7 +15,7 @@ import mujoco
 import numpy as np
 
 from ambigrasp.envs.camera import CameraPose
-from ambigrasp.perception.poseset import PoseSet
+from ambigrasp.perception.poseset import ModeScorer, PoseSet
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
 from ambigrasp.perception.verify import edge_score
 
@@ -79,24 +79,39 @@ class EstimatorPerceiver:
     def perceive(
         self, image: np.ndarray, K: np.ndarray, cam: CameraPose, target: str
     ) -> PoseSet | None:
-        """World-frame pose set of the most confident detection (None: nothing detected)."""
-        scorer = self._mode_scorer(image, cam) if self.verify_modes else None
-        sets = self.estimator.perceive(image, K, mode_scorer=scorer)[0]
-        if not sets:
+        """World-frame pose set of the most confident detection (None: nothing detected).
+
+        Only that detection goes through Algorithm 1's analysis and the render-based mode
+        check: the env has one object to grasp, and the rest would be work thrown away.
+        """
+        from ambigrasp.perception.poseset import analyze_hypotheses
+
+        dets = self.estimator.detect(image)[0]
+        if not dets:
             return None
-        best = max(sets, key=lambda ps: ps.score)
-        return best.transformed(cam.T_world_cam)
+        d = max(dets, key=lambda det: det.score)
+        cfg = self.estimator.config
+        name = self.estimator.class_names[d.class_id]
+        scorer = self._mode_scorer(image, cam, name) if self.verify_modes else None
+        ps = analyze_hypotheses(
+            d.quaternions,
+            d.depths_m,
+            d.center_px,
+            K,
+            threshold=cfg.ambiguity_threshold,
+            bandwidth=cfg.meanshift_bandwidth,
+            mode_scorer=scorer,
+            class_id=d.class_id,
+            score=d.score,
+            box_xyxy=d.box_xyxy,
+        )
+        return ps.transformed(cam.T_world_cam)
 
-    def _mode_scorer(self, image: np.ndarray, cam: CameraPose):
-        env = self.env
-        names = self.estimator.class_names
+    def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:
+        if name not in self.env.scene.objects:
+            return None  # the detected class is not in this scene: fall back to mode weights
 
-        def score(
-            mode_quats: np.ndarray, mode_translations: np.ndarray, class_id: int | None = None
-        ) -> np.ndarray:
-            name = names[class_id] if class_id is not None else env.object_name
-            if name not in env.scene.objects:
-                return np.zeros(len(mode_quats))
+        def score(mode_quats: np.ndarray, mode_translations: np.ndarray) -> np.ndarray:
             return self.render_scores(image, cam, name, mode_quats, mode_translations)
 
         return score
