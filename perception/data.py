@@ -31,6 +31,7 @@ image size, seed, count, format version). Nothing is ever pickled.
 from __future__ import annotations
 
 import fcntl
+import fnmatch
 import json
 import math
 import os
@@ -271,7 +272,9 @@ def read_shard(path: str | os.PathLike[str]) -> tuple[list[Sample], dict[str, An
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError) as exc:
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # zipfile.BadZipFile, pickle refusal, truncated members, ...
         raise ValueError(f"{path} is not a readable shard (.npz without pickles): {exc}") from exc
     if "meta_json" not in data or "object_offsets" not in data:
         raise ValueError(f"{path} lacks meta_json/object_offsets; it is not an ambigrasp shard")
@@ -301,16 +304,28 @@ class ShardDataset(Dataset[Sample]):
     """Map-style dataset over every ``*.npz`` shard of a directory (sorted by name).
 
     Shards are decompressed on first use and kept in an LRU cache of ``max_cached_shards``
-    (default: all, which suits training where every shard is visited each epoch).
+    (default: all, which suits training where every shard is visited each epoch). ``pattern``
+    (shell-style, e.g. ``"train_*.npz"``) selects shards when splits share a directory.
     """
 
-    def __init__(self, directory: str | os.PathLike[str], max_cached_shards: int | None = None):
+    def __init__(
+        self,
+        directory: str | os.PathLike[str],
+        pattern: str = "*.npz",
+        max_cached_shards: int | None = None,
+    ) -> None:
         self.directory = Path(directory)
         self.meta = read_meta(self.directory)
         self.class_names: list[str] = list(self.meta["class_names"])
         self.image_size: int = int(self.meta["image_size"])
         shards = self.meta.get("shards", {})
-        self.shard_paths = [self.directory / name for name in sorted(shards)]
+        names = [name for name in sorted(shards) if fnmatch.fnmatchcase(name, pattern)]
+        if not names:
+            raise ValueError(
+                f"no shard of {self.directory / META_FILE} matches {pattern!r}; it lists "
+                f"{sorted(shards)[:5]}"
+            )
+        self.shard_paths = [self.directory / name for name in names]
         for p in self.shard_paths:
             if not p.exists():
                 raise OSError(f"{p} is listed in {self.directory / META_FILE} but missing")

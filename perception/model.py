@@ -92,9 +92,10 @@ class EstimatorConfig:
     """Candidates per image kept before NMS."""
     max_detections: int = 10
     """Detections per image kept after NMS."""
-    ambiguity_threshold: float = 0.1
-    """Threshold of the pose-set ambiguity test (see ``poseset.analyze_hypotheses``)."""
-    meanshift_bandwidth: float = 0.35
+    ambiguity_threshold: float = 0.2
+    """Threshold of the pose-set ambiguity test on the normalised sigma_2 (see
+    ``ambiguity.is_ambiguous``; calibrate on validation renders and record it here)."""
+    meanshift_bandwidth: float = 0.5
     """Mean-shift bandwidth, radians of rotation angle."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
@@ -152,7 +153,7 @@ class EstimatorConfig:
         _check_range("nms_iou", self.nms_iou, 0.0, 1.0)
         _check_range("pre_nms_top_k", self.pre_nms_top_k, 1, 100_000)
         _check_range("max_detections", self.max_detections, 1, 10_000)
-        _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, 2.0)
+        _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, math.sqrt(0.5))
         _check_range("meanshift_bandwidth", self.meanshift_bandwidth, 1e-4, math.pi)
 
     @property

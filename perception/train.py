@@ -424,7 +424,7 @@ def train(
         state_dir = latest_training_state(out)
         if state_dir is not None:
             doc = load_training_state(state_dir, model, optimizer)
-            if doc.get("est_config") != est_cfg.to_dict():
+            if EstimatorConfig.from_dict(doc["est_config"]) != est_cfg:
                 raise ValueError(
                     f"{state_dir} was trained with another EstimatorConfig; refusing to resume"
                 )

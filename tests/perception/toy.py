@@ -96,12 +96,16 @@ def toy_sample(
             dtype=np.float32,
         ).reshape(n, 4),
         "classes": np.array([o["cls"] for o in objs], dtype=np.int64),
-        "quaternions": np.stack([_quat_z(o["theta"]) for o in objs]).reshape(n, 4),
+        "quaternions": np.array([_quat_z(o["theta"]) for o in objs], np.float32).reshape(n, 4),
         "depths_m": np.array([f * SIDE_M / o["side"] for o in objs], dtype=np.float32),
         "centers_px": np.array([o["c"] for o in objs], dtype=np.float32).reshape(n, 2),
         "ambiguous": np.array([o["cls"] == 0 for o in objs], dtype=bool),
         "axes": np.tile(np.array([0, 0, 1], np.float32), (n, 1)),
-        "equivalent_quaternions": np.concatenate(equivalents).astype(np.float32),
-        "equivalent_offsets": np.concatenate([[0], np.cumsum([len(e) for e in equivalents])]),
-        "masks": np.stack([owner == i for i in range(n)]).reshape(n, s, s),
+        "equivalent_quaternions": np.concatenate([np.zeros((0, 4)), *equivalents]).astype(
+            np.float32
+        ),
+        "equivalent_offsets": np.concatenate(
+            [[0], np.cumsum([len(e) for e in equivalents])]
+        ).astype(np.int64),
+        "masks": (owner[None] == np.arange(n)[:, None, None]).reshape(n, s, s),
     }
