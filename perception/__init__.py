@@ -23,16 +23,22 @@ _EXPORTS: dict[str, str] = {
     "quat_to_matrix": "rotations",
     "matrix_to_quat": "rotations",
     "axis_angle_to_quat": "rotations",
+    "quat_log": "rotations",
+    "quat_exp": "rotations",
+    "chordal_mean": "rotations",
     # ambiguity.py
     "singular_values": "ambiguity",
     "is_ambiguous": "ambiguity",
     "ambiguity_axis": "ambiguity",
+    "DEFAULT_AMBIGUITY_THRESHOLD": "ambiguity",
     # clustering.py
     "mean_shift": "clustering",
+    "DEFAULT_BANDWIDTH_RAD": "clustering",
     # bingham.py
     "normalization_constant": "bingham",
     "fit_bingham": "bingham",
     "Bingham": "bingham",
+    "normalization_constant_grad": "bingham",
     # metrics.py
     "add": "metrics",
     "adi": "metrics",
@@ -44,12 +50,17 @@ _EXPORTS: dict[str, str] = {
     "vss": "metrics",
     "iou": "metrics",
     "symmetry_transformations": "metrics",
+    "detection_f1": "metrics",
+    "recall_at": "metrics",
     # verify.py
     "edge_score": "verify",
     # poseset.py
     "PoseSet": "poseset",
     "analyze_hypotheses": "poseset",
     "backproject": "poseset",
+    "ModeScorer": "poseset",
+    # plotting.py (matplotlib, Agg)
+    "plot_bingham": "plotting",
     # checkpoint.py / model.py / inference.py (torch)
     "load_estimator": "checkpoint",
     "save_estimator": "checkpoint",
