@@ -143,6 +143,9 @@ PRESETS: dict[str, TrainConfig] = {
         checkpoint_interval=10,
         log_interval=5,
         val_images=16,
+        # One thread: smoke runs happen beside real work (tests, other trainings), and two
+        # torch processes each spinning two OpenMP threads on two cores slow both ~10x.
+        threads=1,
     ),
     # The shipped checkpoints: 6,000 steps of 32 images at 128 px. Measured ~150 images/s on
     # the 2 cores alone (~21 min), ~25-35 min when the cores are shared, so the M = 30 model
