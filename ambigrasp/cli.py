@@ -213,6 +213,29 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_train_estimator)
 
 
+# ---------------------------------------------------------------------- bench
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from ambigrasp.policies.benchmark import format_table, run_bench, write_csv
+
+    result = run_bench(quick=args.quick)
+    m = result["machine"]
+    print(f"machine: {m['cpu']}, {m['cores']} cores, torch {m['torch']}, mujoco {m['mujoco']}")
+    print(format_table(result))
+    if args.json:
+        write_json_atomic(args.json, result)
+    if args.csv:
+        write_csv(args.csv, result)
+    return 0
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="CPU throughput of rendering, perception, envs and training")
+    p.add_argument("--quick", action="store_true", help="fewer repeats (<= 5 minutes)")
+    p.add_argument("--json", default=None, help='write {"figures": {...}, ...} here')
+    p.add_argument("--csv", default=None, help="write figure,value,unit,settings,machine rows here")
+    p.set_defaults(func=_cmd_bench)
+
+
 # ----------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ambigrasp.policies.demo import run_demo
@@ -246,6 +269,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_render_dataset,
     _add_train_estimator,
     _add_eval_policy,
+    _add_bench,
 ]
 
 

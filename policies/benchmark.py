@@ -1,0 +1,372 @@
+"""``ambigrasp bench``: CPU throughput of rendering, perception, environments and training.
+
+Every figure is a median over repeated runs after a warm-up, measured in this process; ratios
+(``*_speedup*``, ``*_over_*``) come from the same run. ``perception_ms_per_frame`` and the
+estimator latencies run on one core (``torch.set_num_threads(1)``), as the targets state.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+TARGETS: dict[str, tuple[str, float]] = {
+    "perception_ms_per_frame": ("<=", 15.0),
+    "meanshift_speedup_vs_sklearn": (">=", 50.0),
+    "grasp_multi_over_oracle_throughput": (">=", 0.5),
+    "lift_steps_per_s": (">=", 1000.0),
+    "analysis_ms_m30": ("<=", 1.0),
+}
+
+UNITS: dict[str, str] = {
+    "render_fps_64": "frames/s",
+    "render_fps_128": "frames/s",
+    "estimator_ms_m1": "ms/image",
+    "estimator_ms_m30": "ms/image",
+    "analysis_ms_m30": "ms/set",
+    "perception_ms_per_frame": "ms/frame",
+    "meanshift_speedup_vs_sklearn": "x",
+    "grasp_steps_per_s_oracle": "env steps/s",
+    "grasp_steps_per_s_multi": "env steps/s",
+    "grasp_multi_over_oracle_throughput": "x",
+    "lift_steps_per_s": "env steps/s",
+    "subproc2_speedup": "x",
+    "ppo_env_steps_per_s": "env steps/s",
+    "estimator_train_images_per_s": "images/s",
+    "peak_rss_mb": "MiB",
+}
+
+
+def machine_description() -> dict[str, Any]:
+    """CPU, core count and library versions of this machine."""
+    import gymnasium
+    import mujoco
+    import stable_baselines3
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "mujoco": mujoco.__version__,
+        "gymnasium": gymnasium.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "mujoco_gl": os.environ.get("MUJOCO_GL", ""),
+    }
+
+
+def _median_rate(fn: Callable[[], int], repeats: int, warmup: int = 1) -> float:
+    """Median of (work units / second) over ``repeats`` calls of ``fn`` (returns units done)."""
+    for _ in range(warmup):
+        fn()
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        n = fn()
+        rates.append(n / (time.perf_counter() - t0))
+    return float(np.median(rates))
+
+
+def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def _estimator(kind: str):
+    """The shipped estimator of ``kind``, or an untrained one of the same shape."""
+    from ambigrasp.envs.estimator_perception import shipped_checkpoint
+    from ambigrasp.envs.objects import OBJECT_NAMES
+    from ambigrasp.perception.checkpoint import load_estimator
+    from ambigrasp.perception.inference import Estimator
+    from ambigrasp.perception.model import EstimatorConfig, MultiHypothesisSSD
+
+    stem = shipped_checkpoint(kind)
+    if stem is not None:
+        return load_estimator(stem), True
+    cfg = EstimatorConfig(
+        num_classes=len(OBJECT_NAMES),
+        class_names=OBJECT_NAMES,
+        num_hypotheses=1 if kind == "single" else 30,
+    )
+    return Estimator(MultiHypothesisSSD(cfg).eval(), cfg), False
+
+
+def bench_rendering(quick: bool) -> dict[str, float]:
+    from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.envs.rendering import SceneRenderer
+
+    env = GraspEnv(object="box", ground_truth=False)
+    env.reset(seed=0)
+    out = {}
+    n = 100 if quick else 300
+    for size in (64, 128):
+        r = SceneRenderer(env.scene.model, "perception", size, size)
+
+        def burst(r: SceneRenderer = r) -> int:
+            for _ in range(n):
+                r.rgb(env.scene.data)
+            return n
+
+        out[f"render_fps_{size}"] = _median_rate(burst, 5 if quick else 9)
+        r.close()
+    env.close()
+    return out
+
+
+def bench_perception(quick: bool) -> dict[str, float]:
+    import torch
+
+    from ambigrasp.envs.estimator_perception import EstimatorPerceiver
+    from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.perception.benchmark import run_analysis_benchmark
+
+    torch.set_num_threads(1)
+    out: dict[str, float] = {}
+    reps = 20 if quick else 100
+    env = GraspEnv(object="box", ground_truth=False)
+    env.reset(seed=0)
+    image = env.last_image
+    trained = {}
+    for kind, key in (("single", "estimator_ms_m1"), ("multi", "estimator_ms_m30")):
+        est, trained[kind] = _estimator(kind)
+        out[key] = _median_ms(lambda est=est: est.detect(image), reps)
+    analysis = run_analysis_benchmark(quick=quick)
+    out["analysis_ms_m30"] = analysis["analysis_ms_m30"]
+    out["meanshift_speedup_vs_sklearn"] = analysis["meanshift_speedup_vs_sklearn"]
+    est, _ = _estimator("multi")
+    perceiver = EstimatorPerceiver(est, env)
+    cam = env.renderer.camera_pose(env.scene.data)
+    K = env.renderer.K
+
+    def frame() -> None:
+        img = env.renderer.rgb(env.scene.data)
+        perceiver.perceive(img, K, cam, "box")
+
+    out["perception_ms_per_frame"] = _median_ms(frame, reps)
+    out["estimators_trained"] = float(trained["single"] and trained["multi"])
+    env.close()
+    torch.set_num_threads(os.cpu_count() or 1)
+    return out
+
+
+def _episodes_rate(env_kwargs: dict[str, Any], episodes: int, repeats: int) -> float:
+    """Env steps per second (reset + steps) of random actions on Grasp-v0."""
+    import gymnasium as gym
+
+    env = gym.make("ambigrasp/Grasp-v0", **env_kwargs)
+    rng = np.random.default_rng(0)
+    counter = {"seed": 0}
+
+    def run() -> int:
+        steps = 0
+        for _ in range(episodes):
+            env.reset(seed=counter["seed"])
+            counter["seed"] += 1
+            done = False
+            while not done:
+                _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+                steps += 1
+                done = term or trunc
+        return steps
+
+    rate = _median_rate(run, repeats)
+    env.close()
+    return rate
+
+
+def bench_envs(quick: bool) -> dict[str, float]:
+    import torch
+
+    import ambigrasp  # noqa: F401
+    from ambigrasp.envs.estimator_perception import shipped_checkpoint
+
+    torch.set_num_threads(1)
+    eps, reps = (10, 3) if quick else (30, 5)
+    out = {
+        "grasp_steps_per_s_oracle": _episodes_rate(
+            {"object": "box", "perception": "oracle"}, eps, reps
+        )
+    }
+    if shipped_checkpoint("multi") is not None:
+        out["grasp_steps_per_s_multi"] = _episodes_rate(
+            {"object": "box", "perception": "multi"}, eps, reps
+        )
+        out["grasp_multi_over_oracle_throughput"] = (
+            out["grasp_steps_per_s_multi"] / out["grasp_steps_per_s_oracle"]
+        )
+    out.update(_bench_lift(quick))
+    out["subproc2_speedup"] = _bench_subproc(quick)
+    out["ppo_env_steps_per_s"] = _bench_ppo(quick)
+    torch.set_num_threads(os.cpu_count() or 1)
+    return out
+
+
+def _bench_lift(quick: bool) -> dict[str, float]:
+    import gymnasium as gym
+
+    if "ambigrasp/Lift-v0" not in gym.registry:
+        return {}
+    env = gym.make("ambigrasp/Lift-v0", object="box")
+    rng = np.random.default_rng(0)
+    n = 1000 if quick else 5000
+
+    def run() -> int:
+        env.reset(seed=0)
+        for _ in range(n):
+            _, _, term, trunc, _ = env.step(
+                rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+            )
+            if term or trunc:
+                env.reset()
+        return n
+
+    rate = _median_rate(run, 3)
+    env.close()
+    return {"lift_steps_per_s": rate}
+
+
+def _bench_subproc(quick: bool) -> float:
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    def make() -> gym.Env:
+        import ambigrasp  # noqa: F401
+
+        return gym.make("ambigrasp/Grasp-v0", object="box", ground_truth=False)
+
+    steps = 20 if quick else 60
+    rates = {}
+    for workers, cls in ((1, DummyVecEnv), (2, SubprocVecEnv)):
+        venv = cls([make] * workers)
+        venv.seed(0)
+        venv.reset()
+        rng = np.random.default_rng(0)
+
+        def run(venv=venv, workers=workers, rng=rng) -> int:
+            for _ in range(steps):
+                venv.step(rng.uniform(-1, 1, (workers, 4)).astype(np.float32))
+            return steps * workers
+
+        rates[workers] = _median_rate(run, 3)
+        venv.close()
+    return rates[2] / rates[1]
+
+
+def _bench_ppo(quick: bool) -> float:
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    env = gym.make("ambigrasp/Grasp-v0", object="box", ground_truth=False)
+    n = 256 if quick else 1024
+    model = PPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=128,
+        batch_size=64,
+        n_epochs=2,
+        verbose=0,
+        seed=0,
+        device="cpu",
+    )
+    model.learn(64)
+    t0 = time.perf_counter()
+    model.learn(n, reset_num_timesteps=False)
+    rate = n / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def bench_training(quick: bool) -> dict[str, float]:
+    from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
+    from ambigrasp.envs.objects import OBJECT_NAMES
+    from ambigrasp.perception.model import EstimatorConfig
+    from ambigrasp.perception.train import train_samples_per_second
+
+    sampler = SceneSampler(DatasetConfig())
+    samples = [sampler.sample(0, "train", i) for i in range(32)]
+    sampler.close()
+    cfg = EstimatorConfig(
+        num_classes=len(OBJECT_NAMES), class_names=OBJECT_NAMES, num_hypotheses=30
+    )
+    return {
+        "estimator_train_images_per_s": train_samples_per_second(
+            cfg, samples, steps=3 if quick else 8
+        )
+    }
+
+
+def run_bench(quick: bool = False) -> dict[str, Any]:
+    """Measure every figure; returns ``{"figures", "units", "targets", "machine", "settings"}``."""
+    figures: dict[str, float] = {}
+    for part in (bench_rendering, bench_perception, bench_envs, bench_training):
+        figures.update(part(quick))
+    figures["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    targets = {
+        k: {"op": op, "target": v, "met": (figures[k] <= v if op == "<=" else figures[k] >= v)}
+        for k, (op, v) in TARGETS.items()
+        if k in figures
+    }
+    return {
+        "figures": figures,
+        "units": {k: UNITS.get(k, "") for k in figures},
+        "targets": targets,
+        "machine": machine_description(),
+        "settings": {
+            "quick": quick,
+            "image_size": 128,
+            "object": "box",
+            "one_core": "estimator, perception, envs",
+        },
+    }
+
+
+def write_csv(path: str, result: dict[str, Any]) -> None:
+    """ManiSkill-style CSV: figure, value, unit, settings, machine (atomically)."""
+    import csv
+    import io
+    import json
+    from pathlib import Path
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["figure", "value", "unit", "settings", "machine"])
+    machine = f"{result['machine']['cpu']} ({result['machine']['cores']} cores)"
+    settings = json.dumps(result["settings"], sort_keys=True)
+    for k, v in result["figures"].items():
+        w.writerow([k, f"{v:.6g}", result["units"].get(k, ""), settings, machine])
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.tmp")
+    tmp.write_text(buf.getvalue())
+    tmp.replace(p)
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lines = ["| figure | value | unit | target |", "|---|---:|---|---|"]
+    for k, v in result["figures"].items():
+        t = result["targets"].get(k)
+        target = f"{t['op']} {t['target']:g} ({'met' if t['met'] else 'MISSED'})" if t else ""
+        lines.append(f"| `{k}` | {v:.4g} | {result['units'].get(k, '')} | {target} |")
+    return "\n".join(lines)
