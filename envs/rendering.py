@@ -7,23 +7,13 @@ rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the s
 
 from __future__ import annotations
 
-import os
-
 import mujoco
 import numpy as np
 
+from ambigrasp.envs._gl import RenderSetupError, setup_error
 from ambigrasp.envs.camera import CameraPose, intrinsics_from_fovy
 
-_SETUP_HELP = (
-    "MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL={backend!r}): {error}.\n"
-    "On a headless Linux machine set MUJOCO_GL=egl (needs libEGL, Debian/Ubuntu package "
-    "'libegl1', plus Mesa 'libgl1-mesa-dri' for software rendering) or MUJOCO_GL=osmesa "
-    "(package 'libosmesa6'); on a desktop MUJOCO_GL=glfw works."
-)
-
-
-class RenderSetupError(RuntimeError):
-    """No OpenGL backend could be started for offscreen rendering."""
+__all__ = ["RenderSetupError", "SceneRenderer"]
 
 
 class SceneRenderer:
@@ -43,8 +33,7 @@ class SceneRenderer:
         try:
             self._renderer = mujoco.Renderer(model, height=height, width=width)
         except Exception as exc:  # MuJoCo raises several types depending on the backend
-            backend = os.environ.get("MUJOCO_GL", "<unset>")
-            raise RenderSetupError(_SETUP_HELP.format(backend=backend, error=exc)) from exc
+            raise setup_error(exc) from exc
         self.model = model
         self.camera = camera
         self.camera_id = model.camera(camera).id

@@ -1,0 +1,34 @@
+"""Rendering setup errors and renderer lifetime."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from ambigrasp.envs.grasp import GraspEnv
+
+
+@pytest.mark.parametrize("backend", ["bogus", "osmesa"])
+def test_missing_gl_backend_gives_the_setup_error(backend):
+    env = {**os.environ, "MUJOCO_GL": backend}
+    code = "import ambigrasp\nfrom ambigrasp.envs.grasp import GraspEnv\nGraspEnv(object='cube')"
+    r = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd="/", timeout=120
+    )
+    assert r.returncode != 0
+    assert "RenderSetupError" in r.stderr
+    assert f"MUJOCO_GL={backend!r}" in r.stderr
+    assert "MUJOCO_GL=egl" in r.stderr and "libegl1" in r.stderr
+
+
+def test_closed_env_releases_its_renderer():
+    env = GraspEnv(object="cube", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.render()
+    env.close()
+    with pytest.raises(RuntimeError, match="SceneRenderer was closed"):
+        env.renderer.rgb(env.scene.data)
+    env.close()  # closing twice is harmless
