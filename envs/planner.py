@@ -80,3 +80,86 @@ def plan_top_down_grasp(
     if width > MAX_GRASP_WIDTH_M:
         width = float("inf")
     return Grasp(np.array([centre_xy[0], centre_xy[1], table_z + tcp_h]), yaw, width)
+
+
+GRASP_CENTRE_TOLERANCE_M = 0.01  # the jaws close symmetrically onto the object to within this
+
+
+def _pad_band(
+    obj: ObjectModel, R_world_obj: np.ndarray, t_world_obj: np.ndarray, tcp_z: float
+) -> np.ndarray:
+    """World xy (P, 2) of the object's surface points between the pad tips and tops."""
+    pts = obj.points_m @ np.asarray(R_world_obj).T + np.asarray(t_world_obj)
+    z = pts[:, 2]
+    return pts[(z >= tcp_z - PAD_BELOW_TCP_M) & (z <= tcp_z + PAD_ABOVE_TCP_M), :2]
+
+
+def grasp_width_under_pose(
+    obj: ObjectModel, R_world_obj: np.ndarray, t_world_obj: np.ndarray, grasp: Grasp
+) -> float:
+    """Extent (m) of the object across ``grasp``'s jaw if the object were at this pose.
+
+    Only the surface points in the pad height band count; inf when none lies in the band.
+    """
+    band = _pad_band(obj, R_world_obj, t_world_obj, float(grasp.position_m[2]))
+    if len(band) == 0:
+        return float("inf")
+    proj = band @ np.array([-np.sin(grasp.yaw_rad), np.cos(grasp.yaw_rad)])
+    return float(proj.max() - proj.min())
+
+
+def grasp_validity_over_yaws(
+    obj: ObjectModel,
+    R_world_obj: np.ndarray,
+    t_world_obj: np.ndarray,
+    position_m: np.ndarray,
+    yaws_rad: np.ndarray,
+    max_width_m: float = MAX_GRASP_WIDTH_M,
+    centre_tolerance_m: float = GRASP_CENTRE_TOLERANCE_M,
+) -> np.ndarray:
+    """:func:`grasp_is_valid` for grasps at ``position_m`` (3,) with each yaw in ``yaws_rad``.
+
+    Returns a bool array shaped like ``yaws_rad`` (1-D).
+    """
+    yaws = np.atleast_1d(np.asarray(yaws_rad, dtype=np.float64))
+    band = _pad_band(obj, R_world_obj, t_world_obj, float(position_m[2]))
+    if len(band) == 0:
+        return np.zeros(len(yaws), dtype=bool)
+    d = np.stack([-np.sin(yaws), np.cos(yaws)], axis=1)  # (Y, 2) closing directions
+    perp = np.stack([d[:, 1], -d[:, 0]], axis=1)
+    c = np.asarray(position_m, dtype=np.float64)[:2]
+    across = band @ d.T  # (P, Y)
+    along = band @ perp.T
+    width_ok = across.max(axis=0) - across.min(axis=0) <= max_width_m
+    mid = 0.5 * (across.max(axis=0) + across.min(axis=0))
+    centred = np.abs(mid - d @ c) <= centre_tolerance_m
+    c_along = perp @ c
+    on_object = (along.min(axis=0) <= c_along) & (c_along <= along.max(axis=0))
+    return width_ok & centred & on_object
+
+
+def grasp_is_valid(
+    obj: ObjectModel,
+    R_world_obj: np.ndarray,
+    t_world_obj: np.ndarray,
+    grasp: Grasp,
+    max_width_m: float = MAX_GRASP_WIDTH_M,
+    centre_tolerance_m: float = GRASP_CENTRE_TOLERANCE_M,
+) -> bool:
+    """Would ``grasp`` hold the object if the object were at this pose?
+
+    Valid when the surface points inside the pad height band span at most ``max_width_m``
+    along the jaw's closing direction, their mid-point along it lies within
+    ``centre_tolerance_m`` of the grasp centre (the jaws close symmetrically onto the object),
+    and the grasp centre lies within their span along the jaw (the pads meet the object).
+    """
+    ok = grasp_validity_over_yaws(
+        obj,
+        R_world_obj,
+        t_world_obj,
+        np.asarray(grasp.position_m),
+        np.array([grasp.yaw_rad]),
+        max_width_m,
+        centre_tolerance_m,
+    )
+    return bool(ok[0])
