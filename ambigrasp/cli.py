@@ -236,6 +236,73 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_bench)
 
 
+# ------------------------------------------------------------- eval-estimator
+def _cmd_eval_estimator(args: argparse.Namespace) -> int:
+    import torch
+
+    from ambigrasp.envs.estimator_eval import (
+        evaluate_estimator,
+        load_for_evaluation,
+        per_object_markdown,
+        write_text_atomic,
+    )
+
+    torch.set_num_threads(args.threads)
+    try:
+        estimator, stem = load_for_evaluation(args.checkpoint, args.score_threshold)
+    except (OSError, ValueError) as exc:
+        print(
+            f"ambigrasp eval-estimator: error: --checkpoint {args.checkpoint}: {exc}",
+            file=sys.stderr,
+        )
+        return 2
+    result = evaluate_estimator(
+        estimator, args.objects, args.num_images, args.seed, str(stem), progress=not args.quiet
+    )
+    payload = result.to_dict(include_views=args.views)
+    table = per_object_markdown(payload["per_object"])
+    print(f"checkpoint {stem} (M = {estimator.num_hypotheses}), seed {args.seed}, test split")
+    print(table, end="")
+    if args.json:
+        write_json_atomic(args.json, payload)
+        print(f"wrote {args.json}")
+    if args.markdown:
+        head = (
+            f"Checkpoint `{stem}` (M = {estimator.num_hypotheses}), {args.num_images} test "
+            f"images per object, seed {args.seed}.\n\n"
+        )
+        write_text_atomic(args.markdown, head + table)
+        print(f"wrote {args.markdown}")
+    return 0
+
+
+def _add_eval_estimator(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "eval-estimator",
+        help="pose/detection/ambiguity metrics of an estimator checkpoint on test renders",
+    )
+    p.add_argument(
+        "--checkpoint",
+        default="multi",
+        help="'multi' or 'single' (the shipped checkpoints) or the stem of an export",
+    )
+    p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
+    p.add_argument("--num-images", type=int, default=50, help="test scenes per object")
+    p.add_argument("--seed", type=int, default=0, help="dataset seed (test split)")
+    p.add_argument(
+        "--score-threshold",
+        type=float,
+        default=None,
+        help="override the checkpoint's detection confidence threshold",
+    )
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--views", action="store_true", help="also write every per-view record")
+    p.add_argument("--json", default=None, help="write results as JSON here")
+    p.add_argument("--markdown", default=None, help="write the table as markdown here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_eval_estimator)
+
+
 # ----------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from ambigrasp.policies.demo import run_demo
@@ -268,6 +335,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_render_dataset,
     _add_train_estimator,
+    _add_eval_estimator,
     _add_eval_policy,
     _add_bench,
 ]

@@ -1,0 +1,823 @@
+"""``ambigrasp eval-estimator``: the seed paper's evaluation (Sec. 4) on rendered test scenes.
+
+Per object, ``num_images`` single-object scenes of the ``test`` split are rendered on the fly
+(:class:`~ambigrasp.envs.dataset.SceneSampler`, deterministic in ``(seed, "test", index)``, so
+they never coincide with training or validation scenes). Each image goes through the estimator
+and Algorithm 1 exactly as in the envs: the top-scoring detection of the object's class is
+analysed, and the best mode of an ambiguous detection is the one whose render agrees best with
+the image's edges (:func:`ambigrasp.perception.verify.edge_score`). Then, per view:
+
+* ADD / ADI (Hinterstoisser 2012) of the robust pose, a success when below 0.1 diameter; a
+  missed detection is a failure;
+* VSS (Sec. 4.1: VSD with tau = inf): IoU of the object's masks rendered alone at the
+  estimated and at the ground-truth pose (0 for a missed detection);
+* rotation error, symmetry-aware: the angle to the nearest of the view's equivalent
+  ground-truth poses (continuous symmetries refined exactly, see
+  :func:`symmetric_rotation_errors`); translation error in mm;
+* 2-D detection counts at IoU 0.5 over every detection of the image (F1 as Tab. 3);
+* the ambiguity flag against the ground-truth label, and the ambiguity axis against the
+  ground-truth axis (sign-invariant angle, on views that are ambiguous with a single axis);
+* distribution quality as Implicit-PDF on SYMSOL: the spread (mean angle from a hypothesis to
+  the nearest equivalent ground-truth pose), the best hypothesis' error, and the
+  log-likelihood of the equivalent ground-truth rotations under a Bingham mixture over the
+  modes (:func:`mixture_log_likelihood`).
+
+Frames: every quaternion here is w-x-y-z, object -> OpenCV camera (x right, y down, z
+forward); translations are the object origin in that camera frame, metres. Reports use
+degrees and millimetres. Medians and means of pose errors run over the views with a detection;
+recalls and VSS run over all views.
+
+The CNN runs one image at a time: the render-based mode check and the VSS renders need the
+scene state (camera jitter, lights, colours) of that very sample, which the next sample
+overwrites, and the network's ~5 ms per image is small next to the renders.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from ambigrasp.envs.camera import CameraPose
+from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
+from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD
+from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
+from ambigrasp.perception.bingham import Bingham, fit_bingham
+from ambigrasp.perception.inference import Estimator, RawDetection
+from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
+from ambigrasp.perception.poseset import PoseSet, analyze_hypotheses, backproject
+from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
+from ambigrasp.perception.verify import edge_score
+
+ADD_THRESHOLD = 0.1  # ADD/ADI success below this fraction of the diameter (Hinterstoisser 2012)
+DETECTION_IOU = 0.5  # a detection is a true positive at IoU >= this (seed paper, Tab. 3)
+SINGLE_HYPOTHESIS_CONCENTRATION = 100.0
+"""|z| of the fixed isotropic Bingham ``Z = (-c, -c, -c, 0)`` placed at an M = 1 estimate (one
+hypothesis gives no spread to fit). At c = 100 a quaternion coordinate has std 1/sqrt(2c) =
+0.07, i.e. ~8 deg of rotation per axis, about the single-hypothesis model's typical error."""
+_LOG_SO3_FROM_S3 = math.log(2.0)
+"""S^3 double-covers SO(3): a density on S^3 (area 2 pi^2) is half the density on SO(3) with
+volume pi^2, Implicit-PDF's convention (uniform = -log(pi^2) = -2.29)."""
+
+SHIPPED_CHECKPOINTS = ("multi", "single")
+
+
+# ------------------------------------------------------------------------------ pure metrics
+def symmetric_rotation_errors(
+    quats: np.ndarray,
+    equivalents: np.ndarray,
+    axis_cam: np.ndarray | None = None,
+    half_window_rad: float = 0.0,
+) -> np.ndarray:
+    """Angle (radians) from each rotation to the nearest equivalent ground-truth rotation.
+
+    Args:
+        quats: ``(N, 4)`` w-x-y-z rotations object -> camera.
+        equivalents: ``(E, 4)`` equivalent ground-truth rotations, same frames.
+        axis_cam: unit camera-frame axis of a continuous symmetry, or None. The ground truth
+            lists continuous symmetries at a finite step (``CANDIDATE_STEP_RAD``); with an axis,
+            every member ``q_e`` stands for the arc ``r(phi, axis) q_e`` with
+            ``|phi| <= half_window_rad``, and the minimum over that arc is found in closed form
+            (``phi* = 2 atan2(axis . v, w)`` for ``q q_e^-1 = (w, v)``, clamped to the window).
+        half_window_rad: half width of that arc (0: the discrete set as listed).
+
+    Returns:
+        ``(N,)`` angles in ``[0, pi]``.
+    """
+    q = np.asarray(quats, dtype=np.float64).reshape(-1, 4)
+    e = np.asarray(equivalents, dtype=np.float64).reshape(-1, 4)
+    if q.shape[0] == 0 or e.shape[0] == 0:
+        raise ValueError(f"need >= 1 rotation and >= 1 equivalent, got {q.shape} and {e.shape}")
+    d = _qmul(q[:, None, :], _conj(e)[None, :, :])  # (N, E, 4): q q_e^-1
+    d = d * np.where(d[..., :1] < 0.0, -1.0, 1.0)
+    w = np.clip(d[..., 0], 0.0, 1.0)
+    if axis_cam is None or half_window_rad <= 0.0:
+        best_w = w
+    else:
+        a = np.asarray(axis_cam, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) < 1e-9:
+            raise ValueError(f"axis_cam must be a finite non-zero 3-vector, got {a}")
+        s = d[..., 1:] @ (a / np.linalg.norm(a))
+        h = float(half_window_rad)
+        phi = np.stack(
+            [np.clip(2.0 * np.arctan2(s, w), -h, h), np.full_like(s, -h), np.full_like(s, h)], -1
+        )
+        # The real part of r(-phi) (q q_e^-1): cos(phi/2) w + sin(phi/2) (axis . v).
+        best_w = np.abs(np.cos(phi / 2) * w[..., None] + np.sin(phi / 2) * s[..., None]).max(-1)
+    best_w = np.clip(best_w, 0.0, 1.0)
+    angles = 2.0 * np.arctan2(np.sqrt(np.maximum(0.0, 1.0 - best_w**2)), best_w)
+    return angles.min(axis=1)
+
+
+def continuous_axis_cam(
+    obj: ObjectModel, q_gt_cam: np.ndarray, ambiguous: bool
+) -> np.ndarray | None:
+    """Camera-frame axis of the continuous symmetry behind a view's equivalent set, if any.
+
+    Feature-less objects (cylinder) use their visual continuous axis; objects with a feature
+    (cup, marked cylinder) use their shape axis, and only while the view is ambiguous (the
+    feature hidden). Discrete-only sets (cube, box, parts) have none.
+    """
+    if not obj.feature_parts:
+        axes = obj.continuous_axes
+    else:
+        axes = obj.shape_continuous_axes if ambiguous else ()
+    if not axes:
+        return None
+    return quat_to_matrix(np.asarray(q_gt_cam, dtype=np.float64)) @ np.asarray(axes[0])
+
+
+def mode_mixture(pose_set: PoseSet) -> list[tuple[float, Bingham]]:
+    """Bingham mixture over a pose set's modes: ``[(weight, Bingham)]``, weights summing to 1.
+
+    Each mode's Bingham is the maximum-likelihood fit to its member hypotheses
+    (:func:`~ambigrasp.perception.bingham.fit_bingham`, concentrations floored at -900). With a
+    single hypothesis (M = 1) there is no spread to fit: a fixed isotropic Bingham of
+    concentration :data:`SINGLE_HYPOTHESIS_CONCENTRATION` sits at the robust rotation.
+    """
+    if pose_set.num_hypotheses == 1:
+        q = np.asarray(pose_set.rotation, dtype=np.float64)
+        basis = np.linalg.svd(np.eye(4) - np.outer(q, q))[0][:, :3]
+        c = SINGLE_HYPOTHESIS_CONCENTRATION
+        return [(1.0, Bingham(M=np.column_stack([basis, q]), Z=np.array([-c, -c, -c, 0.0])))]
+    mixture = []
+    for k in range(pose_set.num_modes):
+        members = pose_set.hypotheses[pose_set.mode_labels == k]
+        mixture.append((float(pose_set.mode_weights[k]), fit_bingham(members)))
+    return mixture
+
+
+def mixture_log_likelihood(pose_set: PoseSet, rotations: np.ndarray) -> float:
+    """Mean log-density on SO(3) of ``rotations (G, 4)`` under the pose set's mode mixture.
+
+    The density is :func:`mode_mixture` (on S^3) times 2, i.e. with respect to SO(3) of
+    volume pi^2, so a uniform density scores -log(pi^2) = -2.29 (Implicit-PDF's convention).
+    Pass all of a view's equivalent ground-truth rotations to score a density that should
+    cover every one of them (Implicit-PDF's SYMSOL protocol), or the annotated pose alone.
+    """
+    g = np.asarray(rotations, dtype=np.float64).reshape(-1, 4)
+    logs = []
+    for weight, bing in mode_mixture(pose_set):
+        if weight > 0:
+            logs.append(math.log(weight) + bing.log_pdf(g))
+    stacked = np.stack(logs)
+    top = stacked.max(axis=0)
+    log_mix = top + np.log(np.exp(stacked - top).sum(axis=0))
+    return float(np.mean(log_mix) + _LOG_SO3_FROM_S3)
+
+
+def axis_error_deg(axis_pred: np.ndarray, axis_gt: np.ndarray) -> float:
+    """Sign-invariant angle between two axes, degrees in [0, 90]."""
+    a = np.asarray(axis_pred, dtype=np.float64)
+    b = np.asarray(axis_gt, dtype=np.float64)
+    c = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
+    return math.degrees(math.acos(min(1.0, c)))
+
+
+# -------------------------------------------------------------------------------- per view
+@dataclass(frozen=True)
+class ViewRecord:
+    """Every metric of one test view (one object, one image). Pose fields are NaN (errors
+    ``inf`` for ADD/ADI) when the object's class was not detected.
+
+    Attributes:
+        object, index: object name and test-split sample index.
+        detected: a detection of the object's class exists (the top-scoring one is used).
+        tp, fp, fn: 2-D detection counts of the image at IoU >= 0.5, all classes.
+        score: confidence of the used detection.
+        adi_m, add_m: ADI / ADD of the robust pose, metres.
+        diameter_m: the object's diameter (ADD/ADI threshold = 0.1 of it).
+        vss: mask IoU of renders at the estimated and the true pose (0 when missed).
+        rot_err_deg: symmetry-aware rotation error of the robust pose.
+        trans_err_mm: translation error of the robust pose.
+        gt_ambiguous: ground-truth ambiguity label of the view.
+        pred_ambiguous: the PCA flag (None when missed).
+        axis_err_deg: predicted vs ground-truth axis (NaN unless ambiguous with a single axis).
+        best_hyp_rot_err_deg: symmetry-aware error of the best of the M hypotheses.
+        spread_deg: mean over hypotheses of the angle to the nearest equivalent true pose.
+        log_likelihood: mean log-density (SO(3), see ``mixture_log_likelihood``) of the
+            view's equivalent true rotations under the Bingham mixture over the modes.
+        rotation_std_deg: the hypotheses' RMS angle about their Karcher mean (Sec. 4.5).
+        num_modes: mean-shift modes of the detection.
+    """
+
+    object: str
+    index: int
+    detected: bool
+    tp: int
+    fp: int
+    fn: int
+    score: float
+    adi_m: float
+    add_m: float
+    diameter_m: float
+    vss: float
+    rot_err_deg: float
+    trans_err_mm: float
+    gt_ambiguous: bool
+    pred_ambiguous: bool | None
+    axis_err_deg: float
+    best_hyp_rot_err_deg: float
+    spread_deg: float
+    log_likelihood: float
+    rotation_std_deg: float
+    num_modes: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: NaN and inf become None."""
+        return {k: _finite_or_none(v) for k, v in asdict(self).items()}
+
+
+def score_view(
+    obj: ObjectModel,
+    sample: Mapping[str, Any],
+    detections: Sequence[RawDetection],
+    pose_set: PoseSet | None,
+    class_id: int,
+    index: int = 0,
+    masks: tuple[np.ndarray, np.ndarray] | None = None,
+) -> ViewRecord:
+    """Metrics of one single-object view.
+
+    Args:
+        obj: the object model (points, diameter, symmetry axes).
+        sample: a ground-truth sample of :class:`SceneSampler` (``ground_truth=True``) holding
+            exactly this object: ``K``, ``boxes``, ``classes``, ``quaternions``, ``depths_m``,
+            ``centers_px``, ``ambiguous``, ``axes``, ``equivalent_quaternions``.
+        detections: every detection of the image (for the 2-D counts).
+        pose_set: the analysed top-scoring detection of ``class_id`` (camera frame), or None.
+        class_id: the object's class id in the estimator.
+        index: the sample index (recorded).
+        masks: ``(mask_estimated, mask_true)`` boolean ``(H, W)`` renders for VSS; None while
+            ``pose_set`` is None (VSS 0) or to skip VSS (NaN).
+    """
+    j = _single_gt_index(sample, class_id)
+    boxes = np.array([d.box_xyxy for d in detections]).reshape(-1, 4)
+    counts = detection_f1(
+        boxes,
+        np.asarray(sample["boxes"], dtype=np.float64)[j],
+        pred_scores=[d.score for d in detections],
+        pred_labels=[d.class_id for d in detections],
+        gt_labels=[class_id],
+        iou_threshold=DETECTION_IOU,
+    )
+    tp, fp, fn = int(counts["tp"]), int(counts["fp"]), int(counts["fn"])
+    gt_amb = bool(sample["ambiguous"][j])
+    common = dict(object=obj.name, index=index, tp=tp, fp=fp, fn=fn, diameter_m=obj.diameter_m)
+    nan = float("nan")
+    if pose_set is None:
+        return ViewRecord(
+            **common,
+            detected=False,
+            score=nan,
+            adi_m=math.inf,
+            add_m=math.inf,
+            vss=0.0,
+            rot_err_deg=nan,
+            trans_err_mm=nan,
+            gt_ambiguous=gt_amb,
+            pred_ambiguous=None,
+            axis_err_deg=nan,
+            best_hyp_rot_err_deg=nan,
+            spread_deg=nan,
+            log_likelihood=nan,
+            rotation_std_deg=nan,
+            num_modes=0,
+        )
+    q_gt = np.asarray(sample["quaternions"][j], dtype=np.float64)
+    q_gt = q_gt / np.linalg.norm(q_gt)
+    t_gt = backproject(sample["centers_px"][j], float(sample["depths_m"][j]), sample["K"])
+    start, stop = (int(x) for x in sample["equivalent_offsets"][j : j + 2])
+    eq = np.asarray(sample["equivalent_quaternions"][start:stop], dtype=np.float64)
+    eq = eq / np.linalg.norm(eq, axis=1, keepdims=True)
+    axis = continuous_axis_cam(obj, q_gt, gt_amb)
+    half = 0.5 * CANDIDATE_STEP_RAD if axis is not None else 0.0
+    R_est, t_est = quat_to_matrix(pose_set.rotation), np.asarray(pose_set.translation_m)
+    R_gt = quat_to_matrix(q_gt)
+    pts = obj.points_m
+    rot = symmetric_rotation_errors(pose_set.rotation[None], eq, axis, half)[0]
+    hyp = symmetric_rotation_errors(pose_set.hypotheses, eq, axis, half)
+    gt_axis = np.asarray(sample["axes"][j], dtype=np.float64)
+    axis_err = (
+        axis_error_deg(pose_set.axis, gt_axis) if gt_amb and np.all(np.isfinite(gt_axis)) else nan
+    )
+    return ViewRecord(
+        **common,
+        detected=True,
+        score=float(pose_set.score),
+        adi_m=adi(R_est, t_est, R_gt, t_gt, pts),
+        add_m=add(R_est, t_est, R_gt, t_gt, pts),
+        vss=nan if masks is None else vss(masks[0], masks[1]),
+        rot_err_deg=math.degrees(rot),
+        trans_err_mm=1000.0 * float(np.linalg.norm(t_est - t_gt)),
+        gt_ambiguous=gt_amb,
+        pred_ambiguous=bool(pose_set.ambiguous),
+        axis_err_deg=axis_err,
+        best_hyp_rot_err_deg=math.degrees(float(hyp.min())),
+        spread_deg=math.degrees(float(hyp.mean())),
+        log_likelihood=mixture_log_likelihood(pose_set, eq),
+        rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
+        num_modes=pose_set.num_modes,
+    )
+
+
+def _single_gt_index(sample: Mapping[str, Any], class_id: int) -> int:
+    hits = np.flatnonzero(np.asarray(sample["classes"]) == class_id)
+    if len(hits) != 1:
+        raise ValueError(
+            f"sample holds {len(hits)} objects of class {class_id}; allowed: exactly one "
+            "(single-object test scenes)"
+        )
+    return int(hits[0])
+
+
+# ---------------------------------------------------------------------------- aggregation
+def aggregate(records: Sequence[ViewRecord]) -> dict[str, Any]:
+    """The ``per_object`` entry of ``eval-estimator`` for records of one object (or a pool).
+
+    Recalls and VSS are over all views (a miss fails); medians/means of pose errors, the
+    ambiguity accuracy and the distribution metrics are over views with a detection; None where
+    no view qualifies. F1 pools the 2-D counts of every image.
+    """
+    if not records:
+        raise ValueError("aggregate needs at least one ViewRecord")
+    det = [r for r in records if r.detected]
+    diam = np.array([r.diameter_m for r in records])
+    tp, fp, fn = (sum(getattr(r, k) for r in records) for k in ("tp", "fp", "fn"))
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    axes = [r.axis_err_deg for r in det if math.isfinite(r.axis_err_deg)]
+
+    def stat(fn_: Callable[[np.ndarray], float], key: str) -> float | None:
+        vals = np.array([getattr(r, key) for r in det], dtype=np.float64)
+        vals = vals[np.isfinite(vals)]
+        return float(fn_(vals)) if len(vals) else None
+
+    vss_vals = [r.vss for r in records if not math.isnan(r.vss)]
+    return {
+        "adi": float(recall_at(np.array([r.adi_m for r in records]) / diam, ADD_THRESHOLD)),
+        "vss": float(np.mean(vss_vals)) if vss_vals else None,
+        "add": float(recall_at(np.array([r.add_m for r in records]) / diam, ADD_THRESHOLD)),
+        "rot_err_deg": stat(np.median, "rot_err_deg"),
+        "trans_err_mm": stat(np.median, "trans_err_mm"),
+        "f1": f1,
+        "ambiguity_accuracy": (
+            float(np.mean([r.pred_ambiguous == r.gt_ambiguous for r in det])) if det else None
+        ),
+        "axis_err_deg": float(np.mean(axes)) if axes else None,
+        "best_hyp_rot_err_deg": stat(np.median, "best_hyp_rot_err_deg"),
+        "spread_deg": stat(np.mean, "spread_deg"),
+        "log_likelihood": stat(np.mean, "log_likelihood"),
+        "images": len(records),
+        "detected": len(det),
+        "detection_precision": precision,
+        "detection_recall": recall,
+        "gt_ambiguous_fraction": float(np.mean([r.gt_ambiguous for r in records])),
+        "log_likelihood_median": stat(np.median, "log_likelihood"),
+    }
+
+
+def ambiguity_summary(records: Sequence[ViewRecord]) -> dict[str, Any]:
+    """Ambiguity detection split by the ground-truth label (the paper reports > 99% on
+    unambiguous and 82% on ambiguous views, 24 deg mean axis deviation): accuracies over
+    detected views of each label, and the mean axis error."""
+    det = [r for r in records if r.detected]
+    amb = [r for r in det if r.gt_ambiguous]
+    una = [r for r in det if not r.gt_ambiguous]
+    axes = [r.axis_err_deg for r in amb if math.isfinite(r.axis_err_deg)]
+    return {
+        "views": len(det),
+        "ambiguous_views": len(amb),
+        "unambiguous_views": len(una),
+        "accuracy": float(np.mean([r.pred_ambiguous == r.gt_ambiguous for r in det]))
+        if det
+        else None,
+        "accuracy_ambiguous": float(np.mean([bool(r.pred_ambiguous) for r in amb]))
+        if amb
+        else None,
+        "accuracy_unambiguous": (
+            float(np.mean([not r.pred_ambiguous for r in una])) if una else None
+        ),
+        "axis_err_deg": float(np.mean(axes)) if axes else None,
+        "axis_views": len(axes),
+    }
+
+
+def reliability_table(
+    records: Sequence[ViewRecord], thresholds_deg: Sequence[float]
+) -> list[dict[str, Any]]:
+    """The paper's reliability table (Fig. 8): metrics of the views whose hypotheses' spread
+    (``rotation_std_deg``) is below each threshold, and the share rejected.
+
+    Runs over views with a detection; ``inf`` as a threshold keeps them all.
+    """
+    det = [r for r in records if r.detected]
+    rows = []
+    for thr in thresholds_deg:
+        kept = [r for r in det if r.rotation_std_deg < thr]
+        row: dict[str, Any] = {
+            "std_below_deg": _finite_or_none(float(thr)),
+            "views": len(kept),
+            "rejects": 1.0 - len(kept) / len(det) if det else None,
+        }
+        row.update(_pose_summary(kept))
+        rows.append(row)
+    return rows
+
+
+def reliability_bins(records: Sequence[ViewRecord], bins: int = 4) -> list[dict[str, Any]]:
+    """Views with a detection binned by spread quantiles (``bins`` equal-count bins)."""
+    det = sorted((r for r in records if r.detected), key=lambda r: r.rotation_std_deg)
+    rows = []
+    for b, chunk in enumerate(np.array_split(np.arange(len(det)), bins)):
+        kept = [det[i] for i in chunk]
+        if not kept:
+            continue
+        row: dict[str, Any] = {
+            "bin": b + 1,
+            "std_min_deg": kept[0].rotation_std_deg,
+            "std_max_deg": kept[-1].rotation_std_deg,
+            "views": len(kept),
+        }
+        row.update(_pose_summary(kept))
+        rows.append(row)
+    return rows
+
+
+def _pose_summary(kept: Sequence[ViewRecord]) -> dict[str, Any]:
+    if not kept:
+        return {k: None for k in ("rot_err_deg", "trans_err_mm", "vss", "add", "adi")}
+    rel = lambda key: np.array([getattr(r, key) / r.diameter_m for r in kept])  # noqa: E731
+    vss_vals = [r.vss for r in kept if not math.isnan(r.vss)]
+    return {
+        "rot_err_deg": float(np.median([r.rot_err_deg for r in kept])),
+        "trans_err_mm": float(np.median([r.trans_err_mm for r in kept])),
+        "vss": float(np.mean(vss_vals)) if vss_vals else None,
+        "add": float(recall_at(rel("add_m"), ADD_THRESHOLD)),
+        "adi": float(recall_at(rel("adi_m"), ADD_THRESHOLD)),
+    }
+
+
+def _finite_or_none(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+# ------------------------------------------------------------------------- rendering views
+class PoseRenderer:
+    """Renders one object alone at camera-frame poses in the sampler's current scene.
+
+    The approach of :meth:`EstimatorPerceiver.render_scores`: a scratch ``MjData`` copies the
+    scene state (so camera jitter, lights and colours are the sample's), the object is moved to
+    the pose, and the sampler's renderer draws it. The scene itself is never touched.
+    """
+
+    def __init__(self, sampler: SceneSampler):
+        self.scene = sampler.scene
+        self.renderer = sampler.renderer
+        self._data = mujoco.MjData(self.scene.model)
+
+    def _place(self, name: str, q_cam: np.ndarray, t_cam: np.ndarray, cam: CameraPose) -> None:
+        sc, d, m = self.scene, self._data, self.scene.model
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = sc.data.qpos
+        d.mocap_pos[:] = sc.data.mocap_pos
+        d.mocap_quat[:] = sc.data.mocap_quat
+        h = sc.handles[name]
+        d.qpos[h.qpos_adr : h.qpos_adr + 3] = cam.R_world_cam @ np.asarray(t_cam) + cam.t_world_cam
+        R_w = cam.R_world_cam @ quat_to_matrix(np.asarray(q_cam, dtype=np.float64))
+        d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_camlight(m, d)
+
+    def mask(self, name: str, q_cam: np.ndarray, t_cam: np.ndarray, cam: CameraPose) -> np.ndarray:
+        """Boolean ``(H, W)`` silhouette of ``name`` (visible parts) at the pose."""
+        self._place(name, q_cam, t_cam, cam)
+        ids = list(self.scene.handles[name].visual_geom_ids.values())
+        return np.isin(self.renderer.segmentation(self._data), ids)
+
+    def edge_scores(
+        self, image: np.ndarray, cam: CameraPose, name: str, quats: np.ndarray, ts: np.ndarray
+    ) -> np.ndarray:
+        """Edge agreement of ``image`` with a render at each pose (the envs' mode check)."""
+        ids = list(self.scene.handles[name].visual_geom_ids.values())
+        scores = np.zeros(len(quats))
+        for k, (q, t) in enumerate(zip(quats, ts, strict=True)):
+            self._place(name, q, t, cam)
+            rendered = self.renderer.rgb(self._data)
+            mask = np.isin(self.renderer.segmentation(self._data), ids)
+            scores[k] = edge_score(image, rendered, mask) if mask.any() else 0.0
+        return scores
+
+
+@dataclass(frozen=True)
+class AnalysedView:
+    """One test view after Algorithm 1 (kept for figures): the sample, all detections, the
+    analysed top detection of the object's class (camera frame) or None, and its record."""
+
+    sample: dict[str, Any]
+    detections: list[RawDetection]
+    pose_set: PoseSet | None
+    record: ViewRecord
+
+
+def iterate_views(
+    estimator: Estimator,
+    name: str,
+    indices: Sequence[int],
+    seed: int,
+    verify_modes: bool = True,
+) -> Any:
+    """Yield an :class:`AnalysedView` for each test-split index of single-object scenes of
+    ``name`` (renders on the fly; deterministic in ``(seed, index)``)."""
+    if name not in estimator.class_names:
+        raise ValueError(
+            f"the estimator does not know object {name!r}; its classes: {list(estimator.class_names)}"
+        )
+    obj = load_object(name)
+    class_id = estimator.class_names.index(name)
+    cfg = estimator.config
+    sampler = SceneSampler(
+        DatasetConfig(objects=(name,), image_size=cfg.image_size, max_objects=1, ground_truth=True)
+    )
+    try:
+        view = PoseRenderer(sampler)
+        for i in indices:
+            s = sampler.sample(seed, "test", int(i))
+            image = s["image"]
+            cam = sampler.renderer.camera_pose(sampler.scene.data)
+            dets = estimator.detect(image)[0]
+            own = [d for d in dets if d.class_id == class_id]
+            ps, masks = None, None
+            if own:
+                d = max(own, key=lambda det: det.score)
+
+                scorer = functools.partial(view.edge_scores, image, cam, name)
+                ps = analyze_hypotheses(
+                    d.quaternions,
+                    d.depths_m,
+                    d.center_px,
+                    s["K"],
+                    threshold=cfg.ambiguity_threshold,
+                    bandwidth=cfg.meanshift_bandwidth,
+                    mode_scorer=scorer if verify_modes else None,
+                    class_id=d.class_id,
+                    score=d.score,
+                    box_xyxy=d.box_xyxy,
+                )
+                j = _single_gt_index(s, class_id)
+                t_gt = backproject(s["centers_px"][j], float(s["depths_m"][j]), s["K"])
+                masks = (
+                    view.mask(name, ps.rotation, ps.translation_m, cam),
+                    view.mask(name, s["quaternions"][j], t_gt, cam),
+                )
+            rec = score_view(obj, s, dets, ps, class_id, int(i), masks)
+            yield AnalysedView(s, dets, ps, rec)
+    finally:
+        sampler.close()
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Records and aggregates of one checkpoint."""
+
+    checkpoint: str
+    num_hypotheses: int
+    seed: int
+    records: dict[str, list[ViewRecord]]
+
+    def per_object(self) -> dict[str, dict[str, Any]]:
+        return {name: aggregate(recs) for name, recs in self.records.items()}
+
+    def to_dict(self, include_views: bool = False) -> dict[str, Any]:
+        """The ``eval-estimator`` JSON document."""
+        doc: dict[str, Any] = {
+            "checkpoint": self.checkpoint,
+            "num_hypotheses": self.num_hypotheses,
+            "seed": self.seed,
+            "split": "test",
+            "per_object": self.per_object(),
+        }
+        if include_views:
+            doc["views"] = {n: [r.to_dict() for r in rs] for n, rs in self.records.items()}
+        return doc
+
+
+def evaluate_estimator(
+    estimator: Estimator,
+    objects: Sequence[str],
+    num_images: int,
+    seed: int,
+    checkpoint: str = "",
+    progress: bool = True,
+) -> EvaluationResult:
+    """Evaluate ``estimator`` on ``num_images`` single-object test scenes per object."""
+    from tqdm import tqdm
+
+    if num_images < 1:
+        raise ValueError(f"num_images must be >= 1, got {num_images}")
+    bad = [o for o in objects if o not in OBJECT_NAMES]
+    if bad or not objects:
+        raise ValueError(f"unknown objects {bad or list(objects)}; allowed: {list(OBJECT_NAMES)}")
+    records: dict[str, list[ViewRecord]] = {}
+    bar = tqdm(total=num_images * len(objects), disable=not progress, desc="eval", unit="img")
+    for name in objects:
+        bar.set_postfix_str(name)
+        records[name] = []
+        for v in iterate_views(estimator, name, range(num_images), seed):
+            records[name].append(v.record)
+            bar.update(1)
+    bar.close()
+    return EvaluationResult(checkpoint, estimator.num_hypotheses, seed, records)
+
+
+# ----------------------------------------------------------------------------- reporting
+_TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    ("adi", "ADI [%]", "pct"),
+    ("vss", "VSS [%]", "pct"),
+    ("add", "ADD [%]", "pct"),
+    ("rot_err_deg", "Rot. [deg]", "f1"),
+    ("trans_err_mm", "Trans. [mm]", "f1"),
+    ("f1", "F1 [%]", "pct"),
+    ("ambiguity_accuracy", "Amb. acc. [%]", "pct"),
+    ("axis_err_deg", "Axis [deg]", "f1"),
+    ("best_hyp_rot_err_deg", "Best hyp. [deg]", "f1"),
+    ("spread_deg", "Spread [deg]", "f1"),
+    ("log_likelihood", "Log-lik.", "f2"),
+    ("images", "Images", "int"),
+)
+
+
+def format_value(value: Any, kind: str) -> str:
+    """Table cell: ``pct`` (fraction -> percent, 1 decimal), ``f1``/``f2`` decimals, ``int``;
+    None is an en dash."""
+    if value is None:
+        return "–"
+    if kind == "pct":
+        return f"{100.0 * value:.1f}"
+    if kind == "int":
+        return str(int(value))
+    return f"{value:.{int(kind[1])}f}"
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def per_object_markdown(per_object: Mapping[str, Mapping[str, Any]]) -> str:
+    """The ``eval-estimator`` markdown table: one row per object."""
+    header = ["Object", *(label for _, label, _ in _TABLE_COLUMNS)]
+    rows = [
+        [name, *(format_value(m.get(key), kind) for key, _, kind in _TABLE_COLUMNS)]
+        for name, m in per_object.items()
+    ]
+    return markdown_table(header, rows)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file and a rename."""
+    import os
+    import tempfile
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# ------------------------------------------------------------------------------ checkpoints
+def resolve_checkpoint(spec: str) -> Path:
+    """``multi``/``single`` -> the shipped stem; anything else is a path stem (or a
+    ``.safetensors``/``.json`` file). Raises FileNotFoundError naming the missing file."""
+    from ambigrasp.envs.estimator_perception import CHECKPOINT_DIR
+
+    if spec in SHIPPED_CHECKPOINTS:
+        stem = CHECKPOINT_DIR / spec
+    else:
+        p = Path(spec)
+        stem = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
+    for f in (stem.with_suffix(".safetensors"), stem.with_suffix(".json")):
+        if not f.is_file():
+            what = f"the shipped {spec!r} checkpoint" if spec in SHIPPED_CHECKPOINTS else spec
+            raise FileNotFoundError(
+                f"checkpoint file {f} does not exist ({what}); allowed: 'multi', 'single' or the "
+                "stem of a train-estimator export (<stem>.safetensors + <stem>.json)"
+            )
+    return stem
+
+
+def load_for_evaluation(spec: str, score_threshold: float | None = None) -> tuple[Estimator, Path]:
+    """Load a checkpoint for evaluation, optionally overriding its detection threshold."""
+    import dataclasses
+
+    from ambigrasp.perception.checkpoint import load_estimator
+
+    stem = resolve_checkpoint(spec)
+    est = load_estimator(stem)
+    if score_threshold is not None:
+        if not 0.0 <= score_threshold <= 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1], got {score_threshold!r}")
+        cfg = dataclasses.replace(est.config, score_threshold=float(score_threshold))
+        est.model.config = cfg
+        est = Estimator(est.model, cfg)
+    return est, stem
+
+
+# -------------------------------------------------------------------------------- figures
+def write_figures(
+    estimator: Estimator,
+    objects: Sequence[str],
+    out_dir: str | Path,
+    seed: int = 0,
+    views_per_object: int = 2,
+    single: Estimator | None = None,
+    search: int = 12,
+) -> list[Path]:
+    """Bingham plots and hypothesis overlays of a few test views per object (PNG).
+
+    For each object, up to ``views_per_object`` views among the first ``search`` test indices
+    with a detection, preferring one ambiguous and one unambiguous view where both occur:
+    ``<object>_<index>_bingham.png`` (:func:`~ambigrasp.perception.plotting.plot_bingham`: the
+    hypotheses, the equivalent true rotations as green stars, and the M = 1 estimate of
+    ``single`` as a red cross) and ``<object>_<index>_overlay.png``
+    (:func:`~ambigrasp.envs.overlay.draw_pose_set`; the camera frame is passed as the world
+    with an identity camera pose; the true pose is the white triad).
+    """
+    from PIL import Image
+
+    from ambigrasp.envs.overlay import draw_pose_set
+    from ambigrasp.perception.plotting import plot_bingham
+
+    out = Path(out_dir)
+    identity = CameraPose(np.eye(3), np.zeros(3))
+    written: list[Path] = []
+    for name in objects:
+        found = [v for v in iterate_views(estimator, name, range(search), seed) if v.pose_set]
+        firsts = {}
+        for v in found:
+            firsts.setdefault(v.record.gt_ambiguous, v)
+        chosen = list(firsts.values())[:views_per_object]
+        chosen += [v for v in found if v not in chosen][: views_per_object - len(chosen)]
+        chosen.sort(key=lambda v: v.record.index)
+        sh: dict[int, PoseSet | None] = {}
+        if single is not None:
+            wanted = [c.record.index for c in chosen]
+            sh = {v.record.index: v.pose_set for v in iterate_views(single, name, wanted, seed)}
+        for v in chosen:
+            s, ps, rec = v.sample, v.pose_set, v.record
+            if ps is None:
+                continue
+            j = _single_gt_index(s, estimator.class_names.index(name))
+            lo, hi = (int(x) for x in s["equivalent_offsets"][j : j + 2])
+            single_ps = sh.get(rec.index)
+            tag = "ambiguous" if rec.gt_ambiguous else "unambiguous"
+            written.append(
+                plot_bingham(
+                    ps.hypotheses,
+                    ground_truth=s["equivalent_quaternions"][lo:hi],
+                    single=None if single_ps is None else single_ps.rotation,
+                    path=out / f"{name}_{rec.index}_bingham.png",
+                    title=(
+                        f"{name} (test view {rec.index}, {tag}): M = {ps.num_hypotheses}, "
+                        f"{ps.num_modes} mode(s), rot. err. {rec.rot_err_deg:.1f} deg"
+                    ),
+                )
+            )
+            t_gt = backproject(s["centers_px"][j], float(s["depths_m"][j]), s["K"])
+            img = draw_pose_set(s["image"], ps, s["K"], identity, truth=(t_gt, s["quaternions"][j]))
+            path = out / f"{name}_{rec.index}_overlay.png"
+            _save_png_atomic(Image.fromarray(img), path)
+            written.append(path)
+    return written
+
+
+def _save_png_atomic(image: Any, path: Path) -> None:
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        image.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
