@@ -28,10 +28,12 @@ from .anchors import cxcywh_to_xyxy, encode_boxes, encode_centers, match_anchors
 from .model import EstimatorConfig, ModelOutput
 
 __all__ = [
+    "EncodedTargets",
     "LossSchedule",
     "LossTerms",
     "Target",
     "WTASchedule",
+    "encode_targets",
     "hypothesis_dropout_mask",
     "loss_schedule",
     "meta_loss",
@@ -83,13 +85,28 @@ class LossTerms(NamedTuple):
 
 
 @dataclass(frozen=True)
-class _Encoded:
-    labels: torch.Tensor  # (B, A) int64, 0 = background
-    pos: torch.Tensor  # (B, A) bool
-    box: torch.Tensor  # (P, 4) encoded targets of positives
-    center: torch.Tensor  # (P, 2)
-    quat: torch.Tensor  # (P, 4)
-    depth: torch.Tensor  # (P,) encoded log-depth
+class EncodedTargets:
+    """Anchor-level targets of a batch (B images, A anchors, P positive anchors in row-major
+    (image, anchor) order)."""
+
+    labels: torch.Tensor
+    """(B, A) int64 class label per anchor, 0 = background, c + 1 = class c."""
+    pos: torch.Tensor
+    """(B, A) bool, positive anchors."""
+    box: torch.Tensor
+    """(P, 4) encoded box targets of the positives."""
+    center: torch.Tensor
+    """(P, 2) encoded object-origin targets."""
+    quat: torch.Tensor
+    """(P, 4) ground-truth quaternions (w-x-y-z)."""
+    depth: torch.Tensor
+    """(P,) encoded log-depth targets."""
+
+    def pose_index(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(image_index (P,), anchor_index (P,))`` of the positives, for
+        :meth:`~.model.MultiHypothesisSSD.forward`'s ``pose_index``."""
+        idx = torch.nonzero(self.pos)
+        return idx[:, 0], idx[:, 1]
 
 
 def loss_schedule(
@@ -184,12 +201,13 @@ def meta_loss(
     return w_min * best + w_sum * summed
 
 
-def _encode_targets(
+def encode_targets(
     targets: Sequence[Target],
     anchors: torch.Tensor,
     depth_anchor_m: torch.Tensor,
     config: EstimatorConfig,
-) -> _Encoded:
+) -> EncodedTargets:
+    """SSD matching (:func:`~.anchors.match_anchors`) and target encoding of a batch."""
     anchors_xyxy = cxcywh_to_xyxy(anchors)
     labels, box, center, quat, depth = [], [], [], [], []
     for t in targets:
@@ -205,7 +223,7 @@ def _encode_targets(
         quat.append(t.quaternions[idx])
         depth.append(torch.log(t.depths_m[idx] / depth_anchor_m[pos]) / config.depth_variance)
     lab_all = torch.stack(labels)
-    return _Encoded(
+    return EncodedTargets(
         labels=lab_all,
         pos=lab_all > 0,
         box=torch.cat(box),
@@ -229,6 +247,7 @@ def multi_hypothesis_loss(
     dropout_p: float = 0.5,
     neg_pos_ratio: int = 3,
     generator: torch.Generator | None = None,
+    encoded: EncodedTargets | None = None,
 ) -> LossTerms:
     """The full loss of Eq. 8 for a batch.
 
@@ -245,13 +264,17 @@ def multi_hypothesis_loss(
         dropout_p: hypotheses dropout probability (paper: 0.5; 0 disables, e.g. validation).
         neg_pos_ratio: hard negatives per positive (3, as SSD).
         generator: torch generator of the dropout draw (determinism).
+        encoded: :func:`encode_targets` of ``targets`` when already computed -- required when
+            ``output`` holds the pose of the positive anchors only (``pose_index``).
     """
     if len(targets) != output.logits.shape[0]:
         raise ValueError(
             f"{len(targets)} targets for a batch of {output.logits.shape[0]} images; allowed: "
             "one target per image"
         )
-    enc = _encode_targets(targets, anchors, depth_anchor_m, config)
+    enc = (
+        encoded if encoded is not None else encode_targets(targets, anchors, depth_anchor_m, config)
+    )
     b, a, _ = output.logits.shape
     num_pos_img = enc.pos.sum(dim=1)
     num_pos = int(num_pos_img.sum())
@@ -272,11 +295,18 @@ def multi_hypothesis_loss(
     fit_target = torch.cat([enc.box, enc.center], dim=-1)
     fit_loss = F.smooth_l1_loss(fit_pred, fit_target, reduction="sum", beta=1.0)
 
-    m = output.quaternions.shape[2]
-    q_pred = output.quaternions[pos]  # (P, M, 4)
+    sparse = output.quaternions.dim() == 3
+    q_pred = output.quaternions if sparse else output.quaternions[pos]  # (P, M, 4)
+    d_pred = output.depth_offsets if sparse else output.depth_offsets[pos]  # (P, M)
+    if q_pred.shape[0] != num_pos:
+        raise ValueError(
+            f"output holds the pose of {q_pred.shape[0]} anchors but the targets have {num_pos} "
+            "positives; pass pose_index=encoded.pose_index() to the model and encoded= here"
+        )
+    m = q_pred.shape[1]
     angles = rotation_angle(q_pred, enc.quat[:, None, :])  # (P, M)
     depth_err = F.smooth_l1_loss(
-        output.depth_offsets[pos], enc.depth[:, None].expand(-1, m), reduction="none", beta=1.0
+        d_pred, enc.depth[:, None].expand(-1, m), reduction="none", beta=1.0
     )
     per_hyp = angles + lam * depth_err
     if dropout_p > 0.0 and m > 1:

@@ -204,9 +204,11 @@ class ModelOutput(NamedTuple):
     center_offsets: torch.Tensor
     """(B, A, 2) offsets of the projected object origin (see :func:`.anchors.encode_centers`)."""
     quaternions: torch.Tensor
-    """(B, A, M, 4) unit quaternions w-x-y-z, object -> camera (OpenCV), either hemisphere."""
+    """(B, A, M, 4) unit quaternions w-x-y-z, object -> camera (OpenCV), either hemisphere;
+    (P, M, 4) for the anchors selected by ``pose_index`` (see :meth:`MultiHypothesisSSD.forward`)."""
     depth_offsets: torch.Tensor
-    """(B, A, M) encoded log-depths ``log(depth / d_anchor) / depth_variance``."""
+    """(B, A, M) encoded log-depths ``log(depth / d_anchor) / depth_variance``; (P, M) when
+    selected."""
 
 
 def preprocess(images: torch.Tensor) -> torch.Tensor:
@@ -297,25 +299,47 @@ class MultiHypothesisSSD(nn.Module):
             tops.append(y)
         return [head(t) for head, t in zip(self.heads, reversed(tops), strict=True)]
 
-    def forward(self, x: torch.Tensor) -> ModelOutput:
+    def forward(
+        self, x: torch.Tensor, pose_index: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> ModelOutput:
+        """Run the network.
+
+        Args:
+            x: ``(B, 3, H, W)`` from :func:`preprocess`.
+            pose_index: optional ``(image_index (P,), anchor_index (P,))``: compute the pose
+                outputs of these anchors only (training needs them at the positive anchors
+                alone, which saves most of the pose head's cost at large M).
+
+        Returns:
+            :class:`ModelOutput`; with ``pose_index`` its ``quaternions`` are ``(P, M, 4)`` and
+            ``depth_offsets`` ``(P, M)``, in the order of ``pose_index``.
+        """
         b = x.shape[0]
         m = self.config.num_hypotheses
-        det: list[torch.Tensor] = []
-        pose: list[torch.Tensor] = []
-        for f, dp, pp in zip(
-            self.head_features(x), self.det_predictors, self.pose_predictors, strict=True
-        ):
-            det.append(dp(f).permute(0, 2, 3, 1).reshape(b, -1, self.num_det))
-            pose.append(pp(f).permute(0, 2, 3, 1).reshape(b, -1, m, 5))
+        feats = self.head_features(x)
+        det = [
+            dp(f).permute(0, 2, 3, 1).reshape(b, -1, self.num_det)
+            for f, dp in zip(feats, self.det_predictors, strict=True)
+        ]
         d = torch.cat(det, dim=1)
-        p = torch.cat(pose, dim=1)
+        if pose_index is None:
+            p = torch.cat(
+                [
+                    pp(f).permute(0, 2, 3, 1).reshape(b, -1, m, 5)
+                    for f, pp in zip(feats, self.pose_predictors, strict=True)
+                ],
+                dim=1,
+            )
+            quats, depth = F.normalize(p[..., :4], dim=-1, eps=1e-8), p[..., 4]
+        else:
+            quats, depth = self.pose_at(feats, *pose_index)
         c1 = self.config.num_classes + 1
         return ModelOutput(
             logits=d[..., :c1],
             box_offsets=d[..., c1 : c1 + 4],
             center_offsets=d[..., c1 + 4 : c1 + 6],
-            quaternions=F.normalize(p[..., :4], dim=-1, eps=1e-8),
-            depth_offsets=p[..., 4],
+            quaternions=quats,
+            depth_offsets=depth,
         )
 
     def pose_at(
@@ -333,27 +357,25 @@ class MultiHypothesisSSD(nn.Module):
             ``(K, M, 4)`` unit quaternions (w-x-y-z) and ``(K, M)`` encoded log-depths.
         """
         m = self.config.num_hypotheses
-        k = anchor_index.shape[0]
-        quats = torch.empty(k, m, 4)
-        depth = torch.empty(k, m)
+        out = features[0].new_zeros(anchor_index.shape[0], 5 * m)
         start = 0
         for f, pp, a in zip(
             features, self.pose_predictors, self.config.anchors_per_cell, strict=True
         ):
-            cells = f.shape[-2] * f.shape[-1]
-            stop = start + cells * a
-            sel = (anchor_index >= start) & (anchor_index < stop)
-            if bool(sel.any()):
-                local = anchor_index[sel] - start
-                cell, shape = local // a, local % a
-                vec = f.flatten(2)[image_index[sel], :, cell]  # (k_l, head_width)
-                weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, head_width)
-                bias = pp.bias.view(a, self.num_pose)[shape]
-                out = (torch.bmm(weight, vec[:, :, None])[..., 0] + bias).view(-1, m, 5)
-                quats[sel] = F.normalize(out[..., :4], dim=-1, eps=1e-8)
-                depth[sel] = out[..., 4]
+            stop = start + f.shape[-2] * f.shape[-1] * a
+            # Every level enters the graph, even with no anchor selected, so that each
+            # parameter gets a (zero) gradient -- DDP's reducer expects all of them.
+            sel = torch.nonzero((anchor_index >= start) & (anchor_index < stop)).squeeze(1)
+            local = anchor_index[sel] - start
+            cell, shape = local // a, local % a
+            vec = f.flatten(2)[image_index[sel], :, cell]  # (k_l, head_width)
+            weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, head_width)
+            bias = pp.bias.view(a, self.num_pose)[shape]
+            level_out = torch.bmm(weight, vec[:, :, None])[..., 0] + bias
+            out = out.index_copy(0, sel, level_out)
             start = stop
-        return quats, depth
+        out = out.view(-1, m, 5)
+        return F.normalize(out[..., :4], dim=-1, eps=1e-8), out[..., 4]
 
     def depth_anchor_m(self) -> torch.Tensor:
         """``(A,)`` depth prior of every anchor, metres (see the module docstring)."""

@@ -38,7 +38,14 @@ from .checkpoint import (
 )
 from .data import Batch, Sample, augment_image, collate
 from .inference import select_candidates
-from .loss import LossSchedule, WTASchedule, loss_schedule, multi_hypothesis_loss, rotation_angle
+from .loss import (
+    LossSchedule,
+    WTASchedule,
+    encode_targets,
+    loss_schedule,
+    multi_hypothesis_loss,
+    rotation_angle,
+)
 from .model import EstimatorConfig, MultiHypothesisSSD, preprocess
 
 __all__ = ["PRESETS", "TrainConfig", "evaluate", "preset", "train"]
@@ -495,7 +502,8 @@ def train(
             for group in optimizer.param_groups:
                 group["lr"] = _lr_at(train_cfg, step)
             gen = torch.Generator().manual_seed(_seed_int(train_cfg.seed, 3, step, rank))
-            output = net(preprocess(batch.images))
+            encoded = encode_targets(batch.targets, model.anchors, depth_anchor, est_cfg)
+            output = net(preprocess(batch.images), pose_index=encoded.pose_index())
             terms = multi_hypothesis_loss(
                 output,
                 batch.targets,
@@ -508,6 +516,7 @@ def train(
                 lam=train_cfg.lam,
                 dropout_p=train_cfg.dropout_p,
                 generator=gen,
+                encoded=encoded,
             )
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
@@ -589,9 +598,10 @@ def train_samples_per_second(
     times = []
     for _ in range(steps + 2):
         t = time.perf_counter()
-        out = model(preprocess(batch.images))
+        enc = encode_targets(batch.targets, model.anchors, depth_anchor, est_cfg)
+        out = model(preprocess(batch.images), pose_index=enc.pose_index())
         terms = multi_hypothesis_loss(
-            out, batch.targets, model.anchors, depth_anchor, est_cfg, sched
+            out, batch.targets, model.anchors, depth_anchor, est_cfg, sched, encoded=enc
         )
         optimizer.zero_grad()
         terms.total.backward()

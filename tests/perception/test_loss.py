@@ -10,6 +10,7 @@ from toy import toy_config
 
 from ambigrasp.perception.loss import (
     Target,
+    encode_targets,
     hypothesis_dropout_mask,
     loss_schedule,
     meta_loss,
@@ -214,3 +215,43 @@ def test_loss_backward_finite_on_random_model() -> None:
         multi_hypothesis_loss(
             out, [target], model.anchors, model.depth_anchor_m(), cfg, loss_schedule(0.0, 4)
         )
+
+
+def test_sparse_pose_output_gives_the_same_loss_and_gradients() -> None:
+    """Training computes the pose head at the positive anchors only (pose_index)."""
+    cfg = toy_config(4)
+    torch.manual_seed(0)
+    model = MultiHypothesisSSD(cfg).eval()
+    x = preprocess(torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8))
+    target = Target(
+        boxes=torch.tensor([[10.0, 10.0, 30.0, 30.0], [34.0, 30.0, 60.0, 58.0]]),
+        classes=torch.tensor([0, 1]),
+        quaternions=torch.stack([_qz(1.0), _qz(-2.0)]),
+        depths_m=torch.tensor([0.15, 0.12]),
+        centers_px=torch.tensor([[20.0, 20.0], [47.0, 44.0]]),
+    )
+    targets = [target, target._replace(boxes=target.boxes + 2.0)]
+    sched = loss_schedule(0.4, 4)
+    enc = encode_targets(targets, model.anchors, model.depth_anchor_m(), cfg)
+    grads = []
+    values = []
+    for sparse in (False, True):
+        model.zero_grad()
+        out = model(x, pose_index=enc.pose_index() if sparse else None)
+        terms = multi_hypothesis_loss(
+            out,
+            targets,
+            model.anchors,
+            model.depth_anchor_m(),
+            cfg,
+            sched,
+            generator=torch.Generator().manual_seed(3),
+            encoded=enc if sparse else None,
+        )
+        terms.total.backward()
+        values.append(terms.total.detach())
+        grads.append([p.grad.clone() for p in model.parameters()])
+    assert enc.pos.sum() > 2
+    torch.testing.assert_close(values[0], values[1])
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

@@ -170,3 +170,14 @@ def test_batched_nms_keeps_classes_apart() -> None:
         p = torch.tensor(perm)
         kept = batched_nms(boxes[p], scores[p], classes[p], 0.5)
         assert sorted(p[kept].tolist()) == [0, 1]
+
+
+def test_every_parameter_gets_a_gradient_without_positives() -> None:
+    # DDP (gloo) needs a gradient for every parameter on every rank, every step.
+    model = MultiHypothesisSSD(toy_config(3))
+    x = preprocess(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))
+    empty = torch.zeros(0, dtype=torch.int64)
+    out = model(x, pose_index=(empty, empty))
+    assert out.quaternions.shape == (0, 3, 4) and out.depth_offsets.shape == (0, 3)
+    (out.logits.sum() + out.quaternions.sum() + out.depth_offsets.sum()).backward()
+    assert all(p.grad is not None for p in model.parameters())
