@@ -1,0 +1,217 @@
+"""eval-estimator: metric aggregation on constructed detections, end to end on a tiny
+checkpoint, and CLI errors."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ambigrasp.envs.camera import intrinsics_from_fovy
+from ambigrasp.envs.estimator_eval import (
+    SINGLE_HYPOTHESIS_CONCENTRATION,
+    aggregate,
+    ambiguity_summary,
+    mixture_log_likelihood,
+    reliability_bins,
+    reliability_table,
+    score_view,
+    symmetric_rotation_errors,
+)
+from ambigrasp.envs.objects import OBJECT_NAMES, load_object
+from ambigrasp.perception.bingham import normalization_constant
+from ambigrasp.perception.inference import RawDetection
+from ambigrasp.perception.poseset import analyze_hypotheses
+from ambigrasp.perception.rotations import (
+    axis_angle_to_quat,
+    matrix_to_quat,
+    quat_multiply,
+    quat_to_matrix,
+)
+
+_K = intrinsics_from_fovy(45.0, 128, 128)
+_Q_GT = axis_angle_to_quat(np.array([0.3, -0.5, 0.8]), 2.2)
+_DEPTH_M = 0.5
+_CENTER = np.array([64.0, 60.0])
+_BOX = np.array([40.0, 30.0, 90.0, 95.0])
+
+
+def _sample(name: str, ambiguous: bool = True) -> dict:
+    """A single-object ground-truth sample built by hand (no rendering)."""
+    obj = load_object(name)
+    R = quat_to_matrix(_Q_GT)
+    eq = (
+        np.stack([matrix_to_quat(R @ S[:3, :3]) for S in obj.symmetries])
+        if ambiguous
+        else _Q_GT[None]
+    )
+    return {
+        "K": _K,
+        "boxes": _BOX[None].astype(np.float32),
+        "classes": np.array([OBJECT_NAMES.index(name)]),
+        "quaternions": _Q_GT[None].astype(np.float32),
+        "depths_m": np.array([_DEPTH_M], np.float32),
+        "centers_px": _CENTER[None].astype(np.float32),
+        "ambiguous": np.array([ambiguous]),
+        "axes": np.full((1, 3), np.nan, np.float32),
+        "equivalent_quaternions": eq.astype(np.float32),
+        "equivalent_offsets": np.array([0, len(eq)]),
+    }
+
+
+def _detection(name: str, q: np.ndarray, m: int = 30) -> RawDetection:
+    return RawDetection(
+        class_id=OBJECT_NAMES.index(name),
+        score=0.9,
+        box_xyxy=_BOX.astype(np.float32),
+        center_px=_CENTER.astype(np.float32),
+        quaternions=np.tile(q, (m, 1)).astype(np.float32),
+        depths_m=np.full(m, _DEPTH_M, np.float32),
+    )
+
+
+def _record(name: str, q: np.ndarray, ambiguous: bool = True, index: int = 0):
+    det = _detection(name, q)
+    ps = analyze_hypotheses(det.quaternions, det.depths_m, det.center_px, _K, box_xyxy=_BOX)
+    mask = np.zeros((128, 128), bool)
+    mask[30:95, 40:90] = True
+    sample = _sample(name, ambiguous)
+    return score_view(
+        load_object(name), sample, [det], ps, OBJECT_NAMES.index(name), index, (mask, mask)
+    )
+
+
+def test_perfect_detection_scores_perfectly() -> None:
+    agg = aggregate([_record("asym_bracket", _Q_GT, ambiguous=False)])
+    assert agg["adi"] == 1.0 and agg["add"] == 1.0 and agg["vss"] == 1.0 and agg["f1"] == 1.0
+    assert agg["rot_err_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert agg["trans_err_mm"] == pytest.approx(0.0, abs=1e-3)
+    assert agg["best_hyp_rot_err_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert agg["spread_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert agg["ambiguity_accuracy"] == 1.0 and agg["axis_err_deg"] is None
+
+
+def test_box_turned_half_way_is_right_up_to_symmetry() -> None:
+    flip = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), math.pi)  # the box's 2-fold z axis
+    assert any(
+        np.allclose(S[:3, :3], quat_to_matrix(flip), atol=1e-9)
+        for S in load_object("box").symmetries
+    )
+    agg = aggregate([_record("box", quat_multiply(_Q_GT, flip))])
+    assert agg["adi"] == 1.0
+    assert agg["add"] == 0.0  # the model points moved: ADD is not symmetry-aware
+    assert agg["rot_err_deg"] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_missed_detection_lowers_recall_and_f1() -> None:
+    hit = _record("asym_bracket", _Q_GT, ambiguous=False)
+    miss = score_view(
+        load_object("asym_bracket"),
+        _sample("asym_bracket", ambiguous=False),
+        [],
+        None,
+        OBJECT_NAMES.index("asym_bracket"),
+        1,
+    )
+    assert not miss.detected and miss.vss == 0.0
+    agg = aggregate([hit, miss])
+    assert agg["adi"] == 0.5 and agg["add"] == 0.5 and agg["vss"] == 0.5
+    assert agg["f1"] == pytest.approx(2 * 1.0 * 0.5 / 1.5)
+    assert agg["rot_err_deg"] == pytest.approx(0.0, abs=1e-3)  # medians over detections
+    assert agg["images"] == 2 and agg["detected"] == 1
+    json.dumps(miss.to_dict(), allow_nan=False)
+
+
+def test_continuous_symmetry_error_is_exact_between_listed_steps() -> None:
+    axis = quat_to_matrix(_Q_GT) @ np.array([0.0, 0.0, 1.0])
+    listed = _Q_GT[None]
+    turned = quat_multiply(axis_angle_to_quat(axis, math.radians(3.0)), _Q_GT)
+    coarse = symmetric_rotation_errors(turned[None], listed)
+    exact = symmetric_rotation_errors(turned[None], listed, axis, math.radians(5.0))
+    assert math.degrees(coarse[0]) == pytest.approx(3.0, abs=1e-6)
+    assert exact[0] == pytest.approx(0.0, abs=1e-7)
+    # Beyond the window only the excess remains; off-axis error is untouched.
+    far = quat_multiply(axis_angle_to_quat(axis, math.radians(8.0)), _Q_GT)
+    assert math.degrees(
+        symmetric_rotation_errors(far[None], listed, axis, math.radians(5.0))[0]
+    ) == (pytest.approx(3.0, abs=1e-6))
+
+
+def test_single_hypothesis_log_likelihood_uses_fixed_concentration() -> None:
+    ps = analyze_hypotheses(_Q_GT[None], [_DEPTH_M], _CENTER, _K)
+    c = SINGLE_HYPOTHESIS_CONCENTRATION
+    expected = math.log(2.0) - math.log(normalization_constant([-c, -c, -c]))
+    assert mixture_log_likelihood(ps, _Q_GT[None]) == pytest.approx(expected, rel=1e-9)
+    other = axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), 1.0)
+    assert mixture_log_likelihood(ps, other[None]) < expected
+
+
+def test_reliability_and_ambiguity_tables() -> None:
+    recs = [_record("box", _Q_GT, index=i) for i in range(4)]
+    rows = reliability_table(recs, [0.5, math.inf])
+    assert rows[-1]["views"] == 4 and rows[-1]["rejects"] == 0.0 and rows[-1]["adi"] == 1.0
+    assert len(reliability_bins(recs, 2)) == 2
+    # 30 identical hypotheses: unambiguous by PCA, but the box view is labelled ambiguous.
+    summary = ambiguity_summary(recs)
+    assert summary["accuracy_ambiguous"] == 0.0 and summary["accuracy_unambiguous"] is None
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory):
+    """An untrained estimator exported as a checkpoint (seconds, unlike a smoke training)."""
+    import torch
+
+    from ambigrasp.perception.checkpoint import save_estimator
+    from ambigrasp.perception.model import EstimatorConfig, MultiHypothesisSSD
+
+    torch.manual_seed(0)
+    cfg = EstimatorConfig(
+        num_classes=len(OBJECT_NAMES),
+        class_names=OBJECT_NAMES,
+        num_hypotheses=6,
+        score_threshold=0.0,
+    )
+    stem = tmp_path_factory.mktemp("ckpt") / "tiny"
+    save_estimator(MultiHypothesisSSD(cfg), cfg, stem, command="test")
+    return stem
+
+
+def test_eval_estimator_end_to_end(tiny_checkpoint, tmp_path) -> None:
+    from ambigrasp.cli import main
+
+    out, md = tmp_path / "eval.json", tmp_path / "eval.md"
+    argv = ["eval-estimator", "--checkpoint", str(tiny_checkpoint), "--objects", "cube,cup"]
+    argv += ["--num-images", "2", "--seed", "3", "--json", str(out), "--markdown", str(md)]
+    assert main([*argv, "--quiet"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["num_hypotheses"] == 6 and set(doc["per_object"]) == {"cube", "cup"}
+    keys = {
+        "adi", "vss", "add", "rot_err_deg", "trans_err_mm", "f1", "ambiguity_accuracy",
+        "axis_err_deg", "best_hyp_rot_err_deg", "spread_deg", "log_likelihood", "images",
+    }  # fmt: skip
+    for m in doc["per_object"].values():
+        assert keys <= set(m) and m["images"] == 2
+        for k in ("adi", "vss", "add", "f1"):
+            assert 0.0 <= m[k] <= 1.0
+        for k in ("rot_err_deg", "best_hyp_rot_err_deg", "spread_deg"):
+            assert m[k] is None or 0.0 <= m[k] <= 180.0
+        assert m["axis_err_deg"] is None or 0.0 <= m["axis_err_deg"] <= 90.0
+        assert m["ambiguity_accuracy"] is None or 0.0 <= m["ambiguity_accuracy"] <= 1.0
+    assert md.read_text().count("\n| c") == 2  # cube and cup rows
+
+
+def test_eval_estimator_bad_checkpoint_names_the_file(tmp_path, capsys) -> None:
+    from ambigrasp.cli import main
+
+    missing = tmp_path / "nothing"
+    assert main(["eval-estimator", "--checkpoint", str(missing), "--objects", "cube"]) == 2
+    err = capsys.readouterr().err
+    assert f"{missing}.safetensors" in err and "does not exist" in err
+    (tmp_path / "half.safetensors").write_bytes(b"not a safetensors file")
+    (tmp_path / "half.json").write_text("{}")
+    assert (
+        main(["eval-estimator", "--checkpoint", str(tmp_path / "half"), "--objects", "cube"]) == 2
+    )
+    assert "half.json" in capsys.readouterr().err
