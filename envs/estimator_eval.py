@@ -414,16 +414,16 @@ def reliability_table(
     records: Sequence[ViewRecord], thresholds_deg: Sequence[float]
 ) -> list[dict[str, Any]]:
     """The paper's reliability table (Fig. 8): metrics of the views whose hypotheses' spread
-    (``rotation_std_deg``) is below each threshold, and the share rejected.
+    (``rotation_std_deg``) is at most each threshold, and the share rejected.
 
     Runs over views with a detection; ``inf`` as a threshold keeps them all.
     """
     det = [r for r in records if r.detected]
     rows = []
     for thr in thresholds_deg:
-        kept = [r for r in det if r.rotation_std_deg < thr]
+        kept = [r for r in det if r.rotation_std_deg <= thr]
         row: dict[str, Any] = {
-            "std_below_deg": _finite_or_none(float(thr)),
+            "std_at_most_deg": _finite_or_none(float(thr)),
             "views": len(kept),
             "rejects": 1.0 - len(kept) / len(det) if det else None,
         }
@@ -518,7 +518,7 @@ class PoseRenderer:
         return scores
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class AnalysedView:
     """One test view after Algorithm 1 (kept for figures): the sample, all detections, the
     analysed top detection of the object's class (camera frame) or None, and its record."""
@@ -774,7 +774,8 @@ def write_figures(
         for v in found:
             firsts.setdefault(v.record.gt_ambiguous, v)
         chosen = list(firsts.values())[:views_per_object]
-        chosen += [v for v in found if v not in chosen][: views_per_object - len(chosen)]
+        taken = {id(v) for v in chosen}
+        chosen += [v for v in found if id(v) not in taken][: views_per_object - len(chosen)]
         chosen.sort(key=lambda v: v.record.index)
         sh: dict[int, PoseSet | None] = {}
         if single is not None:
