@@ -13,6 +13,11 @@ _REGISTRY: dict[str, tuple[str, dict[str, Any], int | None]] = {
         {"object": "random", "perception": "oracle"},
         None,
     ),
+    "ambigrasp/Lift-v0": (
+        "ambigrasp.envs.lift:LiftEnv",
+        {"object": "random", "perception": "oracle"},
+        50,  # envs.lift.EPISODE_STEPS: 2 s at 25 Hz, ends by truncation
+    ),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_REGISTRY)

@@ -90,7 +90,8 @@ def test_different_seeds_differ(env_id):
     try:
         a, _ = env.reset(seed=1)
         b, _ = env.reset(seed=2)
-        assert not np.allclose(a["pose"], b["pose"])
+        flat = gym.spaces.flatten
+        assert not np.allclose(flat(env.observation_space, a), flat(env.observation_space, b))
     finally:
         env.close()
 

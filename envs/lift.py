@@ -1,0 +1,432 @@
+"""``ambigrasp/Lift-v0``: lift an ambiguous object with low-level end-effector control.
+
+Version history:
+    v0: initial release.
+
+Episode: ``reset`` samples the object, its resting pose and the appearance exactly as
+``ambigrasp/Grasp-v0`` does (:class:`~ambigrasp.envs.base.PerceivedObjectEnv`), perceives it
+with the gripper parked out of view, then puts the open hand above the workspace: tool centre
+point (TCP) at x, y uniform in +-3 cm, 16 cm above the table, yaw uniform in +-pi/4. Each step
+holds one action for 0.04 s of physics (20 substeps of 2 ms, 25 Hz); the registered id stops
+after 50 steps (2 s) by *truncation* (Gymnasium's ``TimeLimit``). The env never terminates:
+like Gymnasium-Robotics, success is reported, not ended on. Perception runs at reset and, with
+``perception_interval`` = k > 0, again after every k-th step (with the hand wherever it is).
+
+Action ``Box(-1, 1, (5,))``, out-of-range values are clipped, NaN/inf raise ``ValueError``.
+Targets are set relative to the *measured* hand state (as Gymnasium-Robotics' Fetch does), so
+the action alone, not a hidden integrated target, decides where the hand goes:
+    a[0:3]: TCP displacement in the world frame, a * 2 cm per step; the target TCP is kept
+            within x, y in +-25 cm, z in [1.4 cm, 35 cm] above the table;
+    a[3]:   yaw change about world z, a * 0.2 rad per step; the hand yaw stays in
+            [-pi/2, pi/2] (a parallel jaw repeats after a half turn; the jaw closes along
+            (-sin yaw, cos yaw, 0)). The yaw is needed: the 4 x 6 x 12 cm box only fits the
+            8 cm jaw across its 4 or 6 cm side;
+    a[4]:   gripper, -1 fully open (8 cm) .. +1 closed: jaw opening target 0.08 * (1 - a) / 2 m
+            (position-controlled fingers, squeeze capped at 35 N per finger).
+
+Observation (a flat ``Dict``, the same keys and shapes in every perception mode):
+    ``observation`` (72,) float32, the slices of :data:`OBSERVATION_LAYOUT` in order:
+        tcp_position_m (3): measured TCP, world frame;
+        tcp_velocity_m_s (3): hand linear velocity, world frame;
+        finger_opening_m (1), finger_velocity_m_s (1): jaw opening and its rate;
+        yaw_sin_cos (2): sin and cos of the measured hand yaw;
+        object_rel_tcp_m (3): perceived object position minus TCP;
+        pose (7): perceived robust pose (position + w-x-y-z quaternion, upper hemisphere);
+        ambiguity (10): as ``Grasp-v0``'s ``ambiguity`` key;
+        modes (28): the 4 heaviest mean-shift modes (4 x 7, zero-padded);
+        mode_weights (4): their weights;
+        object_class (8): one-hot detected class; detection (2): detected flag, score.
+      The perceived entries come from the last perception; the true pose enters them only in
+      ``oracle`` mode.
+    ``achieved_goal`` (3,): the TRUE object position (how the task is scored, in every mode),
+      clipped to +-2 m (only an object fallen off the table gets there);
+    ``desired_goal`` (3,): the perceived object x, y at reset and z = 0.18 m above the table
+      (zeros x, y when nothing was detected). Every object's origin rests at most 6 cm high,
+      so reaching the goal within the 2 cm threshold means a lift of >= 10 cm.
+
+Success (``info["is_success"]``): ``||achieved_goal - desired_goal|| < 0.02`` m.
+Reward (:meth:`LiftEnv.compute_reward`, vectorised over leading batch dims, for HER):
+``sparse`` (default) = -1 until success, 0 at success (``info["reward_success"]``);
+``dense`` = -distance in metres (``info["reward_distance"]``). Both terms are always in
+``info``; the inactive one is 0, and they sum to the reward.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from ambigrasp.envs.base import PerceivedObjectEnv
+from ambigrasp.envs.objects import OBJECT_NAMES, load_object
+from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
+from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
+from ambigrasp.perception.rotations import quat_to_matrix
+
+CONTROL_DT_S = 0.04  # physics time per env step (25 Hz)
+EPISODE_STEPS = 50  # the registered time limit (2 s)
+MAX_STEP_M = 0.02  # TCP displacement per step at |a| = 1
+MAX_YAW_STEP_RAD = 0.2  # yaw change per step at |a| = 1
+MAX_OPENING_M = 2 * FINGER_MAX_OPENING_M  # the jaw opens to 8 cm
+GOAL_HEIGHT_M = 0.18  # goal height of the object origin above the table
+DISTANCE_THRESHOLD_M = 0.02  # success radius around the goal
+START_TCP_HEIGHT_M = 0.16  # the open hand starts above the tallest resting object (12 cm)
+START_XY_M = 0.03  # start TCP x, y uniform in +-3 cm
+START_YAW_RAD = np.pi / 4  # start yaw uniform in +-pi/4
+TCP_XY_LIMIT_M = 0.25
+TCP_Z_MAX_M = 0.35
+NUM_OBS_MODES = 4  # mean-shift modes carried in the observation vector
+_POS_BOUND_M = 2.0
+_VEL_BOUND = 5.0  # m/s, clip of the velocity readouts
+
+# (name, size) of each slice of the ``observation`` vector, in order.
+OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("tcp_position_m", 3),
+    ("tcp_velocity_m_s", 3),
+    ("finger_opening_m", 1),
+    ("finger_velocity_m_s", 1),
+    ("yaw_sin_cos", 2),
+    ("object_rel_tcp_m", 3),
+    ("pose", 7),
+    ("ambiguity", 10),
+    ("modes", 7 * NUM_OBS_MODES),
+    ("mode_weights", NUM_OBS_MODES),
+    ("object_class", len(OBJECT_NAMES)),
+    ("detection", 2),
+)
+OBSERVATION_DIM = sum(n for _, n in OBSERVATION_LAYOUT)
+_PERCEIVED_KEYS = ("pose", "ambiguity", "modes", "mode_weights", "object_class", "detection")
+
+
+def split_observation(vector: np.ndarray) -> dict[str, np.ndarray]:
+    """Name the slices of an ``observation`` vector (..., 72) per :data:`OBSERVATION_LAYOUT`."""
+    v = np.asarray(vector)
+    if v.shape[-1] != OBSERVATION_DIM:
+        raise ValueError(f"observation must end in {OBSERVATION_DIM} entries, got {v.shape}")
+    out, start = {}, 0
+    for name, size in OBSERVATION_LAYOUT:
+        out[name] = v[..., start : start + size]
+        start += size
+    return out
+
+
+def _vector_bounds(class_names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Low and high bounds of the ``observation`` vector, slice by slice."""
+    perceived = observation_space(class_names)
+    p, v = _POS_BOUND_M, _VEL_BOUND
+    ranges: dict[str, tuple[Any, Any]] = {
+        "tcp_position_m": (-p, p),
+        "tcp_velocity_m_s": (-v, v),
+        "finger_opening_m": (0.0, MAX_OPENING_M),
+        "finger_velocity_m_s": (-v, v),
+        "yaw_sin_cos": (-1.0, 1.0),
+        "object_rel_tcp_m": (-2 * p, 2 * p),
+        "modes": (perceived["modes"].low[:NUM_OBS_MODES], perceived["modes"].high[:NUM_OBS_MODES]),
+        "mode_weights": (0.0, 1.0),
+    }
+    for key in ("pose", "ambiguity", "object_class", "detection"):
+        ranges[key] = (perceived[key].low, perceived[key].high)
+    low, high = [], []
+    for name, size in OBSERVATION_LAYOUT:
+        lo, hi = ranges[name]
+        low.append(np.broadcast_to(np.ravel(lo), (size,)))
+        high.append(np.broadcast_to(np.ravel(hi), (size,)))
+    return np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32)
+
+
+def goal_distance(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
+    """Euclidean distance (m) over the last axis; broadcasts over leading batch dims."""
+    a = np.asarray(achieved_goal, dtype=np.float64)
+    d = np.asarray(desired_goal, dtype=np.float64)
+    return np.linalg.norm(a - d, axis=-1)
+
+
+class LiftEnv(PerceivedObjectEnv):
+    """Lift the perceived object to a goal 18 cm above the table by end-effector control.
+
+    Args:
+        object: object name, list of names, or "random" (every object in the library).
+        perception: "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
+        checkpoint: estimator checkpoint path for single/multi (default: the shipped one).
+        image_size: side of the square perception image in pixels (64..256).
+        reward_type: "sparse" (-1/0) or "dense" (-distance), see the module docstring.
+        perception_interval: re-perceive after every k-th step (0: at reset only).
+        randomize: domain randomisation of lights, table, camera pose and colours.
+        ground_truth: compute the per-view ambiguity ground truth for ``info``.
+        render_mode: None or "rgb_array" (a 256 px view from the overview camera).
+        render_overlay: draw the perceived hypotheses and the true pose on rendered frames.
+    """
+
+    def __init__(
+        self,
+        object: str | Sequence[str] = "random",
+        perception: str = "oracle",
+        checkpoint: str | None = None,
+        image_size: int = 128,
+        reward_type: str = "sparse",
+        perception_interval: int = 0,
+        randomize: bool = True,
+        ground_truth: bool = True,
+        render_mode: str | None = None,
+        render_overlay: bool = False,
+    ):
+        self._init_kwargs = dict(
+            object=object,
+            perception=perception,
+            checkpoint=checkpoint,
+            image_size=image_size,
+            reward_type=reward_type,
+            perception_interval=perception_interval,
+            randomize=randomize,
+            ground_truth=ground_truth,
+            render_mode=render_mode,
+            render_overlay=render_overlay,
+        )
+        if (
+            not isinstance(perception_interval, int)
+            or isinstance(perception_interval, bool)
+            or perception_interval < 0
+        ):
+            raise ValueError(
+                f"perception_interval must be an int >= 0 (0: reset only), "
+                f"got {perception_interval!r}"
+            )
+        super().__init__(
+            object=object,
+            perception=perception,
+            checkpoint=checkpoint,
+            image_size=image_size,
+            reward_type=reward_type,
+            randomize=randomize,
+            ground_truth=ground_truth,
+            render_mode=render_mode,
+            render_overlay=render_overlay,
+        )
+        self.perception_interval = perception_interval
+        self.distance_threshold_m = DISTANCE_THRESHOLD_M
+        low, high = _vector_bounds(self.class_names)
+        goal = spaces.Box(-_POS_BOUND_M, _POS_BOUND_M, (3,), dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(low, high, dtype=np.float32),
+                "achieved_goal": goal,
+                "desired_goal": goal,
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
+        self._obs_low, self._obs_high = low, high
+        sc, m = self.scene, self.scene.model
+        self._substeps = max(1, round(CONTROL_DT_S / m.opt.timestep))
+        # The TCP site sits straight below the hand origin (scene.xml), so for a top-down hand
+        # TCP = hand origin + this offset rotated by the hand yaw.
+        self._tcp_offset = np.array(m.site_pos[sc.tcp_site_id], dtype=np.float64)
+        self._finger_dof_adr = [
+            int(m.joint(n).dofadr[0]) for n in ("finger_left_slide", "finger_right_slide")
+        ]
+        self._hand_quat_adr = sc.hand_qpos_adr + 3
+        self._obj_qpos_adr = 0
+        self._goal = np.zeros(3, dtype=np.float32)
+        self._perceived_vec = np.zeros(OBSERVATION_DIM - 13, dtype=np.float32)
+        self._perceived_pos = np.zeros(3)
+        self._perception_info: dict[str, Any] = {}
+        self._steps = 0
+        self._tmp3 = np.zeros(3)
+        self._contype = m.geom_contype.copy()
+        self._conaffinity = m.geom_conaffinity.copy()
+
+    # ------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self._steps = 0
+        self._begin_episode(seed, options)
+        self._obj_qpos_adr = self.scene.handles[self._object].qpos_adr
+        self._cache_perception()
+        xy = self._perceived_pos[:2] if self._pose_set is not None else np.zeros(2)
+        self._goal = np.array([xy[0], xy[1], GOAL_HEIGHT_M], dtype=np.float32)
+        rng = self.np_random
+        tcp = np.array([*rng.uniform(-START_XY_M, START_XY_M, size=2), START_TCP_HEIGHT_M])
+        yaw = float(rng.uniform(-START_YAW_RAD, START_YAW_RAD))
+        self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
+        self.scene.forward()
+        obs = self._observation()
+        return obs, self._step_info(obs)
+
+    def step(self, action: np.ndarray):
+        a = self._validated_action(action)
+        sc = self.scene
+        yaw = self._hand_yaw()
+        target_yaw = float(np.clip(yaw + MAX_YAW_STEP_RAD * a[3], -np.pi / 2, np.pi / 2))
+        target = self._tcp_position() + MAX_STEP_M * a[:3]
+        np.clip(target[:2], -TCP_XY_LIMIT_M, TCP_XY_LIMIT_M, out=target[:2])
+        target[2] = min(max(target[2], MIN_TCP_HEIGHT_M), TCP_Z_MAX_M)
+        # Top-down hand: the hand origin is straight above the TCP whatever the yaw.
+        sc.set_gripper_target(target - self._tcp_offset, target_yaw)
+        sc.set_finger_target(MAX_OPENING_M * (1.0 - a[4]) / 2.0)
+        sc.step(self._substeps)
+        self._steps += 1
+        if self.perception_interval and self._steps % self.perception_interval == 0:
+            self._perceive()
+            self._cache_perception()
+        obs = self._observation()
+        info = self._step_info(obs)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        if self.reward_type == "sparse":
+            info.update(reward_success=reward, reward_distance=0.0)
+        else:
+            info.update(reward_success=0.0, reward_distance=reward)
+        return obs, reward, False, False, info
+
+    def compute_reward(
+        self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any
+    ) -> np.ndarray:
+        """Reward of (batches of) goals: shape ``achieved_goal.shape[:-1]``; ``info`` unused.
+
+        ``sparse``: -1 where the distance is >= the 2 cm threshold, else 0; ``dense``: minus
+        the distance in metres. HER calls this with (B, 3) arrays and a list of infos.
+        """
+        d = goal_distance(achieved_goal, desired_goal)
+        if self.reward_type == "sparse":
+            return -(d >= self.distance_threshold_m).astype(np.float64)
+        return -d
+
+    # --------------------------------------------------------- scene setup
+    def _place_object(self, name: str, rng: np.random.Generator) -> None:
+        """Float the parked objects out of the physics, then place ``name`` as the base does.
+
+        Parked objects resting on the parking platform cost contacts every substep (most of a
+        step's time with the whole library loaded); weightless and collision-free they cost
+        nothing and cannot touch the active object.
+        """
+        m = self.scene.model
+        for other, h in self.scene.handles.items():
+            active = other == name
+            ids = list(h.collision_geom_ids)
+            m.geom_contype[ids] = self._contype[ids] if active else 0
+            m.geom_conaffinity[ids] = self._conaffinity[ids] if active else 0
+            m.body_gravcomp[h.body_id] = 0.0 if active else 1.0
+        super()._place_object(name, rng)
+
+    # -------------------------------------------------------- readouts
+    def _hand_yaw(self) -> float:
+        q = self.scene.data.qpos[self._hand_quat_adr : self._hand_quat_adr + 4]
+        return float(2.0 * np.arctan2(q[3], q[0]))
+
+    def _tcp_position(self) -> np.ndarray:
+        """Measured TCP (3,), world frame, from the hand's current position and orientation."""
+        d = self.scene.data
+        a = self.scene.hand_qpos_adr
+        mujoco.mju_rotVecQuat(self._tmp3, self._tcp_offset, d.qpos[a + 3 : a + 7])
+        return d.qpos[a : a + 3] + self._tmp3
+
+    def _object_position(self) -> np.ndarray:
+        return self.scene.data.qpos[self._obj_qpos_adr : self._obj_qpos_adr + 3].copy()
+
+    # ------------------------------------------------------ observation
+    def _cache_perception(self) -> None:
+        """Flatten the fresh pose set into the observation's perceived slices and info."""
+        full = pose_set_observation(self._pose_set, len(self.class_names))
+        full["modes"] = full["modes"][:NUM_OBS_MODES]
+        full["mode_weights"] = full["mode_weights"][:NUM_OBS_MODES]
+        self._perceived_vec = np.concatenate([np.ravel(full[k]) for k in _PERCEIVED_KEYS])
+        self._perceived_pos = full["pose"][:3].astype(np.float64)
+        info = self._info()
+        for k in ("object_position_m", "object_quat_wxyz", "is_success"):
+            info.pop(k)
+        self._perception_info = info
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        d = self.scene.data
+        tcp = self._tcp_position()
+        v = self.scene.hand_qvel_adr
+        yaw = self._hand_yaw()
+        fl, fr = self._finger_dof_adr
+        gripper = np.array(
+            [
+                *tcp,
+                *d.qvel[v : v + 3],
+                self.scene.finger_opening(),
+                d.qvel[fl] + d.qvel[fr],
+                np.sin(yaw),
+                np.cos(yaw),
+                *(self._perceived_pos - tcp),
+            ]
+        )
+        vec = np.concatenate([gripper.astype(np.float32), self._perceived_vec])
+        np.clip(vec, self._obs_low, self._obs_high, out=vec)
+        return {
+            "observation": vec,
+            "achieved_goal": np.clip(self._object_position(), -_POS_BOUND_M, _POS_BOUND_M).astype(
+                np.float32
+            ),
+            "desired_goal": self._goal.copy(),
+        }
+
+    def _step_info(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
+        t = self._object_position()
+        q = self.scene.data.qpos[self._obj_qpos_adr + 3 : self._obj_qpos_adr + 7]
+        dist = float(goal_distance(obs["achieved_goal"], obs["desired_goal"]))
+        info = {
+            k: v.copy() if isinstance(v, np.ndarray) else v
+            for k, v in self._perception_info.items()
+        }
+        info.update(
+            object_position_m=t,
+            object_quat_wxyz=q / np.linalg.norm(q),
+            is_success=dist < self.distance_threshold_m,
+            distance_m=dist,
+            lift_height_m=float(t[2] - self._rest_height),
+            both_pads_contact=all(self.scene.pads_touching(self._object)),
+            step=self._steps,
+        )
+        return info
+
+
+def scripted_lift_action(
+    obs: dict[str, np.ndarray], class_names: Sequence[str] = OBJECT_NAMES
+) -> np.ndarray:
+    """A closed-loop scripted controller for one (unbatched) Lift-v0 observation.
+
+    Reads only the observation: plans a top-down grasp (:func:`plan_top_down_grasp`) from the
+    perceived robust pose, funnels the open hand down onto it while turning to the grasp yaw,
+    closes, and once the jaw has stopped on the object carries it to ``desired_goal``.
+    Stateless, so it can be called from any step of an episode.
+    """
+    o = split_observation(obs["observation"])
+    tcp = np.asarray(o["tcp_position_m"], dtype=np.float64)
+    opening = float(o["finger_opening_m"][0])
+    yaw = float(np.arctan2(o["yaw_sin_cos"][0], o["yaw_sin_cos"][1]))
+    act = np.zeros(5, dtype=np.float32)
+    if o["detection"][0] < 0.5:
+        act[4] = -1.0
+        return act
+    pose = np.asarray(o["pose"], dtype=np.float64)
+    name = class_names[int(np.argmax(o["object_class"]))]
+    grasp = plan_top_down_grasp(load_object(name), quat_to_matrix(pose[3:]), pose[:3])
+    width = grasp.width_m if np.isfinite(grasp.width_m) else MAX_OPENING_M - 0.005
+    g = np.asarray(grasp.position_m, dtype=np.float64)
+    yaw_err = float(wrap_half_turn(grasp.yaw_rad - yaw))
+    if abs(yaw + yaw_err) > np.pi / 2:  # the hand yaw is limited to [-pi/2, pi/2]
+        yaw_err = grasp.yaw_rad - yaw
+    xy_err = float(np.linalg.norm(g[:2] - tcp[:2]))
+    dz = float(tcp[2] - g[2])
+    if opening < width + 0.005:
+        # The jaw stopped on the object: carry it, keeping the grasp offset, at <= 1 cm/step.
+        target = np.asarray(obs["desired_goal"], dtype=np.float64) + (g - pose[:3])
+        act[:3] = np.clip((target - tcp) / MAX_STEP_M, -0.5, 0.5)
+        act[4] = 1.0
+        return act
+    near = xy_err < 0.01 and abs(yaw_err) < 0.1 and dz < 0.01
+    aligned = xy_err < 0.005 and abs(yaw_err) < 0.05 and dz < 0.006
+    if aligned or (near and opening < MAX_OPENING_M - 0.005):
+        act[:3] = np.clip((g - tcp) / MAX_STEP_M, -1.0, 1.0)
+        act[4] = 1.0
+        return act
+    # Funnel: the further from the grasp in x, y and yaw, the higher the hand hovers.
+    hover = g + np.array([0.0, 0.0, min(3.0 * xy_err + 0.3 * abs(yaw_err), 0.12)])
+    act[:3] = np.clip((hover - tcp) / MAX_STEP_M, -1.0, 1.0)
+    act[3] = float(np.clip(yaw_err / MAX_YAW_STEP_RAD, -1.0, 1.0))
+    act[4] = -1.0
+    return act
