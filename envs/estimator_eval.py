@@ -48,7 +48,7 @@ from ambigrasp.envs.camera import CameraPose
 from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
 from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
-from ambigrasp.perception.bingham import Bingham, fit_bingham
+from ambigrasp.perception.bingham import Z_FLOOR, Bingham, fit_bingham, normalization_constant
 from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
 from ambigrasp.perception.poseset import PoseSet, analyze_hypotheses, backproject
@@ -137,20 +137,37 @@ def mode_mixture(pose_set: PoseSet) -> list[tuple[float, Bingham]]:
     """Bingham mixture over a pose set's modes: ``[(weight, Bingham)]``, weights summing to 1.
 
     Each mode's Bingham is the maximum-likelihood fit to its member hypotheses
-    (:func:`~ambigrasp.perception.bingham.fit_bingham`, concentrations floored at -900). With a
+    (:func:`~ambigrasp.perception.bingham.fit_bingham`, concentrations floored at -900; a
+    one-member mode is that floor, built directly). With a
     single hypothesis (M = 1) there is no spread to fit: a fixed isotropic Bingham of
     concentration :data:`SINGLE_HYPOTHESIS_CONCENTRATION` sits at the robust rotation.
     """
     if pose_set.num_hypotheses == 1:
-        q = np.asarray(pose_set.rotation, dtype=np.float64)
-        basis = np.linalg.svd(np.eye(4) - np.outer(q, q))[0][:, :3]
-        c = SINGLE_HYPOTHESIS_CONCENTRATION
-        return [(1.0, Bingham(M=np.column_stack([basis, q]), Z=np.array([-c, -c, -c, 0.0])))]
+        return [(1.0, _point_bingham(pose_set.rotation, SINGLE_HYPOTHESIS_CONCENTRATION))]
     mixture = []
     for k in range(pose_set.num_modes):
         members = pose_set.hypotheses[pose_set.mode_labels == k]
-        mixture.append((float(pose_set.mode_weights[k]), fit_bingham(members)))
+        if len(members) == 1:
+            # The ML fit of one point hits the floor on every axis; skip the optimiser.
+            mixture.append((float(pose_set.mode_weights[k]), _point_bingham(members[0], -Z_FLOOR)))
+        else:
+            mixture.append((float(pose_set.mode_weights[k]), fit_bingham(members)))
     return mixture
+
+
+@functools.cache
+def _isotropic_constant(concentration: float) -> float:
+    return float(normalization_constant([-concentration] * 3))
+
+
+def _point_bingham(q: np.ndarray, concentration: float) -> Bingham:
+    """Isotropic Bingham ``Z = (-c, -c, -c, 0)`` with mode ``q`` (4,)."""
+    q = np.asarray(q, dtype=np.float64)
+    basis = np.linalg.svd(np.eye(4) - np.outer(q, q))[0][:, :3]
+    c = float(concentration)
+    return Bingham(
+        M=np.column_stack([basis, q]), Z=np.array([-c, -c, -c, 0.0]), F=_isotropic_constant(c)
+    )
 
 
 def mixture_log_likelihood(pose_set: PoseSet, rotations: np.ndarray) -> float:
