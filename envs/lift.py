@@ -5,8 +5,8 @@ Version history:
 
 Episode: ``reset`` samples the object, its resting pose and the appearance exactly as
 ``ambigrasp/Grasp-v0`` does (:class:`~ambigrasp.envs.base.PerceivedObjectEnv`), perceives it
-with the gripper parked out of view, then puts the open hand above the workspace: tool centre
-point (TCP) at x, y uniform in +-3 cm, 16 cm above the table, yaw uniform in +-pi/4. Each step
+with the hand at its home pose, then puts the open hand above the workspace: tool centre point
+(TCP) at x, y uniform in +-3 cm, 16 cm above the table, yaw uniform in +-pi/4. Each step
 holds one action for 0.04 s of physics (20 substeps of 2 ms, 25 Hz); the registered id stops
 after 50 steps (2 s) by *truncation* (Gymnasium's ``TimeLimit``). The env never terminates:
 like Gymnasium-Robotics, success is reported, not ended on. Perception runs at reset and, with
