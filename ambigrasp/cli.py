@@ -331,6 +331,131 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_demo)
 
 
+# ------------------------------------------------------------- train-policy
+def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from ambigrasp.policies.train import TrainConfig, config_from_args, train
+
+    try:
+        cfg = config_from_args(args, TrainConfig)
+        result = train(cfg)
+    except ValueError as exc:
+        print(f"train-policy: {exc}", file=sys.stderr)
+        return 2
+    print(f"run {result.run_dir}: {result.timesteps} steps in {result.train_seconds:.1f} s")
+    print(f"policy {result.model_path}")
+    if result.evaluation is not None:
+        print(f"{'object':<18} {'success':>8} {'95% CI':>16} {'episodes':>9}")
+        for name, r in result.evaluation["per_object"].items():
+            lo, hi = r["ci95"]
+            print(
+                f"{name:<18} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>16} {r['episodes']:>9}"
+            )
+        if cfg.json:
+            print(f"wrote {cfg.json}")
+    return 0
+
+
+def _add_train_policy(sub: argparse._SubParsersAction) -> None:
+    from ambigrasp.policies.train import TrainConfig, add_config_arguments
+
+    p = sub.add_parser(
+        "train-policy",
+        help="train an SB3 grasp policy (PPO/SAC, HER on goal envs), then evaluate it",
+        description=(
+            "Train PPO or SAC (HER with --her on goal envs such as ambigrasp/Lift-v0) with the "
+            "DeepSets pose-set extractor; TensorBoard logs, checkpoints and --resume in "
+            "<out>/<run name>/. SB3 .zip checkpoints contain pickled data: load only your own."
+        ),
+    )
+    add_config_arguments(p, TrainConfig)
+    p.set_defaults(func=_cmd_train_policy)
+
+
+# ------------------------------------------------------------------- ablate
+def _comma_list(allowed: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
+    def parse(text: str) -> tuple[str, ...]:
+        if text == "all":
+            return tuple(allowed)
+        items = tuple(t.strip() for t in text.split(",") if t.strip())
+        bad = [t for t in items if t not in allowed]
+        if bad or not items:
+            raise argparse.ArgumentTypeError(
+                f"unknown value(s) {bad or [text]}; allowed: 'all' or a comma list of {list(allowed)}"
+            )
+        return items
+
+    return parse
+
+
+def _cmd_ablate(args: argparse.Namespace) -> int:
+    from ambigrasp.policies.ablation import preset_config, run_ablation
+
+    out = Path(args.out)
+    json_path = Path(args.json) if args.json else out / "ablation.json"
+    checkpoints = tuple(
+        (mode, path)
+        for mode, path in (("single", args.single_checkpoint), ("multi", args.multi_checkpoint))
+        if path
+    )
+    try:
+        cfg = preset_config(
+            args.preset,
+            seed=args.seed,
+            n_seeds=args.seeds,
+            objects=tuple(args.objects) if args.objects else None,
+            perceptions=args.perception,
+            action_frames=args.action_frames,
+            policies=args.policies,
+            episodes=args.episodes,
+            ppo_steps=args.ppo_steps,
+            ppo_n_steps=args.ppo_n_steps,
+            checkpoints=checkpoints or None,
+        )
+        previous = []
+        if args.resume and json_path.is_file():
+            previous = json.loads(json_path.read_text()).get("results", [])
+        payload = run_ablation(cfg, out, json_path, previous, progress=not args.quiet)
+    except ValueError as exc:
+        print(f"ablate: {exc}", file=sys.stderr)
+        return 2
+    print((out / "ablation.md").read_text())
+    print(f"{len(payload['results'])} results in {payload['elapsed_s']:.0f} s")
+    print(f"wrote {json_path}, {out / 'ablation.md'}, {out / 'ablation.png'}")
+    return 0
+
+
+def _add_ablate(sub: argparse._SubParsersAction) -> None:
+    from ambigrasp.policies.ablation import ACTION_FRAMES, PERCEPTIONS, POLICIES, PRESETS
+
+    p = sub.add_parser(
+        "ablate",
+        help="objects x perception x action frame x policy x seeds success rates on Grasp-v0",
+    )
+    p.add_argument("--preset", default="quick", choices=list(PRESETS))
+    p.add_argument("--seed", type=int, default=0, help="first ablation seed")
+    p.add_argument("--seeds", type=int, default=3, help="number of seeds (seed .. seed + n - 1)")
+    p.add_argument("--json", default=None, help="results JSON (default: <out>/ablation.json)")
+    p.add_argument("--out", default="runs/ablation", help="folder for the table, plot and PPO runs")
+    p.add_argument("--objects", type=parse_objects, default=None, help="override the preset's")
+    p.add_argument(
+        "--perception", type=_comma_list(PERCEPTIONS), default=None, help="comma list or 'all'"
+    )
+    p.add_argument(
+        "--action-frames", type=_comma_list(ACTION_FRAMES), default=None, help="comma list"
+    )
+    p.add_argument("--policies", type=_comma_list(POLICIES), default=None, help="comma list")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per cell and seed")
+    p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per arm")
+    p.add_argument("--ppo-n-steps", type=int, default=None, help="PPO rollout length")
+    p.add_argument("--single-checkpoint", default=None, help="M = 1 estimator (default: shipped)")
+    p.add_argument("--multi-checkpoint", default=None, help="M = 30 estimator (default: shipped)")
+    p.add_argument(
+        "--resume", action="store_true", help="keep the rows already in --json, run the rest"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_ablate)
+
+
 _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_render_dataset,
@@ -338,6 +463,8 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_eval_estimator,
     _add_eval_policy,
     _add_bench,
+    _add_train_policy,
+    _add_ablate,
 ]
 
 

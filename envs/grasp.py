@@ -15,6 +15,19 @@ Action (``world`` frame), ``Box(-1, 1, (4,))``, out-of-range values are clipped:
     a[3]: tool-centre-point height above the table at closure,
           0.014 + (a[3] + 1) / 2 * 0.086 m, i.e. 1.4 cm to 10 cm.
 
+Action (``object`` frame), ``Box(-1, 1, (5,))``: the policy picks which perceived pose to trust
+and a grasp relative to it; the env maps it to the world with that *estimated* pose
+(:func:`grasp_from_object_action`). The candidate frames are the K modes present in the
+observation (``mode_weights > 0``), heaviest first as in ``obs["modes"]``; with nothing
+detected, one frame at the perceived position with the identity rotation.
+    a[0]: trusted mode slot = min(floor((a[0] + 1) / 2 * K), K - 1) (K equal bins);
+    a[1]: jaw closing direction at angle a[1] * pi / 2 about world z from the mode's reference
+          axis u: the first of the object's x, y, z axes (columns of R_world_obj) whose horizontal
+          projection has norm >= 0.5 (one always exists), projected and normalised; the hand
+          yaw is wrap(atan2(u_y, u_x) + a[1] * pi / 2 - pi / 2) into [-pi/2, pi/2);
+    a[2], a[3]: grasp-centre offset from the mode's position along u and v = z x u, +-3 cm;
+    a[4]: tool-centre-point height above the table, as a[3] of the world frame.
+
 Success: the object's origin rose >= 10 cm above its resting height and stayed between both
 finger pads through a 1 s hold (``info["is_success"]``).
 
@@ -26,23 +39,20 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ambigrasp.envs.ground_truth import ViewGroundTruth, view_ground_truth
-from ambigrasp.envs.objects import OBJECT_NAMES, load_object
-from ambigrasp.envs.observation import observation_space, pose_set_observation
-from ambigrasp.envs.perception_modes import oracle_pose_set, validate_mode
-from ambigrasp.envs.planner import Grasp, wrap_half_turn
-from ambigrasp.envs.rendering import SceneRenderer
-from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
-from ambigrasp.perception.poseset import PoseSet
-from ambigrasp.perception.rotations import geodesic_distance, matrix_to_quat, quat_to_matrix
+from ambigrasp.envs.base import SETTLE_S, PerceivedObjectEnv, validate_choice
 
-WORKSPACE_HALF_EXTENT_M = 0.06  # objects rest within +-6 cm of the table centre
+# Public names of this module before the shared base existed, re-exported unchanged.
+from ambigrasp.envs.base import WORKSPACE_HALF_EXTENT_M as WORKSPACE_HALF_EXTENT_M
+from ambigrasp.envs.base import resolve_objects as resolve_objects
+from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.planner import Grasp, wrap_half_turn
+from ambigrasp.perception.rotations import quat_to_matrix
+
 OFFSET_RANGE_M = 0.03
 MIN_TCP_HEIGHT_M = 0.014
 MAX_TCP_HEIGHT_M = 0.10
@@ -51,31 +61,10 @@ HOLD_S = 1.0  # ... and stay held this long
 _LIFT_TRAVEL_M = 0.15
 _APPROACH_CLEARANCE_M = 0.15
 _HAND_ABOVE_TCP_M = 0.105  # hand frame origin above the tool centre point (scene.xml)
-_SETTLE_S = 0.4
-_MAX_PLACEMENT_TRIES = 20
 _CONTROL_DT_S = 0.02
 
-ActionFrame = Literal["world"]
+ActionFrame = Literal["world", "object"]
 RewardType = Literal["sparse", "dense"]
-
-
-def _validate_choice(name: str, value: Any, allowed: Sequence[Any]) -> None:
-    if value not in allowed:
-        raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
-
-
-def resolve_objects(obj: str | Sequence[str]) -> tuple[str, ...]:
-    """Turn the ``object`` kwarg ("random", a name, or a list of names) into names."""
-    if isinstance(obj, str):
-        names = list(OBJECT_NAMES) if obj in ("random", "all") else [obj]
-    else:
-        names = list(obj)
-    if not names:
-        raise ValueError(f"object must name at least one of {list(OBJECT_NAMES)}")
-    for n in names:
-        if n not in OBJECT_NAMES:
-            raise ValueError(f"unknown object {n!r}; allowed: {list(OBJECT_NAMES)} or 'random'")
-    return tuple(names)
 
 
 def grasp_from_action(a: np.ndarray, anchor_m: np.ndarray) -> Grasp:
@@ -98,7 +87,94 @@ def action_from_grasp(grasp: Grasp, anchor_m: np.ndarray) -> np.ndarray:
     return np.clip(np.array([off[0], off[1], yaw, 2.0 * h - 1.0]), -1.0, 1.0).astype(np.float32)
 
 
-class GraspEnv(gym.Env):
+def _height_from_unit(x: float) -> float:
+    return MIN_TCP_HEIGHT_M + (x + 1.0) / 2.0 * (MAX_TCP_HEIGHT_M - MIN_TCP_HEIGHT_M)
+
+
+def _unit_from_height(h: float) -> float:
+    return 2.0 * (h - MIN_TCP_HEIGHT_M) / (MAX_TCP_HEIGHT_M - MIN_TCP_HEIGHT_M) - 1.0
+
+
+def object_frames(
+    modes: np.ndarray, mode_weights: np.ndarray, fallback_position_m: np.ndarray
+) -> np.ndarray:
+    """Candidate frames (K, 7) of the object-frame action: position + wxyz quaternion.
+
+    The modes present in the observation (``mode_weights > 0``, already heaviest first); with
+    none, one frame at ``fallback_position_m`` with the identity rotation.
+    """
+    modes = np.asarray(modes, dtype=np.float64)
+    present = np.asarray(mode_weights) > 0.0
+    if present.any():
+        return modes[present].copy()
+    return np.concatenate([np.asarray(fallback_position_m, np.float64)[:3], [1.0, 0, 0, 0]])[None]
+
+
+def mode_slot_from_action(a0: float, num_frames: int) -> int:
+    """Slot picked by a[0] in [-1, 1] among ``num_frames`` equal bins."""
+    if num_frames < 1:
+        raise ValueError(f"num_frames must be >= 1, got {num_frames}")
+    return int(min(np.floor((float(np.clip(a0, -1, 1)) + 1.0) / 2.0 * num_frames), num_frames - 1))
+
+
+def action_from_mode_slot(slot: int, num_frames: int) -> float:
+    """The centre of ``slot``'s bin: the a[0] that :func:`mode_slot_from_action` maps to it."""
+    if not 0 <= slot < num_frames:
+        raise ValueError(f"slot must be in [0, {num_frames}), got {slot}")
+    return (2.0 * slot + 1.0) / num_frames - 1.0
+
+
+def reference_axis(R_world_obj: np.ndarray) -> np.ndarray:
+    """Unit horizontal reference axis u (3,) of an object pose (module docstring, a[1]).
+
+    The first of the object's x, y, z axes whose horizontal projection has norm >= 0.5; the
+    squared horizontal norms of an orthonormal triad sum to 2, so one always qualifies.
+    """
+    R = np.asarray(R_world_obj, dtype=np.float64)
+    for col in range(3):
+        h = np.array([R[0, col], R[1, col], 0.0])
+        n = float(np.linalg.norm(h))
+        if n >= 0.5:
+            return h / n
+    raise ValueError(f"R_world_obj is not a rotation matrix: {R.tolist()}")
+
+
+def grasp_from_object_action(a: np.ndarray, frames: np.ndarray) -> Grasp:
+    """Map an object-frame action in [-1, 1]^5 to a world grasp using the chosen frame.
+
+    ``frames`` (K, 7) are the candidate poses from :func:`object_frames`.
+    """
+    a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
+    frames = np.asarray(frames, dtype=np.float64)
+    frame = frames[mode_slot_from_action(a[0], len(frames))]
+    u = reference_axis(quat_to_matrix(frame[3:]))
+    v = np.array([-u[1], u[0], 0.0])
+    xy = frame[:2] + OFFSET_RANGE_M * (a[2] * u[:2] + a[3] * v[:2])
+    yaw = float(wrap_half_turn(np.arctan2(u[1], u[0]) + a[1] * np.pi / 2.0 - np.pi / 2.0))
+    return Grasp(np.array([xy[0], xy[1], _height_from_unit(float(a[4]))]), yaw, float("nan"))
+
+
+def object_action_from_grasp(grasp: Grasp, frames: np.ndarray, slot: int) -> np.ndarray:
+    """Inverse of :func:`grasp_from_object_action` for frame ``slot`` (clipped to the box)."""
+    frames = np.asarray(frames, dtype=np.float64)
+    frame = frames[slot]
+    u = reference_axis(quat_to_matrix(frame[3:]))
+    v = np.array([-u[1], u[0], 0.0])
+    d = np.asarray(grasp.position_m, dtype=np.float64)[:2] - frame[:2]
+    rel = float(wrap_half_turn(grasp.yaw_rad - np.arctan2(u[1], u[0]) + np.pi / 2.0))
+    a = np.array(
+        [
+            action_from_mode_slot(slot, len(frames)),
+            rel / (np.pi / 2.0),
+            float(d @ u[:2]) / OFFSET_RANGE_M,
+            float(d @ v[:2]) / OFFSET_RANGE_M,
+            _unit_from_height(float(grasp.position_m[2])),
+        ]
+    )
+    return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+
+class GraspEnv(PerceivedObjectEnv):
     """One grasp attempt per episode on an object seen through a perception mode.
 
     Args:
@@ -106,7 +182,7 @@ class GraspEnv(gym.Env):
         perception: "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
         checkpoint: estimator checkpoint path for single/multi (default: the shipped one).
         image_size: side of the square perception image in pixels (64..256).
-        action_frame: "world" (see the module docstring).
+        action_frame: "world" or "object" (see the module docstring).
         max_attempts: grasp attempts per episode (re-perceiving after each miss).
         reward_type: "sparse" or "dense".
         randomize: domain randomisation of lights, table, camera pose and colours.
@@ -116,8 +192,6 @@ class GraspEnv(gym.Env):
         render_overlay: draw the perceived hypotheses (thin axes), the robust pose (thick) and
             the true pose (white) on the rendered frames.
     """
-
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
@@ -146,75 +220,36 @@ class GraspEnv(gym.Env):
             ground_truth=ground_truth,
             render_mode=render_mode,
         )
-        self.object_names = resolve_objects(object)
-        self.perception = validate_mode(perception)
-        _validate_choice("action_frame", action_frame, ["world"])
-        _validate_choice("reward_type", reward_type, ["sparse", "dense"])
-        _validate_choice("render_mode", render_mode, [None, *self.metadata["render_modes"]])
-        if not isinstance(image_size, int) or not 64 <= image_size <= 256:
-            raise ValueError(f"image_size must be an int in [64, 256] px, got {image_size!r}")
+        validate_choice("action_frame", action_frame, ["world", "object"])
         if not isinstance(max_attempts, int) or max_attempts < 1:
             raise ValueError(f"max_attempts must be an int >= 1, got {max_attempts!r}")
-        self.image_size = image_size
+        super().__init__(
+            object=object,
+            perception=perception,
+            checkpoint=checkpoint,
+            image_size=image_size,
+            reward_type=reward_type,
+            randomize=randomize,
+            ground_truth=ground_truth,
+            render_mode=render_mode,
+            render_overlay=render_overlay,
+        )
         self.action_frame = action_frame
         self.max_attempts = max_attempts
-        self.reward_type = reward_type
-        self.randomization = (
-            AppearanceRandomization() if randomize else AppearanceRandomization.none()
-        )
-        self.compute_ground_truth = ground_truth
-        self.render_mode = render_mode
-        # The detector's classes are the whole library, whichever objects this env samples,
-        # so one policy can serve envs with different object sets.
-        self.class_names = OBJECT_NAMES
-        self.scene = Scene([load_object(n) for n in self.object_names])
-        self.renderer = SceneRenderer(self.scene.model, "perception", image_size, image_size)
-        self._viewer: SceneRenderer | None = None
-        self._perceiver = None
-        if self.perception != "oracle":
-            from ambigrasp.envs.estimator_perception import EstimatorPerceiver
-
-            self._perceiver = EstimatorPerceiver.from_mode(self.perception, checkpoint, self)
         self.observation_space = observation_space(self.class_names)
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), dtype=np.float32)
-        self._object: str | None = None
-        self._rest_height = 0.0
+        dim = 5 if action_frame == "object" else 4
+        self.action_space = spaces.Box(-1.0, 1.0, (dim,), dtype=np.float32)
         self._attempt = 0
-        self._pose_set: PoseSet | None = None
-        self._truth: ViewGroundTruth | None = None
-        self._last_image: np.ndarray | None = None
         self._frame_callback: Callable[[], None] | None = None
-        self.render_overlay = bool(render_overlay)
 
     # ------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        options = options or {}
-        rng = self.np_random
-        name = options.get("object")
-        if name is None:
-            name = self.object_names[int(rng.integers(len(self.object_names)))]
-        elif name not in self.object_names:
-            raise ValueError(
-                f"options['object'] must be one of {list(self.object_names)}, got {name!r}"
-            )
-        self._object = name
-        self.scene.reset()
-        self.scene.randomize_appearance(rng, self.randomization)
-        self._place_object(name, rng)
         self._attempt = 0
-        self._perceive()
+        self._begin_episode(seed, options)
         return self._observation(), self._info()
 
     def step(self, action: np.ndarray):
-        if self._object is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = self._validated_action(action)
         grasp = self.grasp_from_action(a)
         outcome = self.execute_grasp(grasp)
         self._attempt += 1
@@ -237,50 +272,26 @@ class GraspEnv(gym.Env):
         )
         return self._observation(), reward, terminated, False, info
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
-        if self._viewer is None:
-            self._viewer = SceneRenderer(self.scene.model, "overview", 256, 256)
-        frame = self._viewer.rgb(self.scene.data)
-        if not self.render_overlay:
-            return frame
-        from ambigrasp.envs.overlay import draw_pose_set
-
-        truth = self.scene.object_pose(self._object) if self._object is not None else None
-        cam = self._viewer.camera_pose(self.scene.data)
-        return draw_pose_set(frame, self._pose_set, self._viewer.K, cam, scale=1, truth=truth)
-
-    def close(self) -> None:
-        for r in (self.renderer, self._viewer):
-            if r is not None:
-                r.close()
-        self._viewer = None
-        if self._perceiver is not None:
-            self._perceiver.close()
-
-    # ----------------------------------------------------------- pickling
-    def __getstate__(self) -> dict[str, Any]:
-        return {"kwargs": self._init_kwargs, "rng_state": self.np_random.bit_generator.state}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(**state["kwargs"])
-        self.np_random.bit_generator.state = state["rng_state"]
-
     # ------------------------------------------------------------ actions
     def grasp_from_action(self, a: np.ndarray) -> Grasp:
-        """Map a clipped world-frame action to the grasp it commands (module docstring)."""
+        """Map a clipped action in ``action_frame`` to the grasp it commands (module docstring)."""
+        if self.action_frame == "object":
+            return grasp_from_object_action(a, self.object_frames())
         return grasp_from_action(a, self.perceived_position())
 
-    def action_from_grasp(self, grasp: Grasp) -> np.ndarray:
-        """Inverse of :meth:`grasp_from_action` (clipped to the action box)."""
+    def action_from_grasp(self, grasp: Grasp, slot: int = 0) -> np.ndarray:
+        """Inverse of :meth:`grasp_from_action` (clipped to the action box).
+
+        ``slot`` is the trusted frame of the object-frame action (ignored in the world frame).
+        """
+        if self.action_frame == "object":
+            return object_action_from_grasp(grasp, self.object_frames(), slot)
         return action_from_grasp(grasp, self.perceived_position())
 
-    def perceived_position(self) -> np.ndarray:
-        """World position of the perceived object (the true one if nothing was detected)."""
-        if self._pose_set is not None:
-            return np.asarray(self._pose_set.translation_m, dtype=np.float64)
-        return self.scene.object_pose(self._object)[0]
+    def object_frames(self) -> np.ndarray:
+        """Candidate frames (K, 7) of the object-frame action, as the observation shows them."""
+        obs = self._observation()
+        return object_frames(obs["modes"], obs["mode_weights"], self.perceived_position())
 
     def execute_grasp(
         self, grasp: Grasp, frame_callback: Callable[[], None] | None = None
@@ -343,110 +354,13 @@ class GraspEnv(gym.Env):
         }
 
     # --------------------------------------------------------- scene setup
-    def _place_object(self, name: str, rng: np.random.Generator) -> None:
-        """Rejection-sample a resting pose until the object settles without interpenetration."""
-        obj = self.scene.objects[name]
-        sc = self.scene
-        for _ in range(_MAX_PLACEMENT_TRIES):
-            pos, R = sample_resting_pose(obj, rng, WORKSPACE_HALF_EXTENT_M)
-            pos = pos + np.array([0.0, 0.0, 0.002])  # drop from 2 mm: no initial contact
-            sc.park_object(name)
-            sc.set_object_pose(name, pos, matrix_to_quat(R))
-            sc.forward()
-            if sc.max_penetration([name]) > 0.003:
-                continue
-            sc.step(round(_SETTLE_S / sc.model.opt.timestep))
-            p, q = sc.object_pose(name)
-            moved = np.linalg.norm(p[:2] - pos[:2])
-            turned = float(geodesic_distance(q, matrix_to_quat(R)))
-            if (
-                moved < 0.02
-                and turned < np.deg2rad(10)
-                and np.linalg.norm(sc.object_velocity(name)) < 0.05
-            ):
-                self._rest_height = float(p[2])
-                return
-        raise RuntimeError(f"could not place {name!r} at rest after {_MAX_PLACEMENT_TRIES} tries")
-
     def _resettle(self) -> None:
         """After a miss: open, lift the hand away and let the object come to rest again."""
         sc = self.scene
         sc.set_finger_target(0.08)
         sc.teleport_gripper(sc.home_gripper_pos, 0.0, opening_m=0.08)
-        sc.step(round(_SETTLE_S / sc.model.opt.timestep))
+        sc.step(round(SETTLE_S / sc.model.opt.timestep))
 
-    # ---------------------------------------------------------- perception
-    def _perceive(self) -> None:
-        sc = self.scene
-        sc.forward()
-        image = self.renderer.rgb(sc.data)
-        self._last_image = image
-        cam = self.renderer.camera_pose(sc.data)
-        K = self.renderer.K
-        self._truth = (
-            view_ground_truth(sc, self.renderer, self._object)
-            if self.compute_ground_truth
-            else None
-        )
-        if self._perceiver is None:
-            t, q = sc.object_pose(self._object)
-            cls = self.class_names.index(self._object)
-            self._pose_set = oracle_pose_set(cls, t, q, cam, K, self._truth)
-        else:
-            self._pose_set = self._perceiver.perceive(image, K, cam, self._object)
-
+    # -------------------------------------------------------- observation
     def _observation(self) -> dict[str, np.ndarray]:
         return pose_set_observation(self._pose_set, len(self.class_names))
-
-    def _info(self) -> dict[str, Any]:
-        t, q = self.scene.object_pose(self._object)
-        info: dict[str, Any] = {
-            "object": self._object,
-            "object_position_m": t,
-            "object_quat_wxyz": q,
-            "perception": self.perception,
-            "is_success": False,
-        }
-        if self._truth is not None:
-            info.update(
-                gt_ambiguous=self._truth.ambiguous,
-                gt_equivalent_quats=self._truth.equivalent_quats,
-                # NaN would break equality checks of infos: undefined axes are zeros + a flag.
-                gt_axis=np.nan_to_num(self._truth.axis),
-                gt_axis_defined=bool(np.all(np.isfinite(self._truth.axis))),
-            )
-        ps = self._pose_set
-        if ps is not None:
-            info["pred_ambiguous"] = bool(ps.ambiguous)
-            info.update(self._pose_errors(ps, t, q))
-        # Users keep what we return: never hand out an array that a later call also returns.
-        return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in info.items()}
-
-    def _pose_errors(self, ps: PoseSet, t: np.ndarray, q: np.ndarray) -> dict[str, float]:
-        """Errors of the robust pose and of the best hypothesis, modulo the visual symmetries."""
-        eq = self._truth.equivalent_quats if self._truth is not None else q[None]
-        rot_err = float(np.min(geodesic_distance(np.asarray(ps.rotation)[None], eq)))
-        hyp = np.asarray(ps.hypotheses)
-        best_hyp = float(np.min(geodesic_distance(hyp[:, None, :], eq[None, :, :])))
-        return {
-            "rot_err_deg": float(np.degrees(rot_err)),
-            "best_hypothesis_rot_err_deg": float(np.degrees(best_hyp)),
-            "trans_err_m": float(np.linalg.norm(np.asarray(ps.translation_m) - t)),
-        }
-
-    # --------------------------------------------------------------- misc
-    @property
-    def last_image(self) -> np.ndarray | None:
-        """The most recent perception-camera image, uint8 (H, W, 3)."""
-        return self._last_image
-
-    @property
-    def pose_set(self) -> PoseSet | None:
-        return self._pose_set
-
-    @property
-    def object_name(self) -> str | None:
-        return self._object
-
-    def true_rotation(self) -> np.ndarray:
-        return quat_to_matrix(self.scene.object_pose(self._object)[1])

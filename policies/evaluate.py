@@ -48,6 +48,18 @@ class EvalResult:
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
 
+def run_episode(env: gym.Env, policy: Policy, seed: int) -> bool:
+    """Reset ``env`` with ``seed``, act with ``policy`` until the episode ends; success?"""
+    obs, _ = env.reset(seed=seed)
+    success = False
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        done = terminated or truncated
+        success = bool(info.get("is_success", False))
+    return success
+
+
 def evaluate_policy(
     make_env: Callable[[str], gym.Env],
     policy_for_env: Callable[[gym.Env], Policy],
@@ -71,14 +83,7 @@ def evaluate_policy(
             policy = policy_for_env(env)
             wins = 0
             for i in range(episodes):
-                obs, _ = env.reset(seed=seed + i)
-                done = False
-                success = False
-                while not done:
-                    obs, _, terminated, truncated, info = env.step(policy(obs))
-                    done = terminated or truncated
-                    success = bool(info.get("is_success", False))
-                wins += int(success)
+                wins += int(run_episode(env, policy, seed + i))
                 bar.update(1)
             results[name] = EvalResult(name, wins, episodes)
         finally:

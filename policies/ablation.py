@@ -1,0 +1,433 @@
+"""``ambigrasp ablate``: objects x perception x action frame x policy x seeds on Grasp-v0.
+
+The question of the project: does multi-hypothesis perception grasp better than a single
+hypothesis, and how close does it come to the ground-truth oracle? Every cell is a success
+rate over seeded episodes with a 95% Wilson interval; the policies are the scripted planner
+trusting the robust pose (``scripted-naive``), the ambiguity-aware planner
+(``scripted-aware``) and PPO with the DeepSets extractor (``ppo``; one policy per perception,
+action frame and seed, trained on the preset's objects together).
+
+Pairing: for a given seed every (perception, frame, policy) arm sees the same episode seeds,
+hence the same scenes. Ablation seed ``s`` uses episode seeds ``1_000_000 + 1000 s + i``.
+The env is deterministic, so when both scripted planners choose the identical action after
+the identical reset the measured outcome is shared rather than simulated twice.
+
+Outputs (all written atomically): the ``--json`` file ``{"results": [...], ...}``, and in
+``--out`` ``ablation.md`` (a table pooled over seeds) and ``ablation.png`` (bars with the
+Wilson intervals). ``--resume`` keeps the rows already in ``--json`` and runs the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from ambigrasp.envs.objects import OBJECT_NAMES
+from ambigrasp.policies.evaluate import run_episode, wilson_interval
+
+PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
+ACTION_FRAMES: tuple[str, ...] = ("world", "object")
+POLICIES: tuple[str, ...] = ("scripted-naive", "scripted-aware", "ppo")
+ENV_ID = "ambigrasp/Grasp-v0"
+_EPISODE_SEED_BASE = 1_000_000
+_EPISODE_SEED_STRIDE = 1000
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One ablation sweep.
+
+    Attributes:
+        preset: the preset it started from ("quick", "full").
+        objects: objects evaluated (and trained on, by the PPO arm).
+        perceptions, action_frames, policies: the arms (subsets of the module constants).
+        seeds: ablation seeds (>= 1; the presets use 3).
+        episodes: evaluation episodes per (object, arm, seed).
+        ppo_steps: PPO training steps per (perception, frame, seed).
+        ppo_n_steps: PPO rollout length (steps per update).
+        checkpoints: estimator checkpoint stem per perception (None: the shipped one).
+        image_size: perception image side (px).
+    """
+
+    preset: str
+    objects: tuple[str, ...]
+    perceptions: tuple[str, ...] = PERCEPTIONS
+    action_frames: tuple[str, ...] = ACTION_FRAMES
+    policies: tuple[str, ...] = POLICIES
+    seeds: tuple[int, ...] = (0, 1, 2)
+    episodes: int = 5
+    ppo_steps: int = 64
+    ppo_n_steps: int = 64
+    checkpoints: tuple[tuple[str, str | None], ...] = ()
+    image_size: int = 128
+
+    def __post_init__(self) -> None:
+        for name, values, allowed in (
+            ("objects", self.objects, OBJECT_NAMES),
+            ("perceptions", self.perceptions, PERCEPTIONS),
+            ("action_frames", self.action_frames, ACTION_FRAMES),
+            ("policies", self.policies, POLICIES),
+        ):
+            bad = [v for v in values if v not in allowed]
+            if bad or not values:
+                raise ValueError(
+                    f"{name} must be a non-empty subset of {list(allowed)}, got {list(values)}"
+                )
+        if not self.seeds:
+            raise ValueError("seeds must hold at least one seed")
+        for name in ("episodes", "ppo_steps", "ppo_n_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+
+    def checkpoint(self, perception: str) -> str | None:
+        return dict(self.checkpoints).get(perception)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # Measured on the 2-core machine: see the README's "Policies and the ablation".
+    "quick": dict(objects=("cube", "box"), episodes=5, ppo_steps=64, ppo_n_steps=64),
+    "full": dict(objects=OBJECT_NAMES, episodes=30, ppo_steps=3000, ppo_n_steps=256),
+}
+
+
+def preset_config(preset: str, seed: int = 0, n_seeds: int = 3, **overrides: Any) -> AblationConfig:
+    """The named preset, seeds ``seed .. seed + n_seeds - 1``, with non-None ``overrides``."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {list(PRESETS)}, got {preset!r}")
+    if not isinstance(n_seeds, int) or n_seeds < 1:
+        raise ValueError(f"n_seeds must be an int >= 1, got {n_seeds!r}")
+    kwargs = dict(PRESETS[preset])
+    kwargs.update({k: v for k, v in overrides.items() if v is not None})
+    return AblationConfig(preset=preset, seeds=tuple(range(seed, seed + n_seeds)), **kwargs)
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """The episode seeds every arm uses for ablation seed ``seed``."""
+    base = _EPISODE_SEED_BASE + _EPISODE_SEED_STRIDE * seed
+    return [base + i for i in range(episodes)]
+
+
+def check_checkpoints(cfg: AblationConfig) -> None:
+    """Raise a ValueError naming every estimator perception without a checkpoint."""
+    from ambigrasp.envs.estimator_perception import CHECKPOINT_DIR, shipped_checkpoint
+
+    missing = []
+    for mode in cfg.perceptions:
+        if mode == "oracle":
+            continue
+        given = cfg.checkpoint(mode)
+        if given is not None:
+            if not Path(given).with_suffix(".safetensors").exists() and not Path(given).exists():
+                missing.append(f"{mode}: {given} (given) does not exist")
+        elif shipped_checkpoint(mode) is None:
+            missing.append(f"{mode}: {CHECKPOINT_DIR / mode}.safetensors is not installed")
+    if missing:
+        raise ValueError(
+            "the ablation needs an estimator checkpoint for every estimated perception mode; "
+            + "; ".join(missing)
+            + ". Train/export them (`ambigrasp train-estimator ... --export`), pass "
+            "--single-checkpoint/--multi-checkpoint, or restrict the arms with "
+            "--perception oracle"
+        )
+
+
+# -------------------------------------------------------------------- rows
+def make_row(
+    object_: str, perception: str, frame: str, policy: str, seed: int, successes: int, n: int
+) -> dict[str, Any]:
+    """One result row (the JSON schema of ``results``)."""
+    lo, hi = wilson_interval(successes, n)
+    return {
+        "object": object_,
+        "perception": perception,
+        "action_frame": frame,
+        "policy": policy,
+        "seed": seed,
+        "success_rate": successes / n,
+        "episodes": n,
+        "successes": successes,
+        "ci95": [lo, hi],
+    }
+
+
+def _key(row: dict[str, Any]) -> tuple:
+    return (row["object"], row["perception"], row["action_frame"], row["policy"], row["seed"])
+
+
+def pooled(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str, str], tuple[int, int]]:
+    """(successes, episodes) per (object, perception, frame, policy), summed over seeds."""
+    out: dict[tuple[str, str, str, str], tuple[int, int]] = {}
+    for r in rows:
+        k = (r["object"], r["perception"], r["action_frame"], r["policy"])
+        s, n = out.get(k, (0, 0))
+        out[k] = (s + int(r["successes"]), n + int(r["episodes"]))
+    return out
+
+
+# ----------------------------------------------------------------- running
+def _make_env(cfg: AblationConfig, object_: str | list[str], perception: str, frame: str):
+    import ambigrasp  # noqa: F401  (registers the ids)
+
+    kwargs: dict[str, Any] = dict(
+        object=object_, perception=perception, action_frame=frame, image_size=cfg.image_size
+    )
+    if cfg.checkpoint(perception) is not None:
+        kwargs["checkpoint"] = cfg.checkpoint(perception)
+    return gym.make(ENV_ID, **kwargs)
+
+
+def _scripted_rows(
+    cfg: AblationConfig, object_: str, perception: str, frame: str, seed: int, todo: set[str]
+) -> list[dict[str, Any]]:
+    """Run the scripted arms in ``todo`` on one (object, perception, frame, seed)."""
+    from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy, ScriptedGraspPolicy
+
+    env = _make_env(cfg, object_, perception, frame)
+    try:
+        names = env.unwrapped.class_names
+        makers: dict[str, Callable[[], Any]] = {
+            "scripted-naive": lambda: ScriptedGraspPolicy(names, action_frame=frame),
+            "scripted-aware": lambda: AmbiguityAwareGraspPolicy(names, action_frame=frame),
+        }
+        policies = {p: makers[p]() for p in ("scripted-naive", "scripted-aware") if p in todo}
+        wins = dict.fromkeys(policies, 0)
+        for ep_seed in episode_seeds(seed, cfg.episodes):
+            done: list[tuple[np.ndarray, bool]] = []
+            for name, policy in policies.items():
+                obs, _ = env.reset(seed=ep_seed)
+                action = policy.predict(obs)
+                same = [ok for a, ok in done if np.array_equal(a, action)]
+                if same:
+                    ok = same[0]
+                else:
+                    _, _, _, _, info = env.step(action)
+                    ok = bool(info["is_success"])
+                    done.append((action, ok))
+                wins[name] += int(ok)
+    finally:
+        env.close()
+    return [make_row(object_, perception, frame, p, seed, wins[p], cfg.episodes) for p in policies]
+
+
+def _ppo_rows(
+    cfg: AblationConfig, perception: str, frame: str, seed: int, out: Path
+) -> list[dict[str, Any]]:
+    """Train one PPO policy on every object, then evaluate it per object."""
+    from ambigrasp.policies.train import TrainConfig, train
+
+    tcfg = TrainConfig(
+        object=",".join(cfg.objects),
+        perception=perception,
+        checkpoint=cfg.checkpoint(perception),
+        action_frame=frame,
+        image_size=cfg.image_size,
+        total_timesteps=cfg.ppo_steps,
+        n_steps=cfg.ppo_n_steps,
+        batch_size=min(64, cfg.ppo_n_steps),
+        seed=seed,
+        out=str(out / "ppo"),
+        checkpoint_freq=0,
+        eval_episodes=0,
+        tensorboard=False,
+        progress=False,
+    )
+    result = train(tcfg)
+    from ambigrasp.policies.rl import load_model
+
+    model = load_model(result.model_path)
+    rows = []
+    for object_ in cfg.objects:
+        env = _make_env(cfg, object_, perception, frame)
+        try:
+            wins = sum(
+                run_episode(env, lambda o: model.predict(o, deterministic=True)[0], s)
+                for s in episode_seeds(seed, cfg.episodes)
+            )
+        finally:
+            env.close()
+        rows.append(make_row(object_, perception, frame, "ppo", seed, int(wins), cfg.episodes))
+    return rows
+
+
+def run_ablation(
+    cfg: AblationConfig,
+    out: Path,
+    json_path: Path,
+    previous: Sequence[dict[str, Any]] = (),
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run every missing cell, writing the JSON after each; then the table and the plot."""
+    check_checkpoints(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    have = {_key(r): r for r in previous}
+    rows: list[dict[str, Any]] = list(previous)
+    t0 = time.perf_counter()
+    scripted = [p for p in cfg.policies if p != "ppo"]
+    units = [
+        (perception, frame, seed)
+        for perception in cfg.perceptions
+        for frame in cfg.action_frames
+        for seed in cfg.seeds
+    ]
+    bar = tqdm(total=len(units), disable=not progress, desc="ablate", unit="arm")
+    for perception, frame, seed in units:
+        bar.set_postfix_str(f"{perception}/{frame}/s{seed}")
+        for object_ in cfg.objects:
+            todo = {p for p in scripted if (object_, perception, frame, p, seed) not in have}
+            if todo:
+                rows += _scripted_rows(cfg, object_, perception, frame, seed, todo)
+        if "ppo" in cfg.policies and any(
+            (o, perception, frame, "ppo", seed) not in have for o in cfg.objects
+        ):
+            new = _ppo_rows(cfg, perception, frame, seed, out)
+            rows = [r for r in rows if _key(r) not in {_key(n) for n in new}] + new
+        have = {_key(r): r for r in rows}
+        _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
+        bar.update(1)
+    bar.close()
+    payload = _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=True)
+    write_text_atomic(out / "ablation.md", markdown_table(rows, cfg))
+    plot_ablation(rows, cfg, out / "ablation.png")
+    return payload
+
+
+def _write_json(
+    path: Path, cfg: AblationConfig, rows: list[dict[str, Any]], seconds: float, complete: bool
+) -> dict[str, Any]:
+    from ambigrasp.cli import write_json_atomic
+
+    order = {
+        "object": list(cfg.objects),
+        "perception": list(PERCEPTIONS),
+        "action_frame": list(ACTION_FRAMES),
+        "policy": list(POLICIES),
+    }
+
+    def sort_key(r: dict[str, Any]) -> tuple:
+        return (
+            *(order[k].index(r[k]) if r[k] in order[k] else len(order[k]) for k in order),
+            r["seed"],
+        )
+
+    payload = {
+        "env": ENV_ID,
+        "config": dataclasses.asdict(cfg),
+        "complete": complete,
+        "elapsed_s": round(seconds, 1),
+        "results": sorted(rows, key=sort_key),
+    }
+    write_json_atomic(path, payload)
+    return payload
+
+
+# ----------------------------------------------------------------- reports
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def _cell(s: int, n: int) -> str:
+    lo, hi = wilson_interval(s, n)
+    return f"{100 * s / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], cfg: AblationConfig) -> str:
+    """Success rate [95% Wilson CI] in percent, pooled over seeds, one row per arm."""
+    pool = pooled(rows)
+    n_seeds = len({r["seed"] for r in rows})
+    head = ["object", "perception", "frame", *cfg.policies]
+    lines = [
+        f"Success rate [95% Wilson interval], % — {n_seeds} seed(s) x {cfg.episodes} episodes "
+        f"pooled per cell; PPO {cfg.ppo_steps} training steps.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join("---" for _ in head) + "|",
+    ]
+    for object_ in cfg.objects:
+        for perception in cfg.perceptions:
+            for frame in cfg.action_frames:
+                cells = []
+                for p in cfg.policies:
+                    s_n = pool.get((object_, perception, frame, p))
+                    cells.append(_cell(*s_n) if s_n else "—")
+                lines.append(f"| {object_} | {perception} | {frame} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_ablation(rows: Sequence[dict[str, Any]], cfg: AblationConfig, path: Path) -> None:
+    """Bars of the pooled success rate per arm with Wilson-interval error bars (PNG)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pool = pooled(rows)
+    groups = [(p, f) for p in cfg.perceptions for f in cfg.action_frames]
+    fig, axes = plt.subplots(
+        len(cfg.objects),
+        1,
+        figsize=(max(6.0, 1.3 * len(groups)), 2.6 * len(cfg.objects)),
+        squeeze=False,
+        sharex=True,
+    )
+    width = 0.8 / len(cfg.policies)
+    x = np.arange(len(groups))
+    for ax, object_ in zip(axes[:, 0], cfg.objects, strict=True):
+        for j, policy in enumerate(cfg.policies):
+            rate, lo_err, hi_err = [], [], []
+            for perception, frame in groups:
+                s, n = pool.get((object_, perception, frame, policy), (0, 0))
+                if n == 0:
+                    rate.append(np.nan)
+                    lo_err.append(0.0)
+                    hi_err.append(0.0)
+                    continue
+                lo, hi = wilson_interval(s, n)
+                rate.append(s / n)
+                lo_err.append(s / n - lo)
+                hi_err.append(hi - s / n)
+            ax.bar(
+                x + (j - (len(cfg.policies) - 1) / 2) * width,
+                rate,
+                width,
+                yerr=[lo_err, hi_err],
+                capsize=2,
+                label=policy,
+            )
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("success")
+        ax.set_title(object_, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[-1, 0].set_xticks(x, [f"{p}\n{f}" for p, f in groups])
+    axes[0, 0].legend(fontsize=8, ncols=len(cfg.policies), loc="lower right")
+    fig.suptitle("Grasp-v0 success (95% Wilson intervals)", fontsize=11)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())

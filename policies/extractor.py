@@ -1,0 +1,159 @@
+"""A permutation-invariant SB3 features extractor for the perceived pose set.
+
+The hypothesis slots and the mode slots of the observation are sets: their order carries no
+information, and empty slots (``hypothesis_mask == 0``, ``mode_weight == 0``) carry none
+either. :class:`HypothesisSetExtractor` is a DeepSets encoder (Zaheer et al., NeurIPS 2017):
+one MLP shared by every slot, then masked mean and max pooling (modes: weight-averaged and
+max pooled), so permuting the filled slots or changing the values in empty ones changes
+nothing. The remaining keys (robust pose, ambiguity vector, class, detection) go through their
+own MLP; everything is concatenated and projected to ``features_dim``.
+
+Each pose enters as its position (metres, world), its position relative to the robust pose
+(in centimetres, where the hypotheses differ) and its rotation matrix (9 values), which,
+unlike the quaternion, is continuous and the same for q and -q.
+
+Use it through ``policy_kwargs``::
+
+    PPO("MultiInputPolicy", env,
+        policy_kwargs=dict(features_extractor_class=HypothesisSetExtractor,
+                           features_extractor_kwargs=dict(features_dim=128)))
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+SET_KEYS: tuple[str, ...] = ("pose_hypotheses", "hypothesis_mask", "modes", "mode_weights")
+OTHER_KEYS: tuple[str, ...] = ("pose", "ambiguity", "object_class", "detection")
+_POSE_FEATURES = 15  # position (3) + relative position (3) + rotation matrix (9)
+_RELATIVE_SCALE = 100.0  # metres -> centimetres: hypotheses differ by millimetres to centimetres
+
+
+def quat_to_matrix_torch(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices ``(..., 3, 3)`` of w-x-y-z quaternions ``(..., 4)`` (normalised here).
+
+    Zero quaternions (empty slots) give finite values; they are masked out downstream.
+    """
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    w, x, y, z = q.unbind(-1)
+    m = torch.stack(
+        (
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ),
+        dim=-1,
+    )
+    return m.reshape(*q.shape[:-1], 3, 3)
+
+
+def pose_features(poses: torch.Tensor, anchor_m: torch.Tensor) -> torch.Tensor:
+    """Per-pose features ``(..., 15)`` from ``(..., 7)`` poses and the anchor ``(B, 3)``.
+
+    ``poses`` is ``(B, N, 7)`` (a set) or ``(B, 7)`` (one pose).
+    """
+    pos = poses[..., :3]
+    anchor = anchor_m.unsqueeze(1) if poses.dim() == 3 else anchor_m
+    rot = quat_to_matrix_torch(poses[..., 3:]).flatten(-2)
+    return torch.cat([pos, (pos - anchor) * _RELATIVE_SCALE, rot], dim=-1)
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in itertools.pairwise(sizes):
+        layers += [nn.Linear(a, b), nn.ReLU()]
+    return nn.Sequential(*layers)
+
+
+def masked_mean_max(h: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Pool a set ``(B, N, D)``: weighted mean and max over slots with weight > 0 -> ``(B, 2D)``.
+
+    An empty set pools to zeros.
+    """
+    present = weights > 0
+    w = torch.where(present, weights, torch.zeros_like(weights))
+    total = w.sum(dim=1, keepdim=True)
+    mean = (h * w.unsqueeze(-1)).sum(dim=1) / total.clamp_min(1e-8)
+    neg = torch.finfo(h.dtype).min
+    mx = torch.where(present.unsqueeze(-1), h, torch.full_like(h, neg)).amax(dim=1)
+    any_present = present.any(dim=1, keepdim=True)
+    mx = torch.where(any_present, mx, torch.zeros_like(mx))
+    mean = torch.where(any_present, mean, torch.zeros_like(mean))
+    return torch.cat([mean, mx], dim=-1)
+
+
+class HypothesisSetExtractor(BaseFeaturesExtractor):
+    """DeepSets over the hypothesis and mode slots, an MLP over the other keys.
+
+    Args:
+        observation_space: the env's ``spaces.Dict`` (keys of
+            :func:`ambigrasp.envs.observation.observation_space`).
+        features_dim: size of the output features.
+        set_hidden: hidden and output width of the shared per-slot MLP.
+        other_hidden: width of the MLP over the non-set keys.
+    """
+
+    def __init__(
+        self,
+        observation_space: gym.spaces.Dict,
+        features_dim: int = 128,
+        set_hidden: int = 64,
+        other_hidden: int = 64,
+    ):
+        missing = [k for k in (*SET_KEYS, *OTHER_KEYS) if k not in observation_space.spaces]
+        if missing:
+            raise ValueError(
+                f"HypothesisSetExtractor needs the observation keys {list(SET_KEYS + OTHER_KEYS)}; "
+                f"missing {missing} (use SB3's default extractor for other spaces)"
+            )
+        for name, value in (
+            ("features_dim", features_dim),
+            ("set_hidden", set_hidden),
+            ("other_hidden", other_hidden),
+        ):
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        super().__init__(observation_space, features_dim)
+        other_in = _POSE_FEATURES + sum(
+            int(observation_space.spaces[k].shape[0]) for k in OTHER_KEYS if k != "pose"
+        )
+        self.hypothesis_net = _mlp([_POSE_FEATURES, set_hidden, set_hidden])
+        self.mode_net = _mlp([_POSE_FEATURES + 1, set_hidden, set_hidden])
+        self.other_net = _mlp([other_in, other_hidden, other_hidden])
+        self.head = _mlp([4 * set_hidden + other_hidden, features_dim])
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        pose = observations["pose"]
+        anchor = pose[:, :3]
+        hyp = self.hypothesis_net(pose_features(observations["pose_hypotheses"], anchor))
+        hyp_pooled = masked_mean_max(hyp, observations["hypothesis_mask"])
+        weights = observations["mode_weights"]
+        mode_in = torch.cat(
+            [pose_features(observations["modes"], anchor), weights.unsqueeze(-1)], dim=-1
+        )
+        mode_pooled = masked_mean_max(self.mode_net(mode_in), weights)
+        other = torch.cat(
+            [pose_features(pose, anchor)] + [observations[k] for k in OTHER_KEYS if k != "pose"],
+            dim=-1,
+        )
+        return self.head(torch.cat([hyp_pooled, mode_pooled, self.other_net(other)], dim=-1))
+
+
+def default_policy_kwargs(observation_space: gym.spaces.Space) -> dict:
+    """``policy_kwargs`` using :class:`HypothesisSetExtractor` where the space has the pose-set
+    keys (``Grasp-v0``), else an empty dict (SB3's default ``CombinedExtractor``)."""
+    spaces_ = getattr(observation_space, "spaces", {})
+    if all(k in spaces_ for k in (*SET_KEYS, *OTHER_KEYS)):
+        return {"features_extractor_class": HypothesisSetExtractor}
+    return {}

@@ -1,0 +1,95 @@
+"""Loading trained SB3 grasp policies for evaluation (``ambigrasp eval-policy --policy PATH``).
+
+SB3 ``.zip`` files are SB3's own format: beside the torch weights they hold data serialised with
+cloudpickle (schedules, ``policy_kwargs``, spaces), and loading one runs that pickled code. Load
+only checkpoints from your own runs, never files from someone you do not trust.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+RUN_CONFIG_NAME = "config.json"
+
+
+def algorithm_of(path: str | Path) -> str:
+    """Name ("ppo" / "sac") of the algorithm that saved the SB3 zip at ``path``.
+
+    Read from the run's ``config.json`` when the zip sits in (or under) a run folder, else from
+    the module of the policy class recorded in the zip's JSON ``data`` entry.
+    """
+    path = Path(path)
+    for folder in (path.parent, path.parent.parent):
+        cfg = folder / RUN_CONFIG_NAME
+        if cfg.is_file():
+            algo = json.loads(cfg.read_text()).get("algo")
+            if algo in ALGORITHMS:
+                return str(algo)
+    with zipfile.ZipFile(path) as zf:
+        data = json.loads(zf.read("data"))
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for name in ALGORITHMS:
+        if f".{name}." in module:
+            return name
+    raise ValueError(
+        f"cannot tell which algorithm saved {path} (policy module {module!r}); "
+        f"expected one of {list(ALGORITHMS)}"
+    )
+
+
+def custom_objects(learning_rate: float | None = None) -> dict[str, Any]:
+    """``custom_objects`` for ``Algo.load``: replace the pickled schedules (which may not
+    unpickle across Python/SB3 versions) by constants; nothing else is needed to act."""
+    objs: dict[str, Any] = {"lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.2}
+    if learning_rate is not None:
+        objs["learning_rate"] = learning_rate
+        objs["lr_schedule"] = lambda _: learning_rate
+    return objs
+
+
+def load_model(path: str | Path, env: gym.Env | None = None, **kwargs: Any) -> BaseAlgorithm:
+    """Load an SB3 policy zip saved by ``ambigrasp train-policy`` (see the module warning)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"policy checkpoint {path} does not exist (expected an SB3 .zip)")
+    algo = ALGORITHMS[algorithm_of(path)]
+    return algo.load(path, env=env, device="cpu", **kwargs)
+
+
+def load_policy_for_env(
+    path: str | Path, env: gym.Env, deterministic: bool = True
+) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+    """A callable observation -> action for ``env`` from a trained policy zip.
+
+    Raises ValueError when the policy's action or observation space does not match the env's
+    (e.g. a ``world``-frame policy on an ``object``-frame env).
+    """
+    model = load_model(path, custom_objects=custom_objects())
+    if model.action_space.shape != env.action_space.shape:
+        raise ValueError(
+            f"{path} acts in a {model.action_space.shape} action space but the env's is "
+            f"{env.action_space.shape} (check action_frame)"
+        )
+    keys_model = set(getattr(model.observation_space, "spaces", {}))
+    keys_env = set(getattr(env.observation_space, "spaces", {}))
+    if keys_model != keys_env:
+        raise ValueError(
+            f"{path} was trained on observation keys {sorted(keys_model)}, the env has "
+            f"{sorted(keys_env)}"
+        )
+
+    def act(obs: dict[str, np.ndarray]) -> np.ndarray:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        return np.asarray(action, dtype=np.float32)
+
+    return act

@@ -1,0 +1,476 @@
+"""``ambigrasp train-policy``: SB3 PPO / SAC (+ HER on goal envs) on the ambigrasp ids.
+
+Driven by one frozen :class:`TrainConfig` whose field docstrings (``metadata["help"]``) are the
+``--help`` text, CleanRL style. A run lives in ``<out>/<run name>/``:
+
+    config.json              the config (JSON), written first
+    checkpoints/*.zip        SB3 checkpoints every ``checkpoint_freq`` steps (``--resume``)
+    tb/                      TensorBoard logs (``tensorboard --logdir <out>``)
+    final_model.zip          the trained policy (``eval-policy --policy`` takes it)
+    eval.json                success per object, the ``eval-policy --json`` format
+
+Run names encode env, perception, action frame (when not ``world``), algorithm and seed, e.g.
+``Grasp-v0__multi__ppo__s0`` or ``Grasp-v0__oracle__object__sac__s1``.
+
+SB3 ``.zip`` checkpoints (and SAC's replay-buffer ``.pkl``) contain pickled data (SB3 stores
+some objects with cloudpickle): they are for resuming and evaluating your own runs only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import json
+import re
+import time
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from tqdm import tqdm
+
+from ambigrasp.policies.evaluate import EvalResult, evaluate_policy
+from ambigrasp.policies.extractor import HypothesisSetExtractor, default_policy_kwargs
+from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, custom_objects
+
+GOAL_KEYS = frozenset({"observation", "achieved_goal", "desired_goal"})
+LIFT_ID = "ambigrasp/Lift-v0"
+_CHECKPOINT_RE = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
+_CHECKPOINT_PREFIX = "model"
+
+
+def _help(text: str, **choices: Any) -> Any:
+    return {"help": text, **choices}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a policy training run depends on (also its ``--help``)."""
+
+    env: str = field(default="ambigrasp/Grasp-v0", metadata=_help("environment id"))
+    algo: str = field(default="ppo", metadata=_help("algorithm", choices=sorted(ALGORITHMS)))
+    her: bool = field(
+        default=False,
+        metadata=_help("HER replay (HerReplayBuffer, 'future', 4 goals) with SAC on goal envs"),
+    )
+    object: str = field(
+        default="random", metadata=_help("object name, comma list, or 'random' (all)")
+    )
+    perception: str = field(
+        default="oracle", metadata=_help("perception mode", choices=["oracle", "single", "multi"])
+    )
+    checkpoint: str | None = field(
+        default=None, metadata=_help("estimator checkpoint stem for single/multi")
+    )
+    action_frame: str = field(
+        default="world",
+        metadata=_help("Grasp-v0 action frame", choices=["world", "object"]),
+    )
+    reward_type: str = field(
+        default="sparse", metadata=_help("env reward", choices=["sparse", "dense"])
+    )
+    image_size: int = field(default=128, metadata=_help("perception image side (px)"))
+    total_timesteps: int = field(default=20_000, metadata=_help("env steps to train for"))
+    seed: int = field(default=0, metadata=_help("seed of the algorithm and the training envs"))
+    n_envs: int = field(default=1, metadata=_help("parallel training envs"))
+    vec_env: str = field(
+        default="dummy", metadata=_help("vector env class", choices=["dummy", "subproc"])
+    )
+    learning_rate: float = field(default=3e-4, metadata=_help("Adam learning rate"))
+    n_steps: int = field(default=256, metadata=_help("PPO: rollout steps per env per update"))
+    batch_size: int = field(default=64, metadata=_help("minibatch size"))
+    n_epochs: int = field(default=10, metadata=_help("PPO: epochs per update"))
+    gamma: float = field(default=0.99, metadata=_help("discount factor"))
+    buffer_size: int = field(default=100_000, metadata=_help("SAC: replay buffer size"))
+    learning_starts: int = field(default=100, metadata=_help("SAC: steps before learning"))
+    extractor: str = field(
+        default="auto",
+        metadata=_help(
+            "features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's "
+            "CombinedExtractor), 'auto' (set where the observation has the pose-set keys)",
+            choices=["auto", "set", "flatten"],
+        ),
+    )
+    features_dim: int = field(default=128, metadata=_help("'set' extractor output size"))
+    out: str = field(default="runs/policies", metadata=_help("parent folder of the run folders"))
+    run_name: str | None = field(
+        default=None, metadata=_help("run folder name (default: env__perception__algo__sSEED)")
+    )
+    checkpoint_freq: int = field(
+        default=5_000, metadata=_help("save an SB3 checkpoint every this many steps (0: never)")
+    )
+    resume: bool = field(
+        default=False, metadata=_help("continue from the run folder's latest checkpoint")
+    )
+    eval_episodes: int = field(
+        default=20, metadata=_help("episodes per object evaluated at the end (0: none)")
+    )
+    eval_seed: int = field(
+        default=100_000, metadata=_help("evaluation episode i is reset with eval_seed + i")
+    )
+    json: str | None = field(
+        default=None, metadata=_help("also write the evaluation JSON (eval-policy format) here")
+    )
+    tensorboard: bool = field(default=True, metadata=_help("write TensorBoard logs"))
+    progress: bool = field(default=True, metadata=_help("show a progress bar"))
+    threads: int = field(default=1, metadata=_help("torch CPU threads"))
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            allowed = f.metadata.get("choices")
+            value = getattr(self, f.name)
+            if allowed is not None and value not in allowed:
+                raise ValueError(f"{f.name} must be one of {allowed}, got {value!r}")
+        positive = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs")
+        for name in (*positive, "buffer_size", "features_dim", "threads", "image_size"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        for name in ("checkpoint_freq", "eval_episodes", "learning_starts"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if self.her and self.algo != "sac":
+            raise ValueError(f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}")
+
+    @property
+    def objects(self) -> list[str]:
+        """The ``object`` field as the env kwarg (one name, a list, or "random")."""
+        names = [t.strip() for t in self.object.split(",") if t.strip()]
+        return names
+
+    def default_run_name(self) -> str:
+        """``<env>__<perception>[__<frame>]__<algo>[+her]__s<seed>``."""
+        parts = [self.env.split("/")[-1], self.perception]
+        if self.action_frame != "world":
+            parts.append(self.action_frame)
+        parts.append(self.algo + ("-her" if self.her else ""))
+        parts.append(f"s{self.seed}")
+        return "__".join(parts)
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out) / (self.run_name or self.default_run_name())
+
+
+# ------------------------------------------------------------------ argparse
+def _arg_type(annotation: Any) -> tuple[type, bool]:
+    """(scalar type, optional?) of a field annotation such as ``int`` or ``str | None``."""
+    if get_origin(annotation) in (Union, types.UnionType):
+        args = [a for a in get_args(annotation) if a is not type(None)]
+        return args[0], True
+    return annotation, False
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type = TrainConfig) -> None:
+    """Add one ``--flag`` per dataclass field; help and choices come from the field metadata."""
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        typ, _ = _arg_type(hints[f.name])
+        text = f.metadata.get("help", "")
+        if typ is bool:
+            parser.add_argument(
+                flag,
+                action=argparse.BooleanOptionalAction,
+                default=f.default,
+                help=text,
+            )
+            continue
+        parser.add_argument(
+            flag,
+            type=typ,
+            default=f.default,
+            choices=f.metadata.get("choices"),
+            help=f"{text} (default: {f.default})",
+        )
+
+
+def config_from_args(args: argparse.Namespace, cls: type = TrainConfig) -> Any:
+    """Build the dataclass from parsed arguments (validated in ``__post_init__``)."""
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
+
+# -------------------------------------------------------------------- envs
+def require_registered(env_id: str) -> None:
+    """Raise a ValueError naming the registered ids when ``env_id`` is not one of them."""
+    import ambigrasp  # noqa: F401  (registers the ids)
+
+    if env_id in gym.registry:
+        return
+    ours = sorted(i for i in gym.registry if i.startswith("ambigrasp/"))
+    extra = (
+        f" ({LIFT_ID} is not part of this installation yet: envs/lift.py must register it)"
+        if env_id == LIFT_ID
+        else ""
+    )
+    raise ValueError(f"environment {env_id!r} is not registered{extra}; registered: {ours}")
+
+
+def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict[str, Any]:
+    """The kwargs ``gym.make(cfg.env, ...)`` gets: those the env's constructor accepts.
+
+    A field the env does not take is dropped only when it has its default value; a non-default
+    value the env cannot honour is an error.
+    """
+    require_registered(cfg.env)
+    objects = cfg.objects
+    obj: str | list[str] = object_ if object_ is not None else (
+        objects[0] if len(objects) == 1 else objects
+    )
+    wanted: dict[str, Any] = {
+        "object": obj,
+        "perception": cfg.perception,
+        "checkpoint": cfg.checkpoint,
+        "action_frame": cfg.action_frame,
+        "reward_type": cfg.reward_type,
+        "image_size": cfg.image_size,
+    }
+    entry = gym.spec(cfg.env).entry_point
+    ctor = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    params = inspect.signature(ctor).parameters
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    kwargs: dict[str, Any] = {}
+    for name, value in wanted.items():
+        if takes_any or name in params:
+            kwargs[name] = value
+        elif name != "object" and value != defaults.get(name):
+            raise ValueError(f"{cfg.env} has no {name!r} kwarg; got {name}={value!r}")
+    return kwargs
+
+
+def make_train_env(cfg: TrainConfig) -> VecEnv:
+    """The vectorised, Monitor-wrapped training env (seeded from ``cfg.seed``)."""
+    vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
+    return make_vec_env(
+        cfg.env, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls, env_kwargs=env_kwargs(cfg)
+    )
+
+
+def _is_goal_space(space: gym.Space) -> bool:
+    return GOAL_KEYS <= set(getattr(space, "spaces", {}))
+
+
+def policy_kwargs(cfg: TrainConfig, observation_space: gym.Space) -> dict[str, Any]:
+    """``policy_kwargs`` for the configured features extractor."""
+    if cfg.extractor == "flatten":
+        return {}
+    if cfg.extractor == "set":
+        return {
+            "features_extractor_class": HypothesisSetExtractor,
+            "features_extractor_kwargs": {"features_dim": cfg.features_dim},
+        }
+    kwargs = default_policy_kwargs(observation_space)
+    if kwargs:
+        kwargs["features_extractor_kwargs"] = {"features_dim": cfg.features_dim}
+    return kwargs
+
+
+def build_model(cfg: TrainConfig, env: VecEnv, tensorboard_log: str | None) -> BaseAlgorithm:
+    """A fresh PPO / SAC (/ SAC + HER) model for ``env``."""
+    common: dict[str, Any] = dict(
+        policy="MultiInputPolicy",
+        env=env,
+        learning_rate=cfg.learning_rate,
+        batch_size=cfg.batch_size,
+        gamma=cfg.gamma,
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+        tensorboard_log=tensorboard_log,
+        policy_kwargs=policy_kwargs(cfg, env.observation_space),
+    )
+    if cfg.her and not _is_goal_space(env.observation_space):
+        raise ValueError(
+            f"her needs a goal-Dict env (keys {sorted(GOAL_KEYS)}); {cfg.env} observes "
+            f"{sorted(getattr(env.observation_space, 'spaces', {}))}"
+        )
+    if cfg.algo == "ppo":
+        return ALGORITHMS["ppo"](n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
+    sac_kwargs: dict[str, Any] = dict(
+        buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts
+    )
+    if cfg.her:
+        from stable_baselines3 import HerReplayBuffer
+
+        sac_kwargs["replay_buffer_class"] = HerReplayBuffer
+        sac_kwargs["replay_buffer_kwargs"] = dict(
+            n_sampled_goal=4, goal_selection_strategy="future"
+        )
+    return ALGORITHMS["sac"](**sac_kwargs, **common)
+
+
+# --------------------------------------------------------------- callbacks
+class TqdmCallback(BaseCallback):
+    """A tqdm progress bar over the env steps (SB3's own bar needs ``rich``, not a dependency)."""
+
+    def __init__(self, total: int, initial: int = 0):
+        super().__init__()
+        self._total = total
+        self._initial = initial
+        self._bar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        self._bar = tqdm(total=self._total, initial=self._initial, desc="train", unit="step")
+
+    def _on_step(self) -> bool:
+        if self._bar is not None:
+            self._bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+
+def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
+    """The newest ``checkpoints/model_<steps>_steps.zip`` of a run and its step count."""
+    best: tuple[Path, int] | None = None
+    for p in (run_dir / "checkpoints").glob("*.zip"):
+        m = _CHECKPOINT_RE.match(p.name)
+        if m and m["prefix"] == _CHECKPOINT_PREFIX and (best is None or int(m["steps"]) > best[1]):
+            best = (p, int(m["steps"]))
+    return best
+
+
+# -------------------------------------------------------------------- train
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run produced."""
+
+    run_dir: Path
+    model_path: Path
+    timesteps: int
+    resumed_from: Path | None
+    train_seconds: float
+    evaluation: dict[str, Any] | None
+
+
+def _load_for_resume(cfg: TrainConfig, ckpt: Path, steps: int, env: VecEnv) -> BaseAlgorithm:
+    model = ALGORITHMS[cfg.algo].load(
+        ckpt, env=env, device="cpu", custom_objects=custom_objects(cfg.learning_rate)
+    )
+    buffer = ckpt.with_name(f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl")
+    if cfg.algo == "sac" and buffer.is_file():
+        model.load_replay_buffer(buffer)
+    return model
+
+
+def train(cfg: TrainConfig) -> TrainResult:
+    """Train (or resume) one policy, save it, and evaluate it per object."""
+    import torch
+
+    torch.set_num_threads(cfg.threads)
+    run_dir = cfg.run_dir
+    existing = latest_checkpoint(run_dir)
+    if existing is not None and not cfg.resume:
+        raise ValueError(
+            f"{run_dir} already holds checkpoints (latest {existing[0].name}); pass --resume to "
+            "continue it or choose another --run-name / --out"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / RUN_CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    tb = _tensorboard_dir(cfg, run_dir)
+    env = make_train_env(cfg)
+    try:
+        resumed_from: Path | None = None
+        if cfg.resume and existing is not None:
+            model = _load_for_resume(cfg, existing[0], existing[1], env)
+            resumed_from = existing[0]
+            if cfg.progress:
+                print(f"resuming {existing[0]} at {model.num_timesteps} steps")
+        else:
+            if cfg.resume and cfg.progress:
+                print(f"no checkpoint in {run_dir / 'checkpoints'}: starting a fresh run")
+            model = build_model(cfg, env, tb)
+        callbacks: list[BaseCallback] = []
+        if cfg.checkpoint_freq > 0:
+            callbacks.append(
+                CheckpointCallback(
+                    save_freq=max(1, cfg.checkpoint_freq // cfg.n_envs),
+                    save_path=str(run_dir / "checkpoints"),
+                    name_prefix=_CHECKPOINT_PREFIX,
+                    save_replay_buffer=cfg.algo == "sac",
+                )
+            )
+        done = int(model.num_timesteps)
+        if cfg.progress:
+            callbacks.append(TqdmCallback(cfg.total_timesteps, initial=done))
+        t0 = time.perf_counter()
+        if done < cfg.total_timesteps:
+            model.learn(
+                total_timesteps=cfg.total_timesteps - done,
+                callback=CallbackList(callbacks),
+                tb_log_name="tb",
+                reset_num_timesteps=resumed_from is None,
+            )
+        seconds = time.perf_counter() - t0
+        model_path = run_dir / "final_model.zip"
+        model.save(model_path)
+    finally:
+        env.close()
+    evaluation = None
+    if cfg.eval_episodes > 0:
+        evaluation = evaluate_trained(cfg, model, model_path)
+        from ambigrasp.cli import write_json_atomic
+
+        write_json_atomic(run_dir / "eval.json", evaluation)
+        if cfg.json:
+            write_json_atomic(cfg.json, evaluation)
+    return TrainResult(run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation)
+
+
+def _tensorboard_dir(cfg: TrainConfig, run_dir: Path) -> str | None:
+    if not cfg.tensorboard:
+        return None
+    try:
+        import tensorboard  # noqa: F401
+    except ImportError:
+        print("tensorboard is not installed (pip install 'ambigrasp[dev]'): no TensorBoard logs")
+        return None
+    return str(run_dir)
+
+
+def evaluate_trained(cfg: TrainConfig, model: BaseAlgorithm, model_path: Path) -> dict[str, Any]:
+    """Success per object of ``model`` (deterministic actions), in the eval-policy JSON format."""
+    from ambigrasp.envs.objects import OBJECT_NAMES
+
+    objects = list(OBJECT_NAMES) if cfg.objects in (["random"], ["all"]) else cfg.objects
+
+    def make_env(name: str) -> gym.Env:
+        return gym.make(cfg.env, **env_kwargs(cfg, object_=name))
+
+    def policy_for_env(_env: gym.Env):
+        def act(obs: dict[str, np.ndarray]) -> np.ndarray:
+            return model.predict(obs, deterministic=True)[0]
+
+        return act
+
+    results: dict[str, EvalResult] = evaluate_policy(
+        make_env, policy_for_env, objects, cfg.eval_episodes, cfg.eval_seed, progress=cfg.progress
+    )
+    return {
+        "env": cfg.env,
+        "policy": str(model_path),
+        "perception": cfg.perception,
+        "action_frame": cfg.action_frame,
+        "algo": cfg.algo,
+        "seed": cfg.eval_seed,
+        "train_seed": cfg.seed,
+        "timesteps": int(model.num_timesteps),
+        "per_object": {n: r.to_dict() for n, r in results.items()},
+    }

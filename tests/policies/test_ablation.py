@@ -1,0 +1,130 @@
+"""The ablation runner end to end on a micro preset (oracle only), schema and guards."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ambigrasp.cli import main
+from ambigrasp.policies import ablation
+from ambigrasp.policies.ablation import AblationConfig, preset_config
+
+ROW_KEYS = {
+    "object",
+    "perception",
+    "action_frame",
+    "policy",
+    "seed",
+    "success_rate",
+    "episodes",
+    "successes",
+    "ci95",
+}
+
+
+def test_micro_ablation_end_to_end(tmp_path):
+    out = tmp_path / "abl"
+    js = tmp_path / "abl.json"
+    rc = main(
+        [
+            "ablate",
+            "--preset",
+            "quick",
+            "--seed",
+            "0",
+            "--seeds",
+            "1",
+            "--perception",
+            "oracle",
+            "--episodes",
+            "2",
+            "--ppo-steps",
+            "16",
+            "--ppo-n-steps",
+            "16",
+            "--json",
+            str(js),
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert rc == 0
+    payload = json.loads(js.read_text())
+    rows = payload["results"]
+    assert payload["complete"] is True
+    assert all(set(r) == ROW_KEYS for r in rows)
+    cells = {(r["object"], r["action_frame"], r["policy"]) for r in rows}
+    assert cells == {
+        (o, f, p)
+        for o in ("cube", "box")
+        for f in ("world", "object")
+        for p in ("scripted-naive", "scripted-aware", "ppo")
+    }
+    for r in rows:
+        assert r["episodes"] == 2 and 0.0 <= r["ci95"][0] <= r["success_rate"] <= r["ci95"][1]
+    naive_box = [r for r in rows if r["object"] == "box" and r["policy"] == "scripted-naive"]
+    assert all(r["success_rate"] == 1.0 for r in naive_box)
+    table = (out / "ablation.md").read_text()
+    assert "| box | oracle | world |" in table and "scripted-aware" in table
+    assert (out / "ablation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --resume keeps every row and runs nothing new.
+    before = js.read_text()
+    rc = main(
+        [
+            "ablate",
+            "--preset",
+            "quick",
+            "--seeds",
+            "1",
+            "--perception",
+            "oracle",
+            "--episodes",
+            "2",
+            "--ppo-steps",
+            "16",
+            "--ppo-n-steps",
+            "16",
+            "--json",
+            str(js),
+            "--out",
+            str(out),
+            "--quiet",
+            "--resume",
+        ]
+    )
+    assert rc == 0
+    assert json.loads(js.read_text())["results"] == json.loads(before)["results"]
+
+
+def test_missing_estimator_checkpoints_are_reported(monkeypatch, tmp_path, capsys):
+    import ambigrasp.envs.estimator_perception as ep
+
+    monkeypatch.setattr(ep, "shipped_checkpoint", lambda kind: None)
+    rc = main(["ablate", "--preset", "quick", "--out", str(tmp_path), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "single:" in err and "multi:" in err and "--perception oracle" in err
+    assert not (tmp_path / "ablation.json").exists()
+
+
+def test_presets_and_validation():
+    quick = preset_config("quick", seed=4)
+    assert quick.seeds == (4, 5, 6)
+    assert {"cube", "box"} <= set(quick.objects)
+    full = preset_config("full")
+    from ambigrasp.envs.objects import OBJECT_NAMES
+
+    assert set(full.objects) == set(OBJECT_NAMES)
+    with pytest.raises(ValueError, match="preset must be one of"):
+        preset_config("huge")
+    with pytest.raises(ValueError, match="perceptions must be a non-empty subset"):
+        AblationConfig(preset="quick", objects=("box",), perceptions=("lidar",))
+    with pytest.raises(ValueError, match="episodes must be an int >= 1"):
+        AblationConfig(preset="quick", objects=("box",), episodes=0)
+
+
+def test_episode_seeds_are_shared_by_arms_and_differ_by_seed():
+    assert ablation.episode_seeds(0, 3) == ablation.episode_seeds(0, 3)
+    assert not set(ablation.episode_seeds(0, 5)) & set(ablation.episode_seeds(1, 5))
