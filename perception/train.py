@@ -66,7 +66,7 @@ class TrainConfig:
     lr: float = 1e-4
     """Adam learning rate (paper: 1e-4)."""
     lr_schedule: Literal["constant", "cosine"] = "constant"
-    """Constant (paper) or cosine decay to 5% after a 2% linear warm-up."""
+    """Constant (paper) or cosine decay to 5% of ``lr`` after a 2% linear warm-up."""
     weight_decay: float = 0.0
     """Adam (L2) weight decay."""
     num_hypotheses: int | None = None
@@ -91,8 +91,8 @@ class TrainConfig:
     """Validation images used (the first ones of the validation set)."""
     seed: int = 0
     """Seed of initialisation, sampling, augmentation and dropout."""
-    threads: int = 2
-    """torch intra-op threads per process."""
+    threads: int = 1
+    """torch intra-op threads per process (see the note above ``PRESETS``)."""
     num_workers: int = 0
     """DataLoader worker processes (0 loads in the training process)."""
     grad_clip_norm: float = 0.0
@@ -140,8 +140,20 @@ class TrainConfig:
         return cls(**data)
 
 
+# Learning rate, measured here (toy data of tests/perception/toy.py, relaxed WTA, Adam):
+#   64 px, M = 6, 300 steps of 16:  lr 1e-3 -> best-hypothesis error 17.5 deg, recall 0.80;
+#                                    lr 1e-4 -> 25.9 deg, recall 0.31.
+#   128 px, M = 30, 200 steps of 16: lr 1e-3 -> 8.8 deg, val loss 7.2;
+#                                    lr 1e-4 -> 15.9 deg, val loss 17.6.
+# The paper's 1e-4 suits its long schedules from a pretrained backbone; from scratch on a short
+# CPU budget 1e-3 learns faster, so the default preset uses it with a cosine decay to 5e-5.
+#
+# Threads: one. On these 2 shared cores a 2-thread step measured 3x to 40x slower than a
+# 1-thread step whenever other processes were busy (OpenMP threads waiting on each other),
+# while one thread alone trains ~150 images/s at 128 px, M = 30, batch 16 when the machine is
+# idle. Pass threads=2 on an idle machine, or scale out with torchrun.
 PRESETS: dict[str, TrainConfig] = {
-    # End-to-end check used by the tests: well under 2 minutes on one core.
+    # End-to-end check used by the tests: a few seconds.
     "smoke": TrainConfig(
         preset="smoke",
         steps=20,
@@ -150,22 +162,23 @@ PRESETS: dict[str, TrainConfig] = {
         checkpoint_interval=10,
         log_interval=5,
         val_images=16,
-        # One thread: smoke runs happen beside real work (tests, other trainings), and two
-        # torch processes each spinning two OpenMP threads on two cores slow both ~10x.
         threads=1,
     ),
-    # The shipped checkpoints: 6,000 steps of 32 images at 128 px. Measured ~150 images/s on
-    # the 2 cores alone (~21 min), ~25-35 min when the cores are shared, so the M = 30 model
-    # and its M = 1 twin fit one session. The 64-px feasibility probe reached good
-    # multi-hypothesis results after 3k steps of 32.
+    # The shipped checkpoints: 5,000 steps of 32 images at 128 px (160k images). At ~100-150
+    # images/s on one core that is ~18-27 minutes per model (more when the cores are shared),
+    # so the M = 30 model and its M = 1 twin fit one session. The 64-px feasibility probe
+    # reached good multi-hypothesis results after 3k steps of 32.
     "default": TrainConfig(
         preset="default",
-        steps=6000,
+        steps=5000,
         batch_size=32,
+        lr=1e-3,
+        lr_schedule="cosine",
         eval_interval=1000,
-        checkpoint_interval=500,
+        checkpoint_interval=250,
         log_interval=50,
         val_images=256,
+        threads=1,
     ),
 }
 

@@ -3,6 +3,7 @@ advantage on a 4-fold ambiguous toy object, and torchrun (DDP, gloo) with two pr
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -41,7 +42,10 @@ def test_train_config_validation() -> None:
         TrainConfig(wta="hard")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="preset 'huge' is unknown"):
         preset("huge")
-    assert PRESETS["default"].lr == 1e-4 or PRESETS["default"].lr > 0
+    smoke, default = PRESETS["smoke"], PRESETS["default"]
+    assert smoke.steps * smoke.batch_size <= 400 and smoke.threads == 1
+    # The default budget: at >= 100 images/s on one core, under 30 minutes per model.
+    assert default.steps * default.batch_size / 100.0 <= 30 * 60
     assert TrainConfig.from_dict(PRESETS["smoke"].to_dict()) == PRESETS["smoke"]
 
 
@@ -195,3 +199,15 @@ def test_torchrun_two_processes(tmp_path: Path) -> None:
     assert cfg["world"] == 2
     assert json.loads((out / "checkpoints" / "latest.json").read_text())["step"] == 4
     load_estimator(out / "estimator")
+
+
+def test_learning_rate_schedules() -> None:
+    from ambigrasp.perception.train import _lr_at
+
+    const = TrainConfig(steps=100, lr=1e-4)
+    assert [_lr_at(const, s) for s in (0, 50, 99)] == [1e-4] * 3
+    cos = TrainConfig(steps=1000, lr=1e-3, lr_schedule="cosine")
+    lrs = [_lr_at(cos, s) for s in range(1000)]
+    assert lrs[0] == pytest.approx(1e-3 / 20) and lrs[19] == pytest.approx(1e-3)
+    assert lrs[-1] == pytest.approx(5e-5, rel=1e-2)
+    assert all(a >= b for a, b in itertools.pairwise(lrs[19:]))
