@@ -28,6 +28,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import math
 import shlex
 import sys
@@ -39,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from ambigrasp.cli import parse_objects, write_json_atomic
+from ambigrasp.envs.dataset import default_cache_dir
 from ambigrasp.envs.estimator_eval import (
     EvaluationResult,
     aggregate,
@@ -85,24 +88,53 @@ PAPER_ABLATION = {
 
 
 class Evaluations:
-    """Evaluates each (checkpoint, objects) once per run."""
+    """Evaluates each (checkpoint, objects) once per run, and reuses per-view records stored
+    under ``records_dir`` by an earlier run with the same weights and protocol."""
 
-    def __init__(self, num_images: int, seed: int, progress: bool, score_threshold: float | None):
+    def __init__(
+        self,
+        num_images: int,
+        seed: int,
+        progress: bool,
+        score_threshold: float | None,
+        records_dir: Path | None,
+    ):
         self.num_images, self.seed, self.progress = num_images, seed, progress
         self.score_threshold = score_threshold
+        self.records_dir = records_dir
         self._cache: dict[tuple[str, tuple[str, ...]], EvaluationResult] = {}
         self.timings_s: dict[str, float] = {}
 
     def get(self, spec: str, objects: Sequence[str]) -> EvaluationResult:
         est, stem = load_for_evaluation(spec, self.score_threshold)
         key = (str(stem.resolve()), tuple(objects))
-        if key not in self._cache:
+        if key in self._cache:
+            return self._cache[key]
+        disk = self._disk_path(stem, objects)
+        if disk is not None and disk.is_file():
+            result = EvaluationResult.from_dict(json.loads(disk.read_text()))
+            print(f"reusing the per-view records in {disk}")
+        else:
             start = time.perf_counter()
-            self._cache[key] = evaluate_estimator(
+            result = evaluate_estimator(
                 est, objects, self.num_images, self.seed, str(stem), self.progress
             )
             self.timings_s[f"{stem.name} ({len(objects)} objects)"] = time.perf_counter() - start
-        return self._cache[key]
+            if disk is not None:
+                write_json_atomic(disk, result.to_dict(include_views=True))
+        self._cache[key] = result
+        return result
+
+    def _disk_path(self, stem: Path, objects: Sequence[str]) -> Path | None:
+        """Per-view records on disk, keyed by the weights' content and the protocol."""
+        if self.records_dir is None:
+            return None
+        h = hashlib.sha256(stem.with_suffix(".safetensors").read_bytes())
+        h.update(stem.with_suffix(".json").read_bytes())
+        h.update(
+            json.dumps([list(objects), self.num_images, self.seed, self.score_threshold]).encode()
+        )
+        return self.records_dir / f"{stem.name}-{h.hexdigest()[:16]}.json"
 
 
 def toy_table(multi: EvaluationResult, single: EvaluationResult | None) -> tuple[dict, str]:
@@ -371,6 +403,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--figure-views", type=int, default=2, help="views per object in the figures"
     )
+    parser.add_argument(
+        "--records",
+        type=Path,
+        default=default_cache_dir() / "estimator-eval",
+        help="per-view records are stored (and reused) here, outside the repository",
+    )
+    parser.add_argument("--no-records", action="store_true", help="neither store nor reuse")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     import torch
@@ -389,7 +428,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.argv[1:] if argv is None else list(argv)
     )
     header = f"Command: `MUJOCO_GL=egl {command}`\n\n"
-    ev = Evaluations(args.num_images, args.seed, not args.quiet, args.score_threshold)
+    records_dir = None if args.no_records else args.records
+    ev = Evaluations(args.num_images, args.seed, not args.quiet, args.score_threshold, records_dir)
     start = time.perf_counter()
     try:
         needs_multi = any(t in tables for t in ("toy", "ambiguity", "reliability", "distribution"))

@@ -250,6 +250,17 @@ class ViewRecord:
         """JSON-ready: NaN and inf become None."""
         return {k: _finite_or_none(v) for k, v in asdict(self).items()}
 
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> ViewRecord:
+        """Inverse of :meth:`to_dict` (None -> inf for ADD/ADI, NaN for other floats)."""
+        values = dict(doc)
+        for key in ("adi_m", "add_m"):
+            values[key] = math.inf if values[key] is None else float(values[key])
+        for key, kind in cls.__annotations__.items():
+            if kind == "float" and values[key] is None:
+                values[key] = float("nan")
+        return cls(**values)
+
 
 def score_view(
     obj: ObjectModel,
@@ -626,6 +637,14 @@ class EvaluationResult:
         if include_views:
             doc["views"] = {n: [r.to_dict() for r in rs] for n, rs in self.records.items()}
         return doc
+
+    @classmethod
+    def from_dict(cls, doc: Mapping[str, Any]) -> EvaluationResult:
+        """Rebuild from ``to_dict(include_views=True)``."""
+        if "views" not in doc:
+            raise ValueError("the document has no 'views' (write it with include_views=True)")
+        records = {n: [ViewRecord.from_dict(r) for r in rs] for n, rs in doc["views"].items()}
+        return cls(str(doc["checkpoint"]), int(doc["num_hypotheses"]), int(doc["seed"]), records)
 
 
 def evaluate_estimator(

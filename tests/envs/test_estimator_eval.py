@@ -215,3 +215,34 @@ def test_eval_estimator_bad_checkpoint_names_the_file(tmp_path, capsys) -> None:
         main(["eval-estimator", "--checkpoint", str(tmp_path / "half"), "--objects", "cube"]) == 2
     )
     assert "half.json" in capsys.readouterr().err
+
+
+def test_records_round_trip_through_json() -> None:
+    from ambigrasp.envs.estimator_eval import EvaluationResult, ViewRecord
+
+    hit = _record("box", _Q_GT)
+    miss = score_view(load_object("box"), _sample("box"), [], None, OBJECT_NAMES.index("box"))
+    res = EvaluationResult("x", 30, 0, {"box": [hit, miss]})
+    doc = json.loads(json.dumps(res.to_dict(include_views=True), allow_nan=False))
+    back = EvaluationResult.from_dict(doc)
+    assert back.per_object() == res.per_object()
+    assert ViewRecord.from_dict(miss.to_dict()).adi_m == math.inf
+
+
+def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "estimator_tables.py"
+    spec = importlib.util.spec_from_file_location("estimator_tables", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "results"
+    argv = ["--multi", str(tiny_checkpoint), "--single", str(tiny_checkpoint), "--quiet"]
+    argv += ["--checkpoints", str(tiny_checkpoint), "--objects", "cup,cube", "--num-images", "1"]
+    argv += ["--out", str(out), "--records", str(tmp_path / "records")]
+    assert module.main(argv) == 0
+    for table in ("toy", "ambiguity", "reliability", "ablation", "distribution", "eval_multi"):
+        assert json.loads((out / f"estimator_{table}.json").read_text())
+        assert (out / f"estimator_{table}.md").read_text().startswith("Command: `")
+    assert len(list((tmp_path / "records").glob("tiny-*.json"))) == 1  # multi = single: once
