@@ -392,7 +392,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--ablation-objects", type=parse_objects, default=None, help="default: --objects"
     )
-    parser.add_argument("--tables", default=",".join(TABLES), help=f"comma list of {list(TABLES)}")
+    parser.add_argument(
+        "--tables",
+        default=None,
+        help=f"comma list of {list(TABLES)}; default: all (ablation only with --checkpoints)",
+    )
     parser.add_argument("--num-images", type=int, default=50, help="test scenes per object")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
@@ -415,7 +419,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
-    tables = [t.strip() for t in args.tables.split(",") if t.strip()]
+    if args.tables is None:
+        tables = [t for t in TABLES if t != "ablation" or args.checkpoints]
+    else:
+        tables = [t.strip() for t in args.tables.split(",") if t.strip()]
     bad = [t for t in tables if t not in TABLES]
     if bad:
         parser.error(f"unknown --tables {bad}; allowed: {list(TABLES)}")
