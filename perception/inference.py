@@ -12,6 +12,7 @@ y down, z forward), in either hemisphere (``analyze_hypotheses`` maps them to w 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
@@ -22,7 +23,20 @@ import torch.nn.functional as F
 from .anchors import batched_nms, decode_boxes, decode_centers
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 
-__all__ = ["Candidates", "Estimator", "RawDetection", "select_candidates"]
+__all__ = ["INFERENCE_FIELDS", "Candidates", "Estimator", "RawDetection", "select_candidates"]
+
+INFERENCE_FIELDS = frozenset(
+    {
+        "score_threshold",
+        "nms_iou",
+        "pre_nms_top_k",
+        "max_detections",
+        "ambiguity_threshold",
+        "meanshift_bandwidth",
+        "extra",
+    }
+)
+"""EstimatorConfig fields that change decoding or analysis, not the network's weights."""
 
 
 class RawDetection(NamedTuple):
@@ -110,11 +124,29 @@ class Estimator:
     """
 
     def __init__(self, model: MultiHypothesisSSD, config: EstimatorConfig | None = None) -> None:
+        """Wrap ``model``; ``config`` may differ from the model's in the inference settings
+        (:data:`INFERENCE_FIELDS`: thresholds, NMS, top-k, pose-set analysis) only."""
         self.config = config if config is not None else model.config
-        if model.config != self.config:
-            raise ValueError("the model was built with a different EstimatorConfig than given")
+        differ = [
+            f
+            for f in type(self.config).__dataclass_fields__
+            if f not in INFERENCE_FIELDS and getattr(self.config, f) != getattr(model.config, f)
+        ]
+        if differ:
+            raise ValueError(
+                f"config differs from the model's in architecture fields {differ}; allowed: "
+                f"differences in {sorted(INFERENCE_FIELDS)} only"
+            )
         self.model = model.eval()
         self._depth_anchor_m = model.depth_anchor_m()
+
+    def replace(self, **changes: Any) -> Estimator:
+        """The same network with inference settings changed, e.g.
+        ``est.replace(score_threshold=0.3, ambiguity_threshold=0.15)``."""
+        bad = sorted(set(changes) - INFERENCE_FIELDS)
+        if bad:
+            raise ValueError(f"cannot replace {bad}; allowed: {sorted(INFERENCE_FIELDS)}")
+        return Estimator(self.model, dataclasses.replace(self.config, **changes))
 
     @property
     def num_hypotheses(self) -> int:

@@ -22,13 +22,13 @@ def _estimator(m: int = 4, **cfg: Any) -> Estimator:
     return Estimator(model)
 
 
-def _force_class(est: Estimator, cls: int) -> None:
-    """Make every anchor predict class ``cls`` with confidence ~1."""
+def _force_class(est: Estimator, cls: int, logit: float = 20.0) -> None:
+    """Make every anchor predict class ``cls`` (confidence ~1 at the default ``logit``)."""
     with torch.no_grad():
         for pred, a in zip(est.model.det_predictors, est.config.anchors_per_cell, strict=True):
             bias = pred.bias.view(a, -1)
             bias[:, : est.config.num_classes + 1] = 0.0
-            bias[:, cls + 1] = 20.0
+            bias[:, cls + 1] = logit
 
 
 def _images(n: int) -> np.ndarray:
@@ -116,3 +116,18 @@ def test_perceive_hands_hypotheses_to_poseset(monkeypatch: pytest.MonkeyPatch) -
     assert c["score"] == dets[0][0].score and c["class_id"] == 1
     with pytest.raises(ValueError, match="mode_scorer has 1 entries"):
         est.perceive(_images(2), k, mode_scorer=[None])
+
+
+def test_replace_inference_settings_only() -> None:
+    est = _estimator(m=2, max_detections=4)
+    _force_class(est, 0, logit=3.0)  # softmax e^3 / (e^3 + 2) ~ 0.91
+    images = _images(1)
+    assert len(est.detect(images)[0]) == 4
+    fewer = est.replace(max_detections=2, ambiguity_threshold=0.1)
+    assert fewer.model is est.model and fewer.config.ambiguity_threshold == 0.1
+    assert len(fewer.detect(images)[0]) == 2
+    assert est.replace(score_threshold=0.95).detect(images) == [[]]
+    with pytest.raises(ValueError, match="cannot replace \\['num_hypotheses'\\]"):
+        est.replace(num_hypotheses=3)
+    with pytest.raises(ValueError, match="architecture fields \\['num_hypotheses'\\]"):
+        Estimator(est.model, toy_config(3))
