@@ -424,9 +424,18 @@ def plot_ablation(rows: Sequence[dict[str, Any]], cfg: AblationConfig, path: Pat
         ax.set_title(object_, fontsize=10)
         ax.grid(axis="y", alpha=0.3)
     axes[-1, 0].set_xticks(x, [f"{p}\n{f}" for p, f in groups])
-    axes[0, 0].legend(fontsize=8, ncols=len(cfg.policies), loc="lower right")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        labels,
+        loc="upper center",
+        ncols=len(labels),
+        fontsize=8,
+        bbox_to_anchor=(0.5, 0.955),
+        frameon=False,
+    )
     fig.suptitle("Grasp-v0 success (95% Wilson intervals)", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.92))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)

@@ -5,7 +5,7 @@ Driven by one frozen :class:`TrainConfig` whose field docstrings (``metadata["he
 
     config.json              the config (JSON), written first
     checkpoints/*.zip        SB3 checkpoints every ``checkpoint_freq`` steps (``--resume``)
-    tb/                      TensorBoard logs (``tensorboard --logdir <out>``)
+    tb_1/                    TensorBoard logs (``tensorboard --logdir <out>``; a resume appends)
     final_model.zip          the trained policy (``eval-policy --policy`` takes it)
     eval.json                success per object, the ``eval-policy --json`` format
 
@@ -143,13 +143,14 @@ class TrainConfig:
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if self.her and self.algo != "sac":
-            raise ValueError(f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}")
+            raise ValueError(
+                f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}"
+            )
 
     @property
     def objects(self) -> list[str]:
-        """The ``object`` field as the env kwarg (one name, a list, or "random")."""
-        names = [t.strip() for t in self.object.split(",") if t.strip()]
-        return names
+        """The ``object`` field split into names (``["random"]``: every object)."""
+        return [t.strip() for t in self.object.split(",") if t.strip()]
 
     def default_run_name(self) -> str:
         """``<env>__<perception>[__<frame>]__<algo>[+her]__s<seed>``."""
@@ -227,8 +228,8 @@ def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict
     """
     require_registered(cfg.env)
     objects = cfg.objects
-    obj: str | list[str] = object_ if object_ is not None else (
-        objects[0] if len(objects) == 1 else objects
+    obj: str | list[str] = (
+        object_ if object_ is not None else (objects[0] if len(objects) == 1 else objects)
     )
     wanted: dict[str, Any] = {
         "object": obj,
@@ -431,7 +432,9 @@ def train(cfg: TrainConfig) -> TrainResult:
         write_json_atomic(run_dir / "eval.json", evaluation)
         if cfg.json:
             write_json_atomic(cfg.json, evaluation)
-    return TrainResult(run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation)
+    return TrainResult(
+        run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation
+    )
 
 
 def _tensorboard_dir(cfg: TrainConfig, run_dir: Path) -> str | None:
