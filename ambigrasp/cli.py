@@ -59,9 +59,10 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
 
     import ambigrasp  # noqa: F401  (registers the ids)
     from ambigrasp.policies.evaluate import evaluate_policy
-    from ambigrasp.policies.scripted import ScriptedGraspPolicy
+    from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy, ScriptedGraspPolicy
 
-    if args.policy != "scripted":
+    scripted = {"scripted": ScriptedGraspPolicy, "scripted-aware": AmbiguityAwareGraspPolicy}
+    if args.policy not in scripted:
         from ambigrasp.policies.rl import load_policy_for_env
 
         def policy_for_env(env: gym.Env) -> Callable:
@@ -69,10 +70,13 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     else:
 
         def policy_for_env(env: gym.Env) -> Callable:
-            return ScriptedGraspPolicy(env.unwrapped.class_names).predict
+            cls = scripted[args.policy]
+            return cls(env.unwrapped.class_names, action_frame=args.action_frame).predict
 
     def make_env(name: str) -> gym.Env:
         kwargs: dict[str, Any] = {"object": name, "perception": args.perception}
+        if args.env.startswith("ambigrasp/Grasp"):
+            kwargs["action_frame"] = args.action_frame
         if args.checkpoint:
             kwargs["checkpoint"] = args.checkpoint
         return gym.make(args.env, **kwargs)
@@ -88,6 +92,7 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
         "env": args.env,
         "policy": args.policy,
         "perception": args.perception,
+        "action_frame": args.action_frame,
         "seed": args.seed,
         "per_object": {n: r.to_dict() for n, r in results.items()},
     }
@@ -106,6 +111,12 @@ def _add_eval_policy(sub: argparse._SubParsersAction) -> None:
         "--policy", default="scripted", help="'scripted' or a trained policy checkpoint (.zip)"
     )
     p.add_argument("--perception", default="oracle", choices=["oracle", "single", "multi"])
+    p.add_argument(
+        "--action-frame",
+        default="world",
+        choices=["world", "object"],
+        help="Grasp-v0 action frame (a trained policy must match it)",
+    )
     p.add_argument("--checkpoint", default=None, help="estimator checkpoint for single/multi")
     p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
     p.add_argument("--episodes", type=int, default=50, help="episodes per object")

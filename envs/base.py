@@ -262,10 +262,13 @@ class PerceivedObjectEnv(gym.Env):
 
     # --------------------------------------------------------------- misc
     def perceived_position(self) -> np.ndarray:
-        """World position of the perceived object (the true one if nothing was detected)."""
+        """World position of the perceived object; the workspace centre if nothing was detected.
+
+        Never the true position: with nothing detected a real robot knows only where it looks.
+        """
         if self._pose_set is not None:
             return np.asarray(self._pose_set.translation_m, dtype=np.float64)
-        return self.scene.object_pose(self._object)[0]
+        return np.zeros(3)
 
     @property
     def last_image(self) -> np.ndarray | None:

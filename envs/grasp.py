@@ -31,6 +31,10 @@ detected, one frame at the perceived position with the identity rotation.
 Success: the object's origin rose >= 10 cm above its resting height and stayed between both
 finger pads through a 1 s hold (``info["is_success"]``).
 
+Faults: if the physics diverges (MuJoCo's NaN/inf/huge position, velocity or acceleration
+warnings) the episode ends *truncated* with ``info["physics_diverged"] = True`` and the
+last finite observation; MuJoCo has reset the state itself.
+
 Reward: ``sparse`` (default) = 1 on success; ``dense`` = 1 on success + 0.5 * lift fraction
 (height risen / 10 cm, clipped to [0, 1]) + 0.25 if both pads touch the object after closing.
 Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the reward.
@@ -256,8 +260,11 @@ class GraspEnv(PerceivedObjectEnv):
         success = outcome["success"]
         terms = self._reward_terms(outcome)
         reward = float(sum(terms.values()))
-        terminated = success or self._attempt >= self.max_attempts
-        if not terminated:
+        # MuJoCo reset the state after a divergence: end the episode as truncated, not as a
+        # task outcome, and keep the (finite) observation of the last perception.
+        truncated = bool(outcome["diverged"])
+        terminated = not truncated and (success or self._attempt >= self.max_attempts)
+        if not terminated and not truncated:
             self._resettle()
             self._perceive()
         info = self._info()
@@ -269,8 +276,9 @@ class GraspEnv(PerceivedObjectEnv):
             grasp_position_m=grasp.position_m.copy(),
             grasp_yaw_rad=grasp.yaw_rad,
             attempt=self._attempt,
+            physics_diverged=truncated,
         )
-        return self._observation(), reward, terminated, False, info
+        return self._observation(), reward, terminated, truncated, info
 
     # ------------------------------------------------------------ actions
     def grasp_from_action(self, a: np.ndarray) -> Grasp:
@@ -310,6 +318,7 @@ class GraspEnv(PerceivedObjectEnv):
         above = hand_at + np.array([0.0, 0.0, _APPROACH_CLEARANCE_M])
         sc.teleport_gripper(above, yaw, opening_m=0.08)
         n = max(1, round(_CONTROL_DT_S / sc.model.opt.timestep))
+        failed = {"success": False, "lift_m": 0.0, "grasped": False, "diverged": True}
         self._move(above, above, yaw, 0.1, n)
         self._move(above, hand_at, yaw, 0.5, n)
         sc.set_finger_target(0.0)
@@ -317,6 +326,9 @@ class GraspEnv(PerceivedObjectEnv):
         grasped = all(sc.pads_touching(name))
         lifted_to = hand_at + np.array([0.0, 0.0, _LIFT_TRAVEL_M])
         self._move(hand_at, lifted_to, yaw, 0.75, n)
+        if sc.diverged():
+            self._frame_callback = None
+            return failed
         held = True
         steps = round(HOLD_S / _CONTROL_DT_S)
         for k in range(steps):
@@ -324,9 +336,11 @@ class GraspEnv(PerceivedObjectEnv):
             held &= any(sc.pads_touching(name))
             self._tick(k)
         self._frame_callback = None
+        if sc.diverged():
+            return failed
         lift = float(sc.object_pose(name)[0][2] - start_z)
         success = bool(held and all(sc.pads_touching(name)) and lift >= LIFT_SUCCESS_M)
-        return {"success": success, "lift_m": lift, "grasped": bool(grasped)}
+        return {"success": success, "lift_m": lift, "grasped": bool(grasped), "diverged": False}
 
     def _move(
         self, start: np.ndarray, end: np.ndarray, yaw: float, duration_s: float, n: int

@@ -267,6 +267,7 @@ class LiftEnv(PerceivedObjectEnv):
         sc.set_finger_target(MAX_OPENING_M * (1.0 - a[4]) / 2.0)
         sc.step(self._substeps)
         self._steps += 1
+        diverged = sc.diverged()
         if self.perception_interval and self._steps % self.perception_interval == 0:
             self._perceive()
             self._cache_perception()
@@ -277,7 +278,9 @@ class LiftEnv(PerceivedObjectEnv):
             info.update(reward_success=reward, reward_distance=0.0)
         else:
             info.update(reward_success=0.0, reward_distance=reward)
-        return obs, reward, False, False, info
+        # After a divergence MuJoCo has reset the state (observations stay finite): truncate.
+        info["physics_diverged"] = diverged
+        return obs, reward, False, diverged, info
 
     def compute_reward(
         self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any

@@ -239,6 +239,11 @@ class Scene:
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)
 
+    def diverged(self) -> bool:
+        """Whether MuJoCo flagged NaN/inf/huge positions, velocities or accelerations since the
+        last :meth:`reset` (it then resets the state itself, so readouts stay finite)."""
+        return any(int(self.data.warning[w].number) > 0 for w in _DIVERGENCE_WARNINGS)
+
     def forward(self) -> None:
         mujoco.mj_forward(self.model, self.data)
 
@@ -365,6 +370,12 @@ def closing_direction(yaw: float) -> np.ndarray:
     mujoco.mju_quat2Mat(R, top_down_quat(yaw))
     return R.reshape(3, 3)[:, 1]
 
+
+_DIVERGENCE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 
 _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 

@@ -64,6 +64,17 @@ _EXPORTS: dict[str, str] = {
     # checkpoint.py / model.py / inference.py (torch)
     "load_estimator": "checkpoint",
     "save_estimator": "checkpoint",
+    "Estimator": "inference",
+    "RawDetection": "inference",
+    "EstimatorConfig": "model",
+    "MultiHypothesisSSD": "model",
+    "TrainConfig": "train",
+    "train": "train",
+    "preset": "train",
+    "ShardDataset": "data",
+    "OnTheFlyDataset": "data",
+    "write_shard": "data",
+    "read_shard": "data",
 }
 
 __all__ = sorted(_EXPORTS)
