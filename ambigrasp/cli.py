@@ -425,7 +425,9 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
         previous = []
         if args.resume and json_path.is_file():
             previous = json.loads(json_path.read_text()).get("results", [])
-        payload = run_ablation(cfg, out, json_path, previous, progress=not args.quiet)
+        payload = run_ablation(
+            cfg, out, json_path, previous, progress=not args.quiet, workers=args.workers
+        )
     except ValueError as exc:
         print(f"ablate: {exc}", file=sys.stderr)
         return 2
@@ -462,6 +464,12 @@ def _add_ablate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--multi-checkpoint", default=None, help="M = 30 estimator (default: shipped)")
     p.add_argument(
         "--resume", action="store_true", help="keep the rows already in --json, run the rest"
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes running (perception, frame, seed) units in parallel",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_ablate)

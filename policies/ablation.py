@@ -260,20 +260,52 @@ def _ppo_rows(
     return rows
 
 
+def _unit_rows(
+    cfg: AblationConfig, perception: str, frame: str, seed: int, have: frozenset, out: Path
+) -> list[dict[str, Any]]:
+    """Every missing row of one (perception, frame, seed) unit: the scripted arms per object,
+    then the PPO arm (one policy trained on all objects, evaluated per object)."""
+    rows: list[dict[str, Any]] = []
+    scripted = [p for p in cfg.policies if p != "ppo"]
+    for object_ in cfg.objects:
+        todo = {p for p in scripted if (object_, perception, frame, p, seed) not in have}
+        if todo:
+            rows += _scripted_rows(cfg, object_, perception, frame, seed, todo)
+    if "ppo" in cfg.policies and any(
+        (o, perception, frame, "ppo", seed) not in have for o in cfg.objects
+    ):
+        rows += _ppo_rows(cfg, perception, frame, seed, out)
+    return rows
+
+
+def _worker_init() -> None:
+    # One thread per worker: two processes on two cores, each spinning two OpenMP threads,
+    # run ~10x slower than one thread each.
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def run_ablation(
     cfg: AblationConfig,
     out: Path,
     json_path: Path,
     previous: Sequence[dict[str, Any]] = (),
     progress: bool = True,
+    workers: int = 1,
 ) -> dict[str, Any]:
-    """Run every missing cell, writing the JSON after each; then the table and the plot."""
+    """Run every missing cell, writing the JSON after each unit; then the table and the plot.
+
+    ``workers`` > 1 runs the (perception, frame, seed) units in that many processes (spawned,
+    so no GL context or torch thread pool is inherited); results do not depend on it.
+    """
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     check_checkpoints(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    have = {_key(r): r for r in previous}
     rows: list[dict[str, Any]] = list(previous)
+    have = frozenset(_key(r) for r in rows)
     t0 = time.perf_counter()
-    scripted = [p for p in cfg.policies if p != "ppo"]
     units = [
         (perception, frame, seed)
         for perception in cfg.perceptions
@@ -281,20 +313,27 @@ def run_ablation(
         for seed in cfg.seeds
     ]
     bar = tqdm(total=len(units), disable=not progress, desc="ablate", unit="arm")
-    for perception, frame, seed in units:
-        bar.set_postfix_str(f"{perception}/{frame}/s{seed}")
-        for object_ in cfg.objects:
-            todo = {p for p in scripted if (object_, perception, frame, p, seed) not in have}
-            if todo:
-                rows += _scripted_rows(cfg, object_, perception, frame, seed, todo)
-        if "ppo" in cfg.policies and any(
-            (o, perception, frame, "ppo", seed) not in have for o in cfg.objects
-        ):
-            new = _ppo_rows(cfg, perception, frame, seed, out)
-            rows = [r for r in rows if _key(r) not in {_key(n) for n in new}] + new
-        have = {_key(r): r for r in rows}
+
+    def collect(new: list[dict[str, Any]]) -> None:
+        nonlocal rows
+        keys = {_key(n) for n in new}
+        rows = [r for r in rows if _key(r) not in keys] + new
         _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
         bar.update(1)
+
+    if workers == 1:
+        for unit in units:
+            bar.set_postfix_str("/".join(map(str, unit)))
+            collect(_unit_rows(cfg, *unit, have, out))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
+            futures = [pool.submit(_unit_rows, cfg, *unit, have, out) for unit in units]
+            for fut in as_completed(futures):
+                collect(fut.result())
     bar.close()
     payload = _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=True)
     write_text_atomic(out / "ablation.md", markdown_table(rows, cfg))
@@ -409,8 +448,8 @@ def plot_ablation(rows: Sequence[dict[str, Any]], cfg: AblationConfig, path: Pat
                     continue
                 lo, hi = wilson_interval(s, n)
                 rate.append(s / n)
-                lo_err.append(s / n - lo)
-                hi_err.append(hi - s / n)
+                lo_err.append(max(0.0, s / n - lo))  # Wilson bounds can miss p by 1 ulp
+                hi_err.append(max(0.0, hi - s / n))
             ax.bar(
                 x + (j - (len(cfg.policies) - 1) / 2) * width,
                 rate,

@@ -128,3 +128,22 @@ def test_presets_and_validation():
 def test_episode_seeds_are_shared_by_arms_and_differ_by_seed():
     assert ablation.episode_seeds(0, 3) == ablation.episode_seeds(0, 3)
     assert not set(ablation.episode_seeds(0, 5)) & set(ablation.episode_seeds(1, 5))
+
+
+def test_parallel_workers_give_the_same_rows(tmp_path):
+    cfg = AblationConfig(
+        preset="quick",
+        objects=("box",),
+        perceptions=("oracle",),
+        policies=("scripted-naive",),
+        seeds=(0, 1),
+        episodes=2,
+    )
+    serial = ablation.run_ablation(cfg, tmp_path / "a", tmp_path / "a.json", progress=False)
+    parallel = ablation.run_ablation(
+        cfg, tmp_path / "b", tmp_path / "b.json", progress=False, workers=2
+    )
+    assert serial["results"] == parallel["results"]
+    assert len(serial["results"]) == 4  # 2 frames x 2 seeds
+    with pytest.raises(ValueError, match="workers must be an int >= 1, got 0"):
+        ablation.run_ablation(cfg, tmp_path / "c", tmp_path / "c.json", workers=0)
