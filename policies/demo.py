@@ -136,7 +136,10 @@ def _print_record(name: str, r: dict[str, Any]) -> None:
         print(f"- {name:<16} nothing detected; grasp {'lifted' if r['success'] else 'missed'}")
         return
     amb = "AMBIGUOUS" if r["ambiguous"] else "unambiguous"
-    axis = f" axis {r['axis']}" if r["ambiguous"] else ""
+    axis = ""
+    if r["ambiguous"]:
+        has_axis = any(abs(a) > 0 for a in r["axis"])
+        axis = f" axis {r['axis']}" if has_axis else " (several symmetry axes)"
     print(
         f"- {name:<16} {amb:<11} (truth: {'ambiguous' if r['gt_ambiguous'] else 'unambiguous'}){axis}; "
         f"{r['hypotheses']} hypotheses, {r['modes']} mode(s), spread {r['rotation_std_deg']:.1f} deg; "
