@@ -97,7 +97,9 @@ class AblationConfig:
 PRESETS: dict[str, dict[str, Any]] = {
     # Measured on the 2-core machine: see the README's "Policies and the ablation".
     "quick": dict(objects=("cube", "box"), episodes=5, ppo_steps=64, ppo_n_steps=64),
-    "full": dict(objects=OBJECT_NAMES, episodes=30, ppo_steps=3000, ppo_n_steps=256),
+    # Sized for one 2-core session (~25 min with --workers 2): 3 seeds x 20 episodes per cell,
+    # PPO 1024 grasp attempts per (perception, frame, seed) on all objects at once.
+    "full": dict(objects=OBJECT_NAMES, episodes=20, ppo_steps=1024, ppo_n_steps=256),
 }
 
 
