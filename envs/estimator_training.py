@@ -28,6 +28,7 @@ from ambigrasp.perception.model import EstimatorConfig
 from ambigrasp.perception.train import preset, train
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
+THRESHOLD_FLOOR = 0.05  # sigma_2 of a 3 deg spread; anything lower is noise
 
 
 def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
@@ -42,8 +43,10 @@ def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, 
         raise ValueError(
             f"sigma2 {s.shape} and labels {y.shape} must be equal non-empty 1-D arrays"
         )
-    cands = np.unique(np.concatenate([s, [0.0, 1.0]]))
-    mids = (cands[:-1] + cands[1:]) / 2.0
+    # Thresholds below THRESHOLD_FLOOR would separate numerical noise (one hypothesis has
+    # sigma_2 ~ 1e-9), not spreads of hypotheses.
+    cands = np.unique(np.concatenate([np.clip(s, THRESHOLD_FLOOR, 1.0), [THRESHOLD_FLOOR, 1.0]]))
+    mids = (cands[:-1] + cands[1:]) / 2.0 if len(cands) > 1 else cands
     best_t, best_acc = float(mids[0]), -1.0
     for t in mids:
         pred = s > t
@@ -125,7 +128,8 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
         out = Path(args.out)
         est = load_estimator(out / "estimator")
         sigma2, labels = ambiguity_statistics(est, val_data, limit=train_cfg.val_images)
-        if len(sigma2):
+        # One hypothesis cannot express ambiguity: its sigma_2 is 0 and any threshold is moot.
+        if len(sigma2) and est.num_hypotheses > 1:
             threshold, bal_acc = calibrate_threshold(sigma2, labels)
         else:
             threshold, bal_acc = est.config.ambiguity_threshold, float("nan")

@@ -51,3 +51,9 @@ def test_train_estimator_cli_smoke(tmp_path):
     assert doc["metrics"]["ambiguity_threshold"] == est.config.ambiguity_threshold
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert {x["kind"] for x in lines} == {"train", "val"}
+
+
+def test_calibration_ignores_numerical_noise():
+    # M = 1: sigma_2 is ~1e-9 whatever the view; no threshold below the floor is chosen.
+    t, _ = calibrate_threshold(np.array([1e-9, 2e-9, 3e-9]), np.array([True, False, True]))
+    assert t >= 0.05
