@@ -20,7 +20,7 @@ from .rotations import axis_angle_to_quat, geodesic_median, karcher_mean, quat_e
 from .verify import edge_score
 
 
-def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
+def median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
     for _ in range(warmup):
         fn()
     times = []
@@ -54,20 +54,20 @@ def run_analysis_benchmark(quick: bool = False, seed: int = 0) -> dict[str, floa
     chordal_bw = 2 * np.sin(DEFAULT_BANDWIDTH_RAD / 4)
     two_up = two * np.where(two[:, :1] < 0, -1.0, 1.0)
     fig = {
-        "geodesic_median_ms": _median_ms(lambda: geodesic_median(single), n),
-        "karcher_mean_ms": _median_ms(lambda: karcher_mean(single), n),
-        "singular_values_ms": _median_ms(lambda: singular_values(two), n),
-        "ambiguity_axis_ms": _median_ms(lambda: ambiguity_axis(two), n),
-        "mean_shift_ms": _median_ms(lambda: mean_shift(two, DEFAULT_BANDWIDTH_RAD), n),
-        "sklearn_meanshift_ms": _median_ms(
+        "geodesic_median_ms": median_ms(lambda: geodesic_median(single), n),
+        "karcher_mean_ms": median_ms(lambda: karcher_mean(single), n),
+        "singular_values_ms": median_ms(lambda: singular_values(two), n),
+        "ambiguity_axis_ms": median_ms(lambda: ambiguity_axis(two), n),
+        "mean_shift_ms": median_ms(lambda: mean_shift(two, DEFAULT_BANDWIDTH_RAD), n),
+        "sklearn_meanshift_ms": median_ms(
             lambda: MeanShift(bandwidth=chordal_bw).fit(two_up), 5 if quick else 20, warmup=1
         ),
-        "fit_bingham_ms": _median_ms(lambda: fit_bingham(single), 5 if quick else 30),
-        "edge_score_128_ms": _median_ms(lambda: edge_score(obs, ren), n),
-        "analysis_unambiguous_ms_m30": _median_ms(
+        "fit_bingham_ms": median_ms(lambda: fit_bingham(single), 5 if quick else 30),
+        "edge_score_128_ms": median_ms(lambda: edge_score(obs, ren), n),
+        "analysis_unambiguous_ms_m30": median_ms(
             lambda: analyze_hypotheses(single, depths, [64.0, 64.0], k), n
         ),
-        "analysis_ms_m30": _median_ms(lambda: analyze_hypotheses(two, depths, [64.0, 64.0], k), n),
+        "analysis_ms_m30": median_ms(lambda: analyze_hypotheses(two, depths, [64.0, 64.0], k), n),
     }
     fig["meanshift_speedup_vs_sklearn"] = fig["sklearn_meanshift_ms"] / fig["mean_shift_ms"]
     return fig

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from ambigrasp.perception.benchmark import median_ms
+
 TARGETS: dict[str, tuple[str, float]] = {
     "perception_ms_per_frame": ("<=", 15.0),
     "meanshift_speedup_vs_sklearn": (">=", 50.0),
@@ -83,17 +85,6 @@ def _median_rate(fn: Callable[[], int], repeats: int, warmup: int = 1) -> float:
     return float(np.median(rates))
 
 
-def _median_ms(fn: Callable[[], object], repeats: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3)
-
-
 def _estimator(kind: str):
     """The shipped estimator of ``kind``, or an untrained one of the same shape."""
     from ambigrasp.envs.estimator_perception import shipped_checkpoint
@@ -151,7 +142,7 @@ def bench_perception(quick: bool) -> dict[str, float]:
     trained = {}
     for kind, key in (("single", "estimator_ms_m1"), ("multi", "estimator_ms_m30")):
         est, trained[kind] = _estimator(kind)
-        out[key] = _median_ms(lambda est=est: est.detect(image), reps)
+        out[key] = median_ms(lambda est=est: est.detect(image), reps)
     analysis = run_analysis_benchmark(quick=quick)
     out["analysis_ms_m30"] = analysis["analysis_ms_m30"]
     out["meanshift_speedup_vs_sklearn"] = analysis["meanshift_speedup_vs_sklearn"]
@@ -164,7 +155,7 @@ def bench_perception(quick: bool) -> dict[str, float]:
         img = env.renderer.rgb(env.scene.data)
         perceiver.perceive(img, K, cam, "box")
 
-    out["perception_ms_per_frame"] = _median_ms(frame, reps)
+    out["perception_ms_per_frame"] = median_ms(frame, reps)
     out["estimators_trained"] = float(trained["single"] and trained["multi"])
     env.close()
     torch.set_num_threads(os.cpu_count() or 1)
