@@ -31,6 +31,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from .anchors import box_iou
 from .checkpoint import (
+    _atomic_write,
     latest_training_state,
     load_training_state,
     save_estimator,
@@ -457,13 +458,8 @@ def train(
     elif rank == 0 and log_path.exists():
         log_path.unlink()
     if rank == 0:
-        (out / "train_config.json").write_text(
-            json.dumps(
-                {"train": train_cfg.to_dict(), "estimator": est_cfg.to_dict(), "world": world},
-                indent=2,
-                sort_keys=True,
-            )
-        )
+        doc = {"train": train_cfg.to_dict(), "estimator": est_cfg.to_dict(), "world": world}
+        _atomic_write(out / "train_config.json", json.dumps(doc, indent=2, sort_keys=True).encode())
     net: torch.nn.Module = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model)

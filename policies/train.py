@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import inspect
-import json
 import re
 import time
 import types
@@ -375,6 +374,8 @@ def train(cfg: TrainConfig) -> TrainResult:
     """Train (or resume) one policy, save it, and evaluate it per object."""
     import torch
 
+    from ambigrasp.cli import write_json_atomic
+
     torch.set_num_threads(cfg.threads)
     run_dir = cfg.run_dir
     existing = latest_checkpoint(run_dir)
@@ -384,7 +385,7 @@ def train(cfg: TrainConfig) -> TrainResult:
             "continue it or choose another --run-name / --out"
         )
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / RUN_CONFIG_NAME).write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+    write_json_atomic(run_dir / RUN_CONFIG_NAME, dataclasses.asdict(cfg))
     tb = _tensorboard_dir(cfg, run_dir)
     env = make_train_env(cfg)
     try:
@@ -427,8 +428,6 @@ def train(cfg: TrainConfig) -> TrainResult:
     evaluation = None
     if cfg.eval_episodes > 0:
         evaluation = evaluate_trained(cfg, model, model_path)
-        from ambigrasp.cli import write_json_atomic
-
         write_json_atomic(run_dir / "eval.json", evaluation)
         if cfg.json:
             write_json_atomic(cfg.json, evaluation)
