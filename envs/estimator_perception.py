@@ -41,12 +41,18 @@ class EstimatorPerceiver:
         estimator: a loaded :class:`ambigrasp.perception.inference.Estimator`.
         env: the env whose scene renders the candidate modes.
         verify_modes: choose the best mode by the edge score against renders (else by weight).
+        max_verified_modes: render and score at most this many (heaviest) modes per detection.
     """
 
-    def __init__(self, estimator: Any, env: GraspEnv, verify_modes: bool = True):
+    def __init__(
+        self, estimator: Any, env: GraspEnv, verify_modes: bool = True, max_verified_modes: int = 4
+    ):
+        if not isinstance(max_verified_modes, int) or max_verified_modes < 1:
+            raise ValueError(f"max_verified_modes must be an int >= 1, got {max_verified_modes!r}")
         self.estimator = estimator
         self.env = env
         self.verify_modes = verify_modes
+        self.max_verified_modes = max_verified_modes
         self._scratch = mujoco.MjData(env.scene.model)
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
@@ -124,7 +130,13 @@ class EstimatorPerceiver:
         quats_cam: np.ndarray,
         translations_cam: np.ndarray,
     ) -> np.ndarray:
-        """Edge agreement between ``image`` and renders of ``name`` at each camera-frame pose."""
+        """Edge agreement between ``image`` and renders of ``name`` at each camera-frame pose.
+
+        The paper's contour check: only the rendered silhouette's contour is compared with the
+        observed gradients, so one segmentation render per mode suffices (its binary mask is
+        the rendered image). Only the ``max_verified_modes`` first modes — Algorithm 1 orders
+        them heaviest first — are rendered; the rest score -1 and are never chosen over them.
+        """
         sc = self.env.scene
         d = self._scratch
         m = sc.model
@@ -135,17 +147,26 @@ class EstimatorPerceiver:
         d.mocap_quat[:] = sc.data.mocap_quat
         h = sc.handles[name]
         geoms = list(h.visual_geom_ids.values())
-        scores = np.zeros(len(quats_cam))
+        scores = np.full(len(quats_cam), -1.0)
         for k, (q, t) in enumerate(zip(quats_cam, translations_cam, strict=True)):
+            if k >= self.max_verified_modes:
+                break
             R_w = cam.R_world_cam @ quat_to_matrix(q)
             t_w = cam.R_world_cam @ np.asarray(t) + cam.t_world_cam
             d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_w
             d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            rendered = self.env.renderer.rgb(d)
             mask = np.isin(self.env.renderer.segmentation(d), geoms)
-            scores[k] = edge_score(image, rendered, mask) if mask.any() else 0.0
+            if not mask.any():
+                scores[k] = 0.0
+                continue
+            # The score only reads the contour: compare the silhouette's box (+3 px) alone.
+            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+            r0, r1 = max(rows[0] - 3, 0), rows[-1] + 4
+            c0, c1 = max(cols[0] - 3, 0), cols[-1] + 4
+            crop = mask[r0:r1, c0:c1]
+            scores[k] = edge_score(image[r0:r1, c0:c1], crop.astype(np.float32), crop)
         return scores
 
     def close(self) -> None:

@@ -80,7 +80,16 @@ class SceneRenderer:
         self._renderer.enable_segmentation_rendering()
         try:
             self._renderer.update_scene(data, self.camera, option or self.option)
-            seg = self._renderer.render()
+            # Ids need no shading: skipping the shadow and skybox passes halves the cost. The
+            # flags persist in the scene, so they are restored for the next RGB render.
+            flags = self._renderer.scene.flags
+            saved = flags.copy()
+            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+            try:
+                seg = self._renderer.render()
+            finally:
+                flags[:] = saved
         finally:
             self._renderer.disable_segmentation_rendering()
         ids = seg[..., 0].astype(np.int32)

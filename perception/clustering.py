@@ -91,5 +91,7 @@ def _mean_shift(
     # Start each median at the member seed with the densest neighbourhood (closest to the mode).
     density = mask_prev.sum(axis=1) if mask_prev is not None else np.ones(m)
     start = np.argmax(members * (density[None, :] + 1.0), axis=1)
-    centers = _weiszfeld(q, members, _upper(seeds[start]), 200, 1e-10)
+    # 1e-8 rad (~6e-7 deg) is far below any pose accuracy; 200 iterations at 1e-10 cost 20 ms
+    # on spread real hypothesis sets.
+    centers = _weiszfeld(q, members, _upper(seeds[start]), 50, 1e-8)
     return centers, labels

@@ -302,7 +302,7 @@ def analyze_hypotheses(
         # iterations are capped: the spread only needs to say "large".
         mean = _karcher(q, ones, _upper(vecs[:, 0]), _AMBIGUOUS_MEAN_ITERS, _STD_MEAN_TOL_RAD)
     else:
-        median = _weiszfeld(q, ones[None, :], _upper(vecs[:, 0])[None, :], 200, 1e-10)
+        median = _weiszfeld(q, ones[None, :], _upper(vecs[:, 0])[None, :], 50, 1e-8)
         modes = median
         labels = np.zeros(m, dtype=np.int64)
         mode_t = np.median(d) * ray[None, :]

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from ambigrasp.envs.grasp import GraspEnv
@@ -32,3 +33,17 @@ def test_closed_env_releases_its_renderer():
     with pytest.raises(RuntimeError, match="SceneRenderer was closed"):
         env.renderer.rgb(env.scene.data)
     env.close()  # closing twice is harmless
+
+
+def test_segmentation_leaves_rgb_shading_unchanged():
+    env = GraspEnv(object="box", randomize=False)
+    try:
+        env.reset(seed=0)
+        before = env.renderer.rgb(env.scene.data).copy()
+        seg = env.renderer.segmentation(env.scene.data)
+        after = env.renderer.rgb(env.scene.data)
+        np.testing.assert_array_equal(before, after)  # shadows and skybox are back
+        box_ids = list(env.scene.handles["box"].visual_geom_ids.values())
+        assert np.isin(seg, box_ids).sum() > 50
+    finally:
+        env.close()
