@@ -78,6 +78,40 @@ def soak_vec(episodes: int, workers: int, perception: str) -> dict:
     }
 
 
+def soak_renders(renders: int, cycles: int) -> dict:
+    """RSS over ``renders`` alternating RGB/segmentation renders of one renderer, then over
+    ``cycles`` renderer create/render/close cycles (a GL context leak shows in the second)."""
+    from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.envs.rendering import SceneRenderer
+
+    env = GraspEnv(object="cup", ground_truth=False)
+    env.reset(seed=0)
+    xs, ys = [], []
+    for i in range(renders):
+        (env.renderer.rgb if i % 2 == 0 else env.renderer.segmentation)(env.scene.data)
+        if i % 500 == 0:
+            xs.append(i)
+            ys.append(rss_mb())
+    x, y = np.array(xs), np.array(ys)
+    warm = x >= min(1000, renders // 5)
+    slope = float(np.polyfit(x[warm], y[warm], 1)[0] * 10000) if warm.sum() >= 3 else float("nan")
+    before = rss_mb()
+    for _ in range(cycles):
+        r = SceneRenderer(env.scene.model, "perception", 128, 128)
+        r.rgb(env.scene.data)
+        r.close()
+    after = rss_mb()
+    env.close()
+    return {
+        "renders": renders,
+        "rss_start_mb": float(y[0]),
+        "rss_end_mb": float(y[-1]),
+        "rss_slope_mb_per_10k_renders": slope,
+        "renderer_cycles": cycles,
+        "rss_growth_per_renderer_cycle_kb": (after - before) * 1024 / max(cycles, 1),
+    }
+
+
 def _summary(samples: list[tuple[int, float]], episodes: int, wins: int, seconds: float) -> dict:
     eps = np.array([s[0] for s in samples], dtype=float)
     rss = np.array([s[1] for s in samples])
@@ -109,9 +143,17 @@ def main() -> int:
         "--recreate-every", type=int, default=1000, help="close and re-make the env this often"
     )
     p.add_argument("--sample-every", type=int, default=100)
+    p.add_argument(
+        "--renders",
+        type=int,
+        default=0,
+        help="> 0: render soak (this many renders, then 200 renderer cycles) instead",
+    )
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    if args.workers > 0:
+    if args.renders > 0:
+        result = soak_renders(args.renders, 200)
+    elif args.workers > 0:
         result = soak_vec(args.episodes, args.workers, args.perception)
     else:
         result = soak_single(args.episodes, args.perception, args.recreate_every, args.sample_every)
