@@ -6,7 +6,7 @@
 #         --checkpoints runs/m_ablation/M1,runs/m_ablation/M2,runs/m_ablation/M5,runs/m_ablation/M10,runs/m_ablation/M30
 set -euo pipefail
 cd "$(dirname "$0")/.."
-STEPS=${1:-800}
+STEPS=${1:-600}
 DATA=${AMBIGRASP_CACHE:-$HOME/.cache/ambigrasp}/dataset-seed0
 for M in 1 2 5 10 30; do
   .venv/bin/ambigrasp train-estimator --preset default --steps "$STEPS" --hypotheses "$M" \
