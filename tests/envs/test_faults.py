@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pytest
 
 import ambigrasp  # noqa: F401
 
@@ -37,7 +36,6 @@ def test_grasp_divergence_truncates_with_flag():
         env.close()
 
 
-@pytest.mark.skipif("ambigrasp/Lift-v0" not in gym.registry, reason="Lift-v0 not registered")
 def test_lift_divergence_truncates_with_flag():
     env = gym.make("ambigrasp/Lift-v0", object="cube")
     try:

@@ -113,3 +113,18 @@ def test_ppo_trains_with_the_extractor_on_grasp_v0():
     assert isinstance(model.policy.features_extractor, HypothesisSetExtractor)
     assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
     env.close()
+
+
+def test_torch_quat_to_matrix_matches_numpy():
+    import numpy as np
+    import torch
+
+    from ambigrasp.perception.rotations import quat_to_matrix
+    from ambigrasp.policies.extractor import quat_to_matrix_torch
+
+    q = np.random.default_rng(0).normal(size=(64, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    got = quat_to_matrix_torch(torch.as_tensor(q)).numpy()
+    np.testing.assert_allclose(got, quat_to_matrix(q), atol=1e-12)
+    zero = quat_to_matrix_torch(torch.zeros(2, 4))
+    assert torch.isfinite(zero).all()  # empty slots stay finite
