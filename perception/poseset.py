@@ -165,6 +165,20 @@ class PoseSet:
         object.__setattr__(self, "score", float(self.score))
         object.__setattr__(self, "rotation_std_rad", float(self.rotation_std_rad))
 
+    @classmethod
+    def _trusted(cls, **fields: object) -> PoseSet:
+        """Build from arrays that ``analyze_hypotheses`` just computed (fresh, right shapes,
+        finite, unit quaternions), skipping ``__post_init__``'s copies and checks: they cost
+        ~0.15 ms, a sixth of the analysis budget. Arrays are made read-only as usual."""
+        obj = object.__new__(cls)
+        for name, value in fields.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(obj, name, value)
+        if "frame" not in fields:
+            object.__setattr__(obj, "frame", "camera")
+        return obj
+
     @property
     def num_hypotheses(self) -> int:
         """M."""
@@ -311,10 +325,12 @@ def analyze_hypotheses(
         # Start the Karcher mean at the median: both sit in the cluster, so ~2 steps suffice.
         mean = _karcher(q, ones, median[0], 100, _STD_MEAN_TOL_RAD)
     spread = _geodesic(mean[None, :], q)
-    box = np.zeros(4) if box_xyxy is None else box_xyxy
-    return PoseSet(
+    box = np.zeros(4) if box_xyxy is None else np.array(box_xyxy, dtype=np.float64)
+    if box.shape != (4,) or not np.all(np.isfinite(box)):
+        raise ValueError(f"box_xyxy must be 4 finite pixel coordinates, got {box_xyxy}")
+    return PoseSet._trusted(
         hypotheses=q,
-        depths_m=d,
+        depths_m=d.copy(),
         translations_m=d[:, None] * ray,
         ambiguous=ambiguous,
         singular_values=sv,
@@ -324,13 +340,13 @@ def analyze_hypotheses(
         mode_translations_m=mode_t,
         mode_weights=weights,
         best_mode=best,
-        rotation=modes[best],
-        translation_m=mode_t[best],
+        rotation=modes[best].copy(),
+        translation_m=mode_t[best].copy(),
         rotation_std_rad=float(np.sqrt(np.mean(spread * spread))),
-        class_id=class_id,
-        score=score,
+        class_id=int(class_id),
+        score=float(score),
         box_xyxy=box,
-        center_px=center_px,
+        center_px=np.array(center_px, dtype=np.float64),
     )
 
 

@@ -125,3 +125,42 @@ def test_validation(q0: np.ndarray) -> None:
         dataclasses.replace(ps, axis=np.zeros(2))
     with pytest.raises(ValueError, match="best_mode"):
         dataclasses.replace(ps, best_mode=3)
+
+
+@pytest.mark.parametrize("ambiguous_set", [False, True])
+def test_analysis_result_is_read_only_and_never_aliases_inputs(
+    ambiguous_set: bool, rng: np.random.Generator, q0: np.ndarray
+) -> None:
+    """analyze_hypotheses builds its PoseSet without __post_init__'s copies (the fast path):
+    the result must still be read-only, typed, and independent of the caller's arrays."""
+    if ambiguous_set:
+        q = about_axis([0, 0, 1], np.where(np.arange(30) % 2 == 0, 0.0, np.pi), q0)
+    else:
+        q = noisy(q0, 30, 0.02, rng)
+    depths = 0.5 + 0.01 * rng.random(30)
+    center = np.array([70.0, 50.0])
+    box = np.array([60.0, 40.0, 80.0, 60.0])
+    ps = P.analyze_hypotheses(q, depths, center, K, box_xyxy=box, class_id=np.int64(3), score=0.9)
+    assert ps.ambiguous is ambiguous_set
+    assert type(ps.class_id) is int and type(ps.score) is float and type(ps.best_mode) is int
+    assert ps.frame == "camera"
+    for f in dataclasses.fields(ps):
+        value = getattr(ps, f.name)
+        if isinstance(value, np.ndarray):
+            assert not value.flags.writeable, f.name
+            assert value.dtype in (np.float64, np.int64), f.name
+    depths[:] = 9.0
+    center[:] = 0.0
+    box[:] = 0.0
+    assert depths.flags.writeable and center.flags.writeable and box.flags.writeable
+    assert np.all(ps.depths_m < 1.0)
+    np.testing.assert_array_equal(ps.center_px, [70.0, 50.0])
+    np.testing.assert_array_equal(ps.box_xyxy, [60.0, 40.0, 80.0, 60.0])
+    # Re-validating through the public constructor accepts every field unchanged.
+    again = dataclasses.replace(ps)
+    np.testing.assert_array_equal(again.rotation, ps.rotation)
+
+
+def test_analysis_rejects_bad_box(q0: np.ndarray) -> None:
+    with pytest.raises(ValueError, match="box_xyxy"):
+        P.analyze_hypotheses(q0[None], [0.5], [64.0, 64.0], K, box_xyxy=[0.0, 1.0, np.nan, 2.0])
