@@ -91,7 +91,33 @@ def _mean_shift(
     # Start each median at the member seed with the densest neighbourhood (closest to the mode).
     density = mask_prev.sum(axis=1) if mask_prev is not None else np.ones(m)
     start = np.argmax(members * (density[None, :] + 1.0), axis=1)
-    # 1e-8 rad (~6e-7 deg) is far below any pose accuracy; 200 iterations at 1e-10 cost 20 ms
-    # on spread real hypothesis sets.
-    centers = _weiszfeld(q, members, _upper(seeds[start]), 50, 1e-8)
+    centers = _mode_medians(q, members, _upper(seeds[start]))
     return centers, labels
+
+
+def _mode_medians(q: FloatArray, members: FloatArray, init: FloatArray) -> FloatArray:
+    """Geodesic medians of 0/1-weighted member sets ``members (K, M)``, started at ``init``.
+
+    One member: the member itself. Two: every point of the shortest arc between them is a
+    median (the cost is constant along it), so the arc's midpoint — the normalised sum of the
+    sign-aligned pair — is returned; Weiszfeld would wander along that flat valley to its
+    iteration cap. Three or more: batched Weiszfeld.
+    """
+    sizes = members.sum(axis=1)
+    if sizes.min() > 2:
+        return _weiszfeld(q, members, init, 50, 1e-8)
+    centers = np.empty_like(init)
+    one = sizes == 1
+    centers[one] = q[np.argmax(members[one], axis=1)]
+    two = np.flatnonzero(sizes == 2)
+    if two.size:
+        first = np.argmax(members[two], axis=1)
+        second = members.shape[1] - 1 - np.argmax(members[two, ::-1], axis=1)
+        a, b = q[first], q[second]
+        mid = a + b * np.copysign(1.0, np.einsum("ki,ki->k", a, b))[:, None]
+        centers[two] = mid / np.linalg.norm(mid, axis=1, keepdims=True)
+    many = sizes > 2
+    if many.any():
+        # 1e-8 rad (~6e-7 deg) is far below any pose accuracy.
+        centers[many] = _weiszfeld(q, members[many], init[many], 50, 1e-8)
+    return _upper(centers)

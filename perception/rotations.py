@@ -366,7 +366,8 @@ def _weiszfeld(
         q: ``(M, 4)`` unit quaternions.
         weights: ``(K, M)`` non-negative weights (0 excludes a point from problem k).
         init: ``(K, 4)`` starting estimates.
-        max_iter: iteration cap; tol: stop once every tangent step is below ``tol`` radians.
+        max_iter: iteration cap; tol: a problem stops once its tangent step is below ``tol``
+            radians (converged problems drop out of the batch).
 
     Each iteration maps the points into the tangent space at the current estimate (exact log
     map, so the gradient ``-sum_i w_i u_i`` of the geodesic cost is exact) and takes a step
@@ -378,32 +379,50 @@ def _weiszfeld(
     estimate coincides with a data point the Vardi & Zhang (2000) step is used instead: the
     Weiszfeld step over the other points shrunk by ``max(0, 1 - eta / r)`` (eta = weight at the
     estimate, r = norm of the pull of the others), which keeps identical inputs NaN-free and
-    makes a data point that is the true median a fixed point.
+    makes a data point that is the true median a fixed point. Those steps only approach a
+    median on a data point linearly, so every third iteration, once an estimate is within
+    0.01 rad of a data point, the data point nearest to each estimate is tested with the subgradient condition and, when it is the median, returned
+    exactly.
     """
     est = init.copy()
-    k, m = est.shape[0], q.shape[0]
+    m = q.shape[0]
     operand = _left_operand(q)
     eye = np.eye(3)
-    for _ in range(max_iter):
-        rel = (_conj(est) @ operand).reshape(k, m, 4)
+    active = np.arange(est.shape[0])
+    for it in range(max_iter):
+        if active.size == 0:
+            break
+        full = active.size == est.shape[0]
+        cur, w_act = (est, weights) if full else (est[active], weights[active])
+        ka = active.size
+        rel = (_conj(cur) @ operand).reshape(ka, m, 4)
         v = rel[..., 1:] * np.copysign(1.0, rel[..., :1])
         n = np.sqrt(np.einsum("kmi,kmi->km", v, v))
         angle = 2.0 * np.arctan2(n, np.abs(rel[..., 0]))
+        if it % 3 == 2 and (np.where(w_act > 0, angle, np.inf).min() < 1e-2):
+            snapped, nearest = _vertex_medians(q, operand, w_act, angle)
+            if snapped.any():
+                est[active[snapped]] = q[nearest[snapped]]
+                keep = ~snapped
+                active, cur, w_act = active[keep], cur[keep], w_act[keep]
+                rel, v, n, angle = rel[keep], v[keep], n[keep], angle[keep]
+                if active.size == 0:
+                    break
         coincident = angle <= 1e-12
         if coincident.any():
-            coef = np.divide(weights, n, out=np.zeros_like(n), where=~coincident)
+            coef = np.divide(w_act, n, out=np.zeros_like(n), where=~coincident)
             pull = np.einsum("km,kmi->ki", coef, v)
-            denom = np.divide(weights, angle, out=np.zeros_like(n), where=~coincident).sum(axis=1)
-            eta = (weights * coincident).sum(axis=1)
+            denom = np.divide(w_act, angle, out=np.zeros_like(n), where=~coincident).sum(axis=1)
+            eta = (w_act * coincident).sum(axis=1)
             r = np.sqrt(np.einsum("ki,ki->k", pull, pull))
             shrink = 1.0 - np.divide(eta, r, out=np.ones_like(r), where=r > 0)
             scale = np.divide(np.maximum(shrink, 0.0), denom, out=np.zeros_like(r), where=denom > 0)
             step = pull * scale[:, None]
         else:
             u = v / n[..., None]
-            inv = weights / angle
+            inv = w_act / angle
             denom = inv.sum(axis=1)
-            pull = (weights[:, None, :] @ u)[:, 0]
+            pull = (w_act[:, None, :] @ u)[:, 0]
             hess = (denom * (1.0 + 1e-9))[:, None, None] * eye - np.matmul(
                 (u * inv[..., None]).transpose(0, 2, 1), u
             )
@@ -411,14 +430,36 @@ def _weiszfeld(
             # Keep the Newton step only where it lowers the tangent-space cost below its value
             # at the current estimate (sum w_i d_i); otherwise take the safe Weiszfeld step.
             diff = u * angle[..., None] - newton[:, None, :]
-            cost = (weights * np.sqrt(np.einsum("kmi,kmi->km", diff, diff))).sum(axis=1)
-            better = cost < (weights * angle).sum(axis=1)
+            cost = (w_act * np.sqrt(np.einsum("kmi,kmi->km", diff, diff))).sum(axis=1)
+            better = cost < (w_act * angle).sum(axis=1)
             step = np.where(better[:, None], newton, pull / denom[:, None])
-        est = _qmul(est, _exp(step))
-        if np.abs(step).max() < tol:
-            break
+        moved = _qmul(cur, _exp(step))
+        if active.size == est.shape[0]:
+            est = moved
+        else:
+            est[active] = moved
+        active = active[np.abs(step).max(axis=1) >= tol]
     est /= np.sqrt(np.einsum("ki,ki->k", est, est))[:, None]
     return _upper(est)
+
+
+def _vertex_medians(
+    q: FloatArray, operand: FloatArray, weights: FloatArray, angle: FloatArray
+) -> tuple[NDArray[np.bool_], NDArray[np.intp]]:
+    """``(is_median (K,), j (K,))``: for each problem, whether its member ``j`` nearest to the estimate (``angle (K, M)``, the
+    current distances) is the geodesic median: ``|sum_{i not at q_j} w_i u_ji| <= eta_j``, with
+    ``u_ji`` the unit tangent at ``q_j`` towards ``q_i`` and ``eta_j`` the weight of the points
+    at ``q_j`` (duplicates included)."""
+    k, m = weights.shape
+    j = np.argmin(np.where(weights > 0, angle, np.inf), axis=1)
+    rel = (_conj(q[j]) @ operand).reshape(k, m, 4)
+    v = rel[..., 1:] * np.copysign(1.0, rel[..., :1])
+    n = np.sqrt(np.einsum("kmi,kmi->km", v, v))
+    same = n <= 1e-12
+    coef = np.divide(weights, n, out=np.zeros_like(n), where=~same)
+    pull = np.einsum("km,kmi->ki", coef, v)
+    eta = (weights * same).sum(axis=1)
+    return np.sqrt(np.einsum("ki,ki->k", pull, pull)) <= eta * (1.0 + 1e-12), j
 
 
 def geodesic_median(

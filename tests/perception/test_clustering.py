@@ -117,3 +117,19 @@ def test_invariances(seed: int) -> None:
     c3, l3 = C.mean_shift(q[perm], 0.5)
     assert adjusted_rand_score(lab[perm], l3) == 1.0
     assert R.geodesic_distance(c3[:, None], centers[None]).min(axis=1).max() < 1e-6
+
+
+def test_small_modes_have_exact_medians(q0: np.ndarray) -> None:
+    """A one-member mode's centre is the member; a two-member mode's is the midpoint of the arc
+    between them (every arc point is a median; the midpoint is the symmetric choice)."""
+    far = R.quat_multiply(R.axis_angle_to_quat(np.array([1.0, 0, 0]), np.pi / 2), q0)
+    pair = R.quat_multiply(R.axis_angle_to_quat(np.array([0, 0, 1.0]), np.array([-0.1, 0.1])), far)
+    q = np.vstack([q0[None], pair[:1], -pair[1:]])  # the sign flip must not matter
+    centers, labels = C.mean_shift(q, 0.5)
+    assert centers.shape[0] == 2
+    assert labels.tolist() == [1, 0, 0]
+    np.testing.assert_allclose(centers[1], R.to_upper_hemisphere(q0), atol=1e-15)
+    np.testing.assert_allclose(centers[0], R.to_upper_hemisphere(far), atol=1e-12)
+    # A duplicated member outweighs the third: that mode's median is the duplicate, exactly.
+    centers, _ = C.mean_shift(np.vstack([q, -pair[:1]]), 0.5)
+    np.testing.assert_allclose(centers[0], R.to_upper_hemisphere(pair[0]), atol=1e-15)

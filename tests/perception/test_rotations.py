@@ -137,6 +137,36 @@ def test_median_is_optimal_against_brute_force(seed: int) -> None:
     assert cost(R.quat_log(ours)) <= best + 1e-8
 
 
+def test_median_on_a_data_point_is_exact(q0: np.ndarray, rng: np.random.Generator) -> None:
+    """Three points on one geodesic: the middle one is the median. A heavy point among light
+    ones is too. Both are returned exactly (the subgradient check), not approached."""
+    arc = about_axis([0.0, 1.0, 0.0], np.array([-0.4, 0.1, 0.7]), q0)
+    np.testing.assert_allclose(
+        R.to_upper_hemisphere(R.geodesic_median(arc)), R.to_upper_hemisphere(arc[1]), atol=1e-15
+    )
+    q = noisy(q0, 9, 0.3, rng)
+    w = np.ones(9)
+    w[4] = 8.5  # more than the pull of the other 8 (at most 8)
+    med = R.geodesic_median(q, weights=w)
+    np.testing.assert_allclose(med, R.to_upper_hemisphere(q[4]), atol=1e-15)
+    # Duplicates share their weight: two copies of a point outweigh one other point.
+    dup = np.stack([q0, -q0, arc[0]])
+    np.testing.assert_allclose(R.geodesic_median(dup), R.to_upper_hemisphere(q0), atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_median_off_the_data_is_unchanged_by_the_vertex_check(seed: int) -> None:
+    """Where no data point satisfies the optimality condition the iterations run as before and
+    reach the brute-force optimum's first-order condition (zero tangent gradient)."""
+    rng = np.random.default_rng(seed)
+    q = noisy(R.to_upper_hemisphere(rng.normal(size=4)), 12, 0.3, rng)
+    med = R.geodesic_median(q)
+    v = R.quat_log(R.quat_multiply(R.quat_conjugate(med)[None], q))
+    n = np.linalg.norm(v, axis=1)
+    assert n.min() > 1e-6
+    assert np.linalg.norm((v / n[:, None]).sum(axis=0)) < 1e-6
+
+
 def test_karcher_mean_is_stationary(q0: np.ndarray, rng: np.random.Generator) -> None:
     q = noisy(q0, 30, 0.3, rng)
     mean = R.karcher_mean(q)
