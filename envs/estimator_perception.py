@@ -3,7 +3,8 @@
 The best mode of an ambiguous detection is chosen as the paper does (its supplement: SSD-6D's
 ``verify_6D_poses``): every mode is rendered with the simulator's renderer at the estimated
 pose, and the mode whose rendered edges agree best with the observed image wins
-(:func:`ambigrasp.perception.verify.edge_score`). Perception never reads the true pose.
+(:class:`ambigrasp.perception.verify.ContourVerifier`, the silhouette form of
+:func:`~ambigrasp.perception.verify.edge_score`). Perception never reads the true pose.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 from ambigrasp.envs.camera import CameraPose
 from ambigrasp.perception.poseset import ModeScorer, PoseSet
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import edge_score
+from ambigrasp.perception.verify import ContourVerifier
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
@@ -148,6 +149,7 @@ class EstimatorPerceiver:
         h = sc.handles[name]
         geoms = list(h.visual_geom_ids.values())
         scores = np.full(len(quats_cam), -1.0)
+        verifier = ContourVerifier(image)
         for k, (q, t) in enumerate(zip(quats_cam, translations_cam, strict=True)):
             if k >= self.max_verified_modes:
                 break
@@ -157,16 +159,8 @@ class EstimatorPerceiver:
             d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
-            mask = np.isin(self.env.renderer.segmentation(d), geoms)
-            if not mask.any():
-                scores[k] = 0.0
-                continue
-            # The score only reads the contour: compare the silhouette's box (+3 px) alone.
-            rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-            r0, r1 = max(rows[0] - 3, 0), rows[-1] + 4
-            c0, c1 = max(cols[0] - 3, 0), cols[-1] + 4
-            crop = mask[r0:r1, c0:c1]
-            scores[k] = edge_score(image[r0:r1, c0:c1], crop.astype(np.float32), crop)
+            # The score only reads the silhouette's contour (the verifier crops to its box).
+            scores[k] = verifier.score(self.env.renderer.silhouette(d, geoms))
         return scores
 
     def close(self) -> None:

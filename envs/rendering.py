@@ -7,6 +7,8 @@ rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the s
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 import mujoco
 import numpy as np
 
@@ -95,6 +97,47 @@ class SceneRenderer:
         ids = seg[..., 0].astype(np.int32)
         ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
         return ids
+
+    def silhouette(self, data: mujoco.MjData, geom_ids: Iterable[int]) -> np.ndarray:
+        """Boolean ``(H, W)``: the pixels where one of the model geoms ``geom_ids`` is seen.
+
+        ``np.isin(segmentation(data), geom_ids)`` without its per-render Python work: the id
+        colours are decoded through a lookup table of this scene's few geoms, and no
+        ``(H, W, 2)`` id image is built. The mode check calls this once per candidate pose.
+        Falls back to :meth:`segmentation` if the MuJoCo renderer's internals differ.
+        """
+        self._check()
+        r = self._renderer
+        ctx, rect = getattr(r, "_mjr_context", None), getattr(r, "_rect", None)
+        if ctx is None or rect is None or not hasattr(r, "_gl_context"):
+            return np.isin(self.segmentation(data), list(geom_ids))
+        r.update_scene(data, self.camera, self.option)
+        scene = r.scene
+        wanted = {int(g) for g in geom_ids}
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        lut = np.zeros(scene.ngeom + 2, dtype=bool)  # colour 0 = background, segid + 1 = geom
+        for i in range(scene.ngeom):
+            g = scene.geoms[i]
+            if g.segid >= 0 and g.objtype == geom_type and g.objid in wanted:
+                lut[g.segid + 1] = True
+        flags = scene.flags
+        saved = flags.copy()
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        buf = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        try:
+            if r._gl_context:
+                r._gl_context.make_current()
+            mujoco.mjr_render(rect, scene, ctx)
+            mujoco.mjr_readPixels(buf, None, rect, ctx)
+        finally:
+            flags[:] = saved
+        seg = buf.astype(np.int32)
+        ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
+        mask = lut[np.minimum(ids, lut.size - 1)]
+        return mask[::-1] if r._gl_context else mask
 
     def close(self) -> None:
         if not self._closed:

@@ -54,6 +54,7 @@ _EXPORTS: dict[str, str] = {
     "recall_at": "metrics",
     # verify.py
     "edge_score": "verify",
+    "ContourVerifier": "verify",
     # poseset.py
     "PoseSet": "poseset",
     "analyze_hypotheses": "poseset",

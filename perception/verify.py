@@ -116,3 +116,50 @@ def edge_score(
     dot = np.abs(rx[edges] * ox[edges] + ry[edges] * oy[edges])
     cos = np.divide(dot, r_mag[edges] * o_mag, out=np.zeros(count), where=o_mag > _OBS_EPS)
     return float(np.clip(cos, 0.0, 1.0).sum() / count)
+
+
+class ContourVerifier:
+    """The contour check for many candidate silhouettes against one observed image.
+
+    ``ContourVerifier(image).score(mask)`` equals ``edge_score(image, mask, mask)`` (a
+    silhouette-only rendering: its gradients are the silhouette's), but the observed image's
+    grayscale and Sobel gradients are computed once per image, not once per candidate, and each
+    candidate is scored on the box around its silhouette only. This is the env's mode check,
+    where every candidate pose of a detection is scored against the same camera image.
+
+    Args:
+        observed: camera image, uint8 RGB ``(H, W, 3)`` or float grayscale ``(H, W)`` in [0, 1].
+    """
+
+    _MARGIN = 3  # >= 2: the contour's Sobel window then never reaches the crop border
+
+    def __init__(self, observed: ArrayLike):
+        ox, oy = sobel(_gray(observed, "observed"))
+        self.shape: tuple[int, int] = (int(ox.shape[0]), int(ox.shape[1]))
+        self._ox, self._oy = ox, oy
+        self._omag = np.hypot(ox, oy)
+
+    def score(self, mask: ArrayLike) -> float:
+        """Mean ``|cos|`` between silhouette normals and observed gradients on the contour of
+        ``mask`` (boolean ``(H, W)``, the image size); 0.0 for an empty silhouette."""
+        m = np.asarray(mask).astype(bool, copy=False)
+        if m.shape != self.shape:
+            raise ValueError(f"mask must have shape {self.shape} (the image size), got {m.shape}")
+        rows = np.flatnonzero(m.any(axis=1))
+        if rows.size == 0:
+            return 0.0
+        cols = np.flatnonzero(m.any(axis=0))
+        r0, r1 = max(rows[0] - self._MARGIN, 0), rows[-1] + self._MARGIN + 1
+        c0, c1 = max(cols[0] - self._MARGIN, 0), cols[-1] + self._MARGIN + 1
+        crop = m[r0:r1, c0:c1]
+        rx, ry = sobel(crop.astype(np.float64))
+        r_mag = np.hypot(rx, ry)
+        edges = _mask_contour(crop) & (r_mag > 0)
+        count = int(np.count_nonzero(edges))
+        if count == 0:
+            return 0.0
+        ox, oy = self._ox[r0:r1, c0:c1][edges], self._oy[r0:r1, c0:c1][edges]
+        o_mag = self._omag[r0:r1, c0:c1][edges]
+        dot = np.abs(rx[edges] * ox + ry[edges] * oy)
+        cos = np.divide(dot, r_mag[edges] * o_mag, out=np.zeros(count), where=o_mag > _OBS_EPS)
+        return float(np.clip(cos, 0.0, 1.0).sum() / count)

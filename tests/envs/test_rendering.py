@@ -47,3 +47,25 @@ def test_segmentation_leaves_rgb_shading_unchanged():
         assert np.isin(seg, box_ids).sum() > 50
     finally:
         env.close()
+
+
+def test_silhouette_matches_the_segmentation_render():
+    """The mode check's fast silhouette is exactly isin(segmentation, geoms), object by object,
+    and leaves the RGB render as it was."""
+    env = GraspEnv(object="cup", randomize=False)
+    try:
+        env.reset(seed=0)
+        before = env.renderer.rgb(env.scene.data).copy()
+        seg = env.renderer.segmentation(env.scene.data)
+        seen = 0
+        for name, handle in env.scene.handles.items():
+            ids = list(handle.visual_geom_ids.values())
+            fast = env.renderer.silhouette(env.scene.data, ids)
+            assert fast.dtype == bool and fast.shape == seg.shape
+            np.testing.assert_array_equal(fast, np.isin(seg, ids), err_msg=name)
+            seen += int(fast.sum())
+        assert seen > 50  # the target, at least, is in view
+        np.testing.assert_array_equal(env.renderer.rgb(env.scene.data), before)
+        assert not env.renderer.silhouette(env.scene.data, []).any()
+    finally:
+        env.close()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ambigrasp.perception.verify import edge_score, sobel
+from ambigrasp.perception.verify import ContourVerifier, edge_score, sobel
 
 
 def _square(offset: int = 0, size: int = 64) -> np.ndarray:
@@ -48,3 +48,25 @@ def test_shape_errors() -> None:
         edge_score(np.zeros((8, 8, 2)), np.zeros((8, 8, 2)))
     with pytest.raises(ValueError, match="rendered_mask"):
         edge_score(np.zeros((8, 8)), np.zeros((8, 8)), rendered_mask=np.zeros((4, 4), bool))
+
+
+def test_contour_verifier_equals_edge_score_on_silhouettes() -> None:
+    """The env's per-image verifier gives edge_score(image, mask, mask) for every candidate,
+    including silhouettes touching the border and empty ones."""
+    rng = np.random.default_rng(0)
+    image = (rng.random((64, 72, 3)) * 60).astype(np.uint8)
+    image[10:40, 15:50] += 150  # an observed object
+    verifier = ContourVerifier(image)
+    masks = [np.zeros((64, 72), bool) for _ in range(4)]
+    masks[0][10:40, 15:50] = True  # the right pose
+    masks[1][20:50, 30:65] = True  # shifted
+    masks[2][0:12, 60:72] = True  # cut by the image border
+    yy, xx = np.mgrid[:64, :72]
+    masks[3] = (yy - 30) ** 2 + (xx - 33) ** 2 < 15**2
+    scores = [verifier.score(m) for m in masks]
+    for m, s in zip(masks, scores, strict=True):
+        assert s == pytest.approx(edge_score(image, m.astype(float), m), abs=1e-12)
+    assert scores[0] > 0.9 and scores[0] > max(scores[1:])
+    assert verifier.score(np.zeros((64, 72), bool)) == 0.0
+    with pytest.raises(ValueError, match=r"mask must have shape \(64, 72\)"):
+        verifier.score(np.zeros((8, 8), bool))
