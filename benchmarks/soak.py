@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -46,11 +47,28 @@ def soak_single(episodes: int, perception: str, recreate_every: int, sample_ever
         wins += bool(info["is_success"])
         if ep % sample_every == 0:
             samples.append((ep, rss_mb()))
+        if ep and ep % 1000 == 0:
+            print(
+                f"{ep} episodes, {time.perf_counter() - t0:.0f} s, {rss_mb():.1f} MiB",
+                file=sys.stderr,
+            )
     env.close()
     return _summary(samples, episodes, wins, time.perf_counter() - t0)
 
 
+def _rss_of(pid: int) -> float:
+    with open(f"/proc/{pid}/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * resource.getpagesize() / 2**20
+
+
 def soak_vec(episodes: int, workers: int, perception: str) -> dict:
+    """``SubprocVecEnv`` with ``workers`` processes rendering and perceiving concurrently.
+
+    Also checks determinism across processes: worker ``i``'s first observation (seed ``i``)
+    must equal an in-process env's ``reset(seed=i)``, bit for bit. Worker RSS is sampled at
+    the start (after the first reset) and at the end.
+    """
     import gymnasium as gym
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -61,20 +79,38 @@ def soak_vec(episodes: int, workers: int, perception: str) -> dict:
 
     venv = SubprocVecEnv([make] * workers)
     venv.seed(0)
-    venv.reset()
+    first = venv.reset()
+    local = make()
+    same = True
+    for i in range(workers):
+        obs, _ = local.reset(seed=i)
+        same &= all(np.array_equal(first[k][i], obs[k]) for k in obs)
+    local.close()
+    pids = [p.pid for p in venv.processes]
+    rss_start = [_rss_of(pid) for pid in pids]
     rng = np.random.default_rng(0)
     done_eps = wins = 0
     t0 = time.perf_counter()
+    next_report = 100
     while done_eps < episodes:
         _, _, dones, infos = venv.step(rng.uniform(-1, 1, (workers, 4)).astype(np.float32))
         done_eps += int(dones.sum())
         wins += sum(bool(i.get("is_success")) for i, d in zip(infos, dones, strict=True) if d)
+        if done_eps >= next_report:
+            print(f"{done_eps} episodes, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            next_report += 100
+    seconds = time.perf_counter() - t0
+    rss_end = [_rss_of(pid) for pid in pids]
     venv.close()
     return {
         "episodes": done_eps,
         "workers": workers,
         "random_policy_successes": wins,
-        "seconds": time.perf_counter() - t0,
+        "seconds": seconds,
+        "episodes_per_s": done_eps / seconds,
+        "first_obs_equal_in_process": bool(same),
+        "worker_rss_start_mb": rss_start,
+        "worker_rss_end_mb": rss_end,
     }
 
 
