@@ -4,8 +4,10 @@
     python benchmarks/soak.py --episodes 1000 --workers 4      # SubprocVecEnv, concurrent renders
 
 A flat memory profile has a slope of ~0 MiB per 1k episodes after warm-up; a GL context or
-renderer leak shows up as a steady climb. Also re-creates and closes the env every
-``--recreate-every`` episodes to catch per-env leaks (renderers released in close()).
+renderer leak shows up as a steady climb. ``--recreate-every N`` also closes and re-makes the
+env every N episodes, to catch per-env leaks (renderers released in close()); ``--renders``
+soaks one renderer and then renderer create/close cycles alone. The JSON keeps every RSS
+sample (``rss_samples_mb``: ``[episode, MiB]``).
 """
 
 from __future__ import annotations
@@ -157,6 +159,7 @@ def _summary(samples: list[tuple[int, float]], episodes: int, wins: int, seconds
     )
     return {
         "episodes": episodes,
+        "rss_samples_mb": [[int(e), round(float(r), 2)] for e, r in zip(eps, rss, strict=True)],
         "success_rate": wins / episodes,
         "rss_start_mb": float(rss[0]),
         "rss_end_mb": float(rss[-1]),
@@ -176,7 +179,10 @@ def main() -> int:
         "--workers", type=int, default=0, help="> 0: SubprocVecEnv with this many workers"
     )
     p.add_argument(
-        "--recreate-every", type=int, default=1000, help="close and re-make the env this often"
+        "--recreate-every",
+        type=int,
+        default=0,
+        help="close and re-make the env this often (0: never, the default)",
     )
     p.add_argument("--sample-every", type=int, default=100)
     p.add_argument(
