@@ -165,13 +165,14 @@ PRESETS: dict[str, TrainConfig] = {
         val_images=16,
         threads=1,
     ),
-    # The shipped checkpoints: 5,000 steps of 32 images at 128 px (160k images). At ~100-150
-    # images/s on one core that is ~18-27 minutes per model (more when the cores are shared),
-    # so the M = 30 model and its M = 1 twin fit one session. The 64-px feasibility probe
-    # reached good multi-hypothesis results after 3k steps of 32.
+    # The shipped checkpoints: 10,000 steps of 32 images at 128 px (320k images). At ~100-140
+    # images/s on one core that is ~40-53 minutes per model; the M = 30 model and its M = 1 twin
+    # train side by side, one core each, within the 90-minute budget. 10,000 steps measured
+    # better than 5,000 (assets/checkpoints/README.md): val recall 0.891 -> 0.945, median
+    # best-hypothesis angle 15.5 -> 12.6 deg, bracket rotation error 54 -> 9 deg.
     "default": TrainConfig(
         preset="default",
-        steps=5000,
+        steps=10000,
         batch_size=32,
         lr=1e-3,
         lr_schedule="cosine",
