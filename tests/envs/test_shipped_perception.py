@@ -22,7 +22,9 @@ def test_shipped_checkpoint_loads(kind, m):
     assert est.num_hypotheses == m
     assert tuple(est.class_names) == OBJECT_NAMES
     doc = json.loads(stem.with_suffix(".json").read_text())
-    assert doc["command"].startswith("ambigrasp train-estimator") and doc["metrics"]["step"] == 10000
+    assert (
+        doc["command"].startswith("ambigrasp train-estimator") and doc["metrics"]["step"] == 10000
+    )
     assert stem.with_suffix(".safetensors").stat().st_size < 5_000_000  # "a few MB"
 
 

@@ -44,8 +44,9 @@ def test_train_config_validation() -> None:
         preset("huge")
     smoke, default = PRESETS["smoke"], PRESETS["default"]
     assert smoke.steps * smoke.batch_size <= 400 and smoke.threads == 1
-    # The default budget: at >= 100 images/s on one core, under 30 minutes per model.
-    assert default.steps * default.batch_size / 100.0 <= 30 * 60
+    # The default budget (issue 4: <= 90 minutes on the 2-core machine): at >= 100 images/s on
+    # one core per model, the M = 30 model and its M = 1 twin train side by side in time.
+    assert default.steps * default.batch_size / 100.0 <= 90 * 60
     assert TrainConfig.from_dict(PRESETS["smoke"].to_dict()) == PRESETS["smoke"]
 
 
