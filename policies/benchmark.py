@@ -33,6 +33,7 @@ UNITS: dict[str, str] = {
     "estimator_ms_m30": "ms/image",
     "analysis_ms_m30": "ms/set",
     "perception_ms_per_frame": "ms/frame",
+    "estimator_algorithm1_ms_m30": "ms/image",
     "meanshift_speedup_vs_sklearn": "x",
     "grasp_steps_per_s_oracle": "env steps/s",
     "grasp_steps_per_s_multi": "env steps/s",
@@ -156,6 +157,11 @@ def bench_perception(quick: bool) -> dict[str, float]:
         perceiver.perceive(img, K, cam, "box")
 
     out["perception_ms_per_frame"] = median_ms(frame, reps)
+    # Issue 4's figure: CNN + Algorithm 1 on a given image (the camera render excluded, the
+    # mode check's silhouette renders included).
+    out["estimator_algorithm1_ms_m30"] = median_ms(
+        lambda: perceiver.perceive(image, K, cam, "box"), reps
+    )
     out["estimators_trained"] = float(trained["single"] and trained["multi"])
     env.close()
     torch.set_num_threads(os.cpu_count() or 1)

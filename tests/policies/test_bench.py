@@ -1,0 +1,83 @@
+"""`ambigrasp bench`: the figure names of issue 6, target bookkeeping and the CSV schema.
+
+Nothing here asserts a speed (that is what the benchmark is for); the measured values are only
+checked for being finite and positive.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import pytest
+
+from ambigrasp.policies import benchmark as B
+
+REQUIRED = (
+    "render_fps_64",
+    "render_fps_128",
+    "estimator_ms_m1",
+    "estimator_ms_m30",
+    "analysis_ms_m30",
+    "perception_ms_per_frame",
+    "meanshift_speedup_vs_sklearn",
+    "grasp_steps_per_s_oracle",
+    "grasp_steps_per_s_multi",
+    "grasp_multi_over_oracle_throughput",
+    "lift_steps_per_s",
+    "subproc2_speedup",
+    "ppo_env_steps_per_s",
+    "estimator_train_images_per_s",
+    "peak_rss_mb",
+)
+
+
+def _fake_parts(monkeypatch: pytest.MonkeyPatch, values: dict[str, float]) -> None:
+    names = [n for n in REQUIRED if n != "peak_rss_mb"]
+    chunks = [names[i::4] for i in range(4)]
+    for fn, chunk in zip(
+        ("bench_rendering", "bench_perception", "bench_envs", "bench_training"), chunks, strict=True
+    ):
+        monkeypatch.setattr(
+            B, fn, lambda quick, chunk=chunk: {n: values.get(n, 1.0) for n in chunk}
+        )
+
+
+def test_run_bench_reports_every_figure_with_units_and_targets(
+    monkeypatch: pytest.MonkeyPatch, tmp_path
+) -> None:
+    _fake_parts(monkeypatch, {"perception_ms_per_frame": 15.5, "lift_steps_per_s": 1000.0})
+    result = B.run_bench(quick=True)
+    assert set(REQUIRED) <= set(result["figures"])
+    assert all(result["units"][n] for n in REQUIRED)
+    t = result["targets"]
+    assert set(t) == set(B.TARGETS)
+    assert t["perception_ms_per_frame"] == {"op": "<=", "target": 15.0, "met": False}
+    assert t["lift_steps_per_s"]["met"] is True  # >= is inclusive
+    assert t["analysis_ms_m30"]["met"] is True and t["meanshift_speedup_vs_sklearn"]["met"] is False
+    assert "MISSED" in B.format_table(result)
+    path = tmp_path / "out" / "bench.csv"
+    B.write_csv(str(path), result)
+    rows = list(csv.DictReader(path.open()))
+    assert list(rows[0]) == ["figure", "value", "unit", "settings", "machine"]
+    by_name = {r["figure"]: r for r in rows}
+    assert float(by_name["perception_ms_per_frame"]["value"]) == 15.5
+    assert by_name["lift_steps_per_s"]["unit"] == "env steps/s"
+    assert "cores" in by_name["lift_steps_per_s"]["machine"]
+    assert not list(path.parent.glob(".*tmp"))  # written atomically, nothing left behind
+
+
+def test_perception_figures_are_measured_on_the_shipped_estimators() -> None:
+    fig = B.bench_perception(quick=True)
+    for name in (
+        "estimator_ms_m1",
+        "estimator_ms_m30",
+        "analysis_ms_m30",
+        "meanshift_speedup_vs_sklearn",
+        "perception_ms_per_frame",
+        "estimator_algorithm1_ms_m30",
+    ):
+        assert math.isfinite(fig[name]) and fig[name] > 0, name
+    assert fig["estimators_trained"] == 1.0  # the shipped checkpoints, not stand-ins
+    # A frame is the render plus CNN + Algorithm 1 on it: never cheaper than the CNN alone.
+    assert fig["perception_ms_per_frame"] > fig["estimator_ms_m30"]
