@@ -24,6 +24,7 @@ TARGETS: dict[str, tuple[str, float]] = {
     "grasp_multi_over_oracle_throughput": (">=", 0.5),
     "lift_steps_per_s": (">=", 1000.0),
     "analysis_ms_m30": ("<=", 1.0),
+    "estimator_algorithm1_ms_m30": ("<=", 10.0),  # issue 4's estimator target
 }
 
 UNITS: dict[str, str] = {

@@ -30,10 +30,11 @@ REQUIRED = (
     "estimator_train_images_per_s",
     "peak_rss_mb",
 )
+EXTRA = ("estimator_algorithm1_ms_m30",)
 
 
 def _fake_parts(monkeypatch: pytest.MonkeyPatch, values: dict[str, float]) -> None:
-    names = [n for n in REQUIRED if n != "peak_rss_mb"]
+    names = [n for n in REQUIRED + EXTRA if n != "peak_rss_mb"]
     chunks = [names[i::4] for i in range(4)]
     for fn, chunk in zip(
         ("bench_rendering", "bench_perception", "bench_envs", "bench_training"), chunks, strict=True
