@@ -28,6 +28,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from .rotations import FloatArray, _upper, _weiszfeld, validate_quaternion_set
 
+# Per-mode medians: 1e-8 rad (~6e-7 deg) is far below any pose accuracy.
+_MEDIAN_MAX_ITER = 50
+_MEDIAN_TOL_RAD = 1e-8
 DEFAULT_BANDWIDTH_RAD = 0.5  # ~29 deg: far below the 90 deg between cube modes
 
 
@@ -105,7 +108,7 @@ def _mode_medians(q: FloatArray, members: FloatArray, init: FloatArray) -> Float
     """
     sizes = members.sum(axis=1)
     if sizes.min() > 2:
-        return _weiszfeld(q, members, init, 50, 1e-8)
+        return _weiszfeld(q, members, init, _MEDIAN_MAX_ITER, _MEDIAN_TOL_RAD)
     centers = np.empty_like(init)
     one = sizes == 1
     centers[one] = q[np.argmax(members[one], axis=1)]
@@ -118,6 +121,5 @@ def _mode_medians(q: FloatArray, members: FloatArray, init: FloatArray) -> Float
         centers[two] = mid / np.linalg.norm(mid, axis=1, keepdims=True)
     many = sizes > 2
     if many.any():
-        # 1e-8 rad (~6e-7 deg) is far below any pose accuracy.
-        centers[many] = _weiszfeld(q, members[many], init[many], 50, 1e-8)
+        centers[many] = _weiszfeld(q, members[many], init[many], _MEDIAN_MAX_ITER, _MEDIAN_TOL_RAD)
     return _upper(centers)
