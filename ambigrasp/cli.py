@@ -198,6 +198,23 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--batch-size", type=int, default=None)
     p.add_argument("--lr", type=float, default=None)
+    p.add_argument(
+        "--lr-schedule", default=None, choices=["constant", "cosine"], help="override the preset's"
+    )
+    p.add_argument(
+        "--epsilon-start",
+        type=float,
+        default=None,
+        help="relaxed-WTA weight of the losing hypotheses at the first step (paper: 0.05)",
+    )
+    p.add_argument(
+        "--epsilon-end", type=float, default=None, help="... at the last step (paper: 0.01)"
+    )
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="start from this exported estimator's weights (fine-tuning; same architecture)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--data", default=None, help="training shards (render-dataset); default: render on the fly"

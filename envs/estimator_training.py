@@ -87,7 +87,16 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
         "num_hypotheses": args.hypotheses,
         "wta": args.wta,
     }
-    for key in ("steps", "batch_size", "lr", "threads"):
+    for key in (
+        "steps",
+        "batch_size",
+        "lr",
+        "lr_schedule",
+        "threads",
+        "epsilon_start",
+        "epsilon_end",
+        "init_from",
+    ):
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
     train_cfg = preset(args.preset, **overrides)

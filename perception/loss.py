@@ -28,6 +28,7 @@ from .anchors import cxcywh_to_xyxy, encode_boxes, encode_centers, match_anchors
 from .model import EstimatorConfig, ModelOutput
 
 __all__ = [
+    "EPSILON_MAX",
     "EncodedTargets",
     "LossSchedule",
     "LossTerms",
@@ -109,23 +110,38 @@ class EncodedTargets:
         return idx[:, 0], idx[:, 1]
 
 
+EPSILON_MAX = 0.5
+"""Largest relaxation weight: with two active hypotheses Eq. 7's winner weight
+``1 - 2 eps`` reaches 0 there (both then weigh 1/2)."""
+
+
 def loss_schedule(
-    progress: float, num_hypotheses: int, wta: WTASchedule = "relaxed"
+    progress: float,
+    num_hypotheses: int,
+    wta: WTASchedule = "relaxed",
+    epsilon_start: float = 0.05,
+    epsilon_end: float = 0.01,
 ) -> LossSchedule:
-    """Schedules of the supplement: epsilon decays linearly 0.05 -> 0.01 and beta rises
-    linearly 3 -> 10 over training. For ``wta="annealed"`` (EWTA, Makansi et al., CVPR 2019)
-    the number of winners halves geometrically from M to 1 over the first half of training.
+    """Schedules of the supplement: epsilon decays linearly 0.05 -> 0.01 (by default; the
+    endpoints are parameters) and beta rises linearly 3 -> 10 over training. For
+    ``wta="annealed"`` (EWTA, Makansi et al., CVPR 2019) the number of winners halves
+    geometrically from M to 1 over the first half of training.
 
     Args:
         progress: fraction of training done, in [0, 1].
         num_hypotheses: M.
         wta: ``"relaxed"`` (Eq. 7) or ``"annealed"``.
+        epsilon_start, epsilon_end: relaxation weight at progress 0 and 1, in
+            ``[0, EPSILON_MAX]``.
     """
     if not 0.0 <= progress <= 1.0:
         raise ValueError(f"progress={progress!r}; allowed: [0, 1]")
     if wta not in ("relaxed", "annealed"):
         raise ValueError(f"wta={wta!r}; allowed: 'relaxed', 'annealed'")
-    epsilon = 0.05 + (0.01 - 0.05) * progress
+    for name, value in (("epsilon_start", epsilon_start), ("epsilon_end", epsilon_end)):
+        if not 0.0 <= value <= EPSILON_MAX:
+            raise ValueError(f"{name}={value!r}; allowed: [0, {EPSILON_MAX}]")
+    epsilon = epsilon_start + (epsilon_end - epsilon_start) * progress
     beta = 3.0 + (10.0 - 3.0) * progress
     top_k = 1
     if wta == "annealed":

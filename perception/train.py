@@ -33,13 +33,15 @@ from .anchors import box_iou
 from .checkpoint import (
     _atomic_write,
     latest_training_state,
+    load_estimator,
     load_training_state,
     save_estimator,
     save_training_state,
 )
 from .data import Batch, Sample, augment_image, collate
-from .inference import select_candidates
+from .inference import INFERENCE_FIELDS, select_candidates
 from .loss import (
+    EPSILON_MAX,
     LossSchedule,
     WTASchedule,
     encode_targets,
@@ -76,6 +78,14 @@ class TrainConfig:
     """Pose meta-loss: relaxed WTA (Eq. 7, paper) or annealed EWTA (Makansi et al. 2019)."""
     dropout_p: float = 0.5
     """Hypotheses dropout probability (paper: 0.5)."""
+    epsilon_start: float = 0.05
+    """Relaxed-WTA weight of the losing hypotheses (Eq. 7) at the first step (paper: 0.05)."""
+    epsilon_end: float = 0.01
+    """... and at the last step, linearly in between (paper: 0.01)."""
+    init_from: str | None = None
+    """An exported estimator (stem, ``.safetensors`` or ``.json``) whose weights start the
+    run (fine-tuning); its architecture must equal the run's. None = random initialisation.
+    A resumed run continues from its own checkpoint instead."""
     alpha: float = 1.0
     """Box-fit weight (Eq. 8, paper: 1)."""
     lam: float = 3.0
@@ -115,6 +125,8 @@ class TrainConfig:
             ("threads", self.threads >= 1, ">= 1"),
             ("num_workers", self.num_workers >= 0, ">= 0"),
             ("grad_clip_norm", self.grad_clip_norm >= 0, ">= 0"),
+            ("epsilon_start", 0 <= self.epsilon_start <= EPSILON_MAX, f"[0, {EPSILON_MAX}]"),
+            ("epsilon_end", 0 <= self.epsilon_end <= EPSILON_MAX, f"[0, {EPSILON_MAX}]"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -264,6 +276,25 @@ class _StopFlag:
 
 def _identity(batch: Batch) -> Batch:
     return batch
+
+
+def _schedule(cfg: TrainConfig, step: int, num_hypotheses: int) -> LossSchedule:
+    return loss_schedule(
+        step / cfg.steps, num_hypotheses, cfg.wta, cfg.epsilon_start, cfg.epsilon_end
+    )
+
+
+def _init_weights(model: MultiHypothesisSSD, est_cfg: EstimatorConfig, source: str) -> None:
+    """Copy the weights of the exported estimator ``source`` into ``model`` (fine-tuning)."""
+    donor = load_estimator(source)
+    mine, theirs = est_cfg.to_dict(), donor.config.to_dict()
+    diff = sorted(k for k in mine if k not in INFERENCE_FIELDS and mine[k] != theirs.get(k))
+    if diff:
+        raise ValueError(
+            f"init_from={source!r} has another architecture: "
+            + ", ".join(f"{k}={theirs.get(k)!r} (this run: {mine[k]!r})" for k in diff)
+        )
+    model.load_state_dict(donor.model.state_dict())
 
 
 def _lr_at(cfg: TrainConfig, step: int) -> float:
@@ -440,6 +471,8 @@ def train(
 
     torch.manual_seed(train_cfg.seed)
     model = MultiHypothesisSSD(est_cfg)
+    if train_cfg.init_from is not None:
+        _init_weights(model, est_cfg, train_cfg.init_from)
     optimizer = torch.optim.Adam(
         model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
     )
@@ -487,7 +520,7 @@ def train(
     def validate(step: int) -> None:
         nonlocal last_val
         if rank == 0 and val_data is not None and train_cfg.val_images > 0:
-            sched = loss_schedule(step / train_cfg.steps, est_cfg.num_hypotheses, train_cfg.wta)
+            sched = _schedule(train_cfg, step, est_cfg.num_hypotheses)
             last_val = evaluate(model, val_data, train_cfg.val_images, sched, train_cfg)
             _append_jsonl(log_path, {"kind": "val", "step": step, **last_val})
         if world > 1:
@@ -508,7 +541,7 @@ def train(
     model.train()
     with _StopFlag() as stop:
         for batch in loader:
-            sched = loss_schedule(step / train_cfg.steps, est_cfg.num_hypotheses, train_cfg.wta)
+            sched = _schedule(train_cfg, step, est_cfg.num_hypotheses)
             for group in optimizer.param_groups:
                 group["lr"] = _lr_at(train_cfg, step)
             gen = torch.Generator().manual_seed(_seed_int(train_cfg.seed, 3, step, rank))

@@ -212,3 +212,37 @@ def test_learning_rate_schedules() -> None:
     assert lrs[0] == pytest.approx(1e-3 / 20) and lrs[19] == pytest.approx(1e-3)
     assert lrs[-1] == pytest.approx(5e-5, rel=1e-2)
     assert all(a >= b for a, b in itertools.pairwise(lrs[19:]))
+
+
+def test_epsilon_endpoints_validated_and_logged(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"epsilon_start=0.6; allowed: \[0, 0.5\]"):
+        TrainConfig(epsilon_start=0.6)
+    with pytest.raises(ValueError, match=r"epsilon_end=-0.1; allowed: \[0, 0.5\]"):
+        TrainConfig(epsilon_end=-0.1)
+    cfg = preset("smoke", threads=1, epsilon_start=0.4, epsilon_end=0.2)
+    train(cfg, toy_config(2), _data(64, 1), None, tmp_path, progress=False)
+    eps = {r["step"]: r["epsilon"] for r in _log(tmp_path) if r["kind"] == "train"}
+    # Logged at steps 5, 10, 15, 20 with the schedule of step - 1 (linear 0.4 -> 0.2 over 20).
+    assert eps == pytest.approx({s: 0.4 - 0.2 * (s - 1) / cfg.steps for s in (5, 10, 15, 20)})
+
+
+def test_init_from_copies_weights_and_checks_the_architecture(tmp_path: Path) -> None:
+    cfg = toy_config(3)
+    train(preset("smoke", threads=1), cfg, _data(64, 1), None, tmp_path / "a", progress=False)
+    donor = load_estimator(tmp_path / "a" / "estimator")
+    # Zero steps are not allowed, so fine-tune one step at lr ~0 and compare: the run starts
+    # from the donor's weights, not from the seed's random initialisation.
+    tuned = preset(
+        "smoke", threads=1, steps=1, lr=1e-12, init_from=str(tmp_path / "a" / "estimator")
+    )
+    train(tuned, cfg, _data(64, 1), None, tmp_path / "b", progress=False)
+    after = dict(load_estimator(tmp_path / "b" / "estimator").model.named_parameters())
+    # Parameters only: one training step moves the batch-norm running statistics.
+    for name, tensor in donor.model.named_parameters():
+        assert torch.allclose(after[name], tensor, atol=1e-6), name
+    fresh = preset("smoke", threads=1, steps=1, lr=1e-12)
+    train(fresh, cfg, _data(64, 1), None, tmp_path / "c", progress=False)
+    scratch = dict(load_estimator(tmp_path / "c" / "estimator").model.named_parameters())
+    assert any(not torch.allclose(scratch[k], v, atol=1e-3) for k, v in after.items())
+    with pytest.raises(ValueError, match=r"another architecture: num_hypotheses=3 \(this run: 5\)"):
+        train(tuned, toy_config(5), _data(64, 1), None, tmp_path / "d", progress=False)
