@@ -17,7 +17,7 @@ import numpy as np
 
 from ambigrasp.envs.camera import CameraPose
 from ambigrasp.perception.poseset import ModeScorer, PoseSet
-from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+from ambigrasp.perception.rotations import _qmul, matrix_to_quat
 from ambigrasp.perception.verify import ContourVerifier
 
 if TYPE_CHECKING:
@@ -33,6 +33,16 @@ def shipped_checkpoint(kind: str) -> Path | None:
         raise ValueError(f"kind must be one of {list(SHIPPED)}, got {kind!r}")
     stem = CHECKPOINT_DIR / SHIPPED[kind]
     return stem if stem.with_suffix(".safetensors").exists() else None
+
+
+def _movable_groups(model: mujoco.MjModel, option: mujoco.MjvOption) -> tuple[int, ...] | None:
+    """The shown geom groups that hold a geom of a non-world body (robot, objects), or None
+    (draw everything shown) when a world-body geom shares one of them anyway."""
+    shown = {g for g in range(len(option.geomgroup)) if option.geomgroup[g]}
+    movable = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i] != 0}
+    world = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i] == 0}
+    groups = movable & shown
+    return None if groups & world else tuple(sorted(groups))
 
 
 class EstimatorPerceiver:
@@ -55,6 +65,7 @@ class EstimatorPerceiver:
         self.verify_modes = verify_modes
         self.max_verified_modes = max_verified_modes
         self._scratch = mujoco.MjData(env.scene.model)
+        self._silhouette_groups = _movable_groups(env.scene.model, env.renderer.option)
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
@@ -135,7 +146,9 @@ class EstimatorPerceiver:
 
         The paper's contour check: only the rendered silhouette's contour is compared with the
         observed gradients, so one segmentation render per mode suffices (its binary mask is
-        the rendered image). Only the ``max_verified_modes`` first modes — Algorithm 1 orders
+        the rendered image). The world body's geoms (table, floor) are not drawn when no
+        movable geom shares their geom groups: the object rests on the table, which never
+        occludes it, and leaving it out halves the render. Only the ``max_verified_modes`` first modes — Algorithm 1 orders
         them heaviest first — are rendered; the rest score -1 and are never chosen over them.
         """
         sc = self.env.scene
@@ -150,17 +163,18 @@ class EstimatorPerceiver:
         geoms = list(h.visual_geom_ids.values())
         scores = np.full(len(quats_cam), -1.0)
         verifier = ContourVerifier(image)
-        for k, (q, t) in enumerate(zip(quats_cam, translations_cam, strict=True)):
-            if k >= self.max_verified_modes:
-                break
-            R_w = cam.R_world_cam @ quat_to_matrix(q)
-            t_w = cam.R_world_cam @ np.asarray(t) + cam.t_world_cam
-            d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_w
-            d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
+        n = min(len(quats_cam), self.max_verified_modes)
+        # World poses of the rendered modes at once: q_w = q_world_cam * q_cam, t_w = R t + c.
+        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
+        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
+        for k in range(n):
+            d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_world[k]
+            d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world[k]
             mujoco.mj_kinematics(m, d)
             mujoco.mj_camlight(m, d)
             # The score only reads the silhouette's contour (the verifier crops to its box).
-            scores[k] = verifier.score(self.env.renderer.silhouette(d, geoms))
+            mask = self.env.renderer.silhouette(d, geoms, self._silhouette_groups)
+            scores[k] = verifier.score(mask)
         return scores
 
     def close(self) -> None:

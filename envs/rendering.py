@@ -98,24 +98,46 @@ class SceneRenderer:
         ids[seg[..., 1] != int(mujoco.mjtObj.mjOBJ_GEOM)] = -1
         return ids
 
-    def silhouette(self, data: mujoco.MjData, geom_ids: Iterable[int]) -> np.ndarray:
+    def silhouette(
+        self,
+        data: mujoco.MjData,
+        geom_ids: Iterable[int],
+        groups: Iterable[int] | None = None,
+    ) -> np.ndarray:
         """Boolean ``(H, W)``: the pixels where one of the model geoms ``geom_ids`` is seen.
 
         ``np.isin(segmentation(data), geom_ids)`` without its per-render Python work: the id
         colours are decoded through a lookup table of this scene's few geoms, and no
         ``(H, W, 2)`` id image is built. The mode check calls this once per candidate pose.
         Falls back to :meth:`segmentation` if the MuJoCo renderer's internals differ.
+
+        Args:
+            data: the state to render.
+            geom_ids: the model geoms whose pixels are wanted.
+            groups: draw only the geoms of these geom groups (0-5; the others neither show
+                nor occlude), e.g. to leave out a table that never occludes the object and
+                whose rasterisation is half the cost; None draws what :attr:`option` shows.
         """
         self._check()
+        option = self.option
+        if groups is not None:
+            option = mujoco.MjvOption()
+            option.geomgroup[:] = 0
+            for g in groups:
+                if not (isinstance(g, (int, np.integer)) and 0 <= g < len(option.geomgroup)):
+                    raise ValueError(
+                        f"geom group {g!r} is not allowed: groups are ints 0..{len(option.geomgroup) - 1}"
+                    )
+                option.geomgroup[int(g)] = 1
         r = self._renderer
         ctx, rect = getattr(r, "_mjr_context", None), getattr(r, "_rect", None)
         if ctx is None or rect is None or not hasattr(r, "_gl_context"):
-            return np.isin(self.segmentation(data), list(geom_ids))
-        r.update_scene(data, self.camera, self.option)
+            return np.isin(self.segmentation(data, option), list(geom_ids))
+        r.update_scene(data, self.camera, option)
         scene = r.scene
         wanted = {int(g) for g in geom_ids}
         geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
-        lut = np.zeros(scene.ngeom + 2, dtype=bool)  # colour 0 = background, segid + 1 = geom
+        lut = np.zeros(max(scene.ngeom + 2, 256), dtype=bool)  # 0 = background, segid + 1 = geom
         for i in range(scene.ngeom):
             g = scene.geoms[i]
             if g.segid >= 0 and g.objtype == geom_type and g.objid in wanted:
@@ -134,9 +156,12 @@ class SceneRenderer:
             mujoco.mjr_readPixels(buf, None, rect, ctx)
         finally:
             flags[:] = saved
-        seg = buf.astype(np.int32)
-        ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-        mask = lut[np.minimum(ids, lut.size - 1)]
+        if scene.ngeom + 1 < 256:  # every id colour fits the red channel
+            mask = lut[buf[..., 0]]
+        else:
+            seg = buf.astype(np.int32)
+            ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
+            mask = lut[np.minimum(ids, lut.size - 1)]
         return mask[::-1] if r._gl_context else mask
 
     def close(self) -> None:

@@ -217,7 +217,8 @@ class PoseSet:
         def move(p: FloatArray) -> FloatArray:
             return p @ rot.T + t[:3, 3]
 
-        return PoseSet(
+        # Every array is either fresh or one of this set's read-only ones: no re-validation.
+        return PoseSet._trusted(
             hypotheses=rotate(self.hypotheses),
             depths_m=self.depths_m,
             translations_m=move(self.translations_m),

@@ -10,6 +10,8 @@ Perception computes the score; the environments supply the renders (``mode_score
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -40,12 +42,25 @@ def _gray(image: ArrayLike, name: str) -> FloatArray:
     return gray
 
 
+def _pad_edge(a: NDArray[Any]) -> NDArray[Any]:
+    """``np.pad(a, 1, mode="edge")`` for 2-D ``a`` without ``np.pad``'s generic overhead
+    (~10x faster on the mode check's small crops)."""
+    h, w = a.shape
+    p = np.empty((h + 2, w + 2), dtype=a.dtype)
+    p[1:-1, 1:-1] = a
+    p[0, 1:-1] = a[0]
+    p[-1, 1:-1] = a[-1]
+    p[:, 0] = p[:, 1]
+    p[:, -1] = p[:, -2]
+    return p
+
+
 def sobel(gray: FloatArray) -> tuple[FloatArray, FloatArray]:
     """3x3 Sobel gradients ``(gx, gy)`` of ``gray (H, W)``, edge-replicated borders.
 
     Separable smoothing and differencing with array slicing (no per-pixel loops).
     """
-    p = np.pad(gray, 1, mode="edge")
+    p = _pad_edge(gray)
     smooth_v = p[:-2, :] + 2.0 * p[1:-1, :] + p[2:, :]  # (H, W + 2): vertical [1, 2, 1]
     smooth_h = p[:, :-2] + 2.0 * p[:, 1:-1] + p[:, 2:]  # (H + 2, W): horizontal [1, 2, 1]
     gx = smooth_v[:, 2:] - smooth_v[:, :-2]
@@ -55,7 +70,7 @@ def sobel(gray: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _mask_contour(mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """Pixels on either side of the mask boundary (4-neighbourhood)."""
-    p = np.pad(mask, 1, mode="edge")
+    p = _pad_edge(mask)
     nb = (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:])
     differs = np.zeros_like(mask)
     for n in nb:

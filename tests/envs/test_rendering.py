@@ -69,3 +69,35 @@ def test_silhouette_matches_the_segmentation_render():
         assert not env.renderer.silhouette(env.scene.data, []).any()
     finally:
         env.close()
+
+
+def test_silhouette_of_chosen_geom_groups():
+    """``groups`` draws only those geom groups: it equals the segmentation render under an
+    option showing them, the table (group 0) then neither shows nor occludes, and the mode
+    check's choice of groups leaves out exactly the world body's geoms."""
+    import mujoco
+
+    from ambigrasp.envs.estimator_perception import _movable_groups
+
+    env = GraspEnv(object="box", randomize=False)
+    try:
+        env.reset(seed=0)
+        model = env.scene.model
+        groups = _movable_groups(model, env.renderer.option)
+        movable = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i]}
+        assert groups is not None and 0 not in groups and set(groups) <= movable
+        option = mujoco.MjvOption()
+        option.geomgroup[:] = [int(g in groups) for g in range(len(option.geomgroup))]
+        seg = env.renderer.segmentation(env.scene.data, option)
+        table = [model.geom("table_top").id]
+        assert not np.isin(seg, table).any()
+        assert np.isin(env.renderer.segmentation(env.scene.data), table).sum() > 1000
+        box = list(env.scene.handles["box"].visual_geom_ids.values())
+        fast = env.renderer.silhouette(env.scene.data, box, groups)
+        np.testing.assert_array_equal(fast, np.isin(seg, box))
+        # The box rests on the table, which never occludes it: the same silhouette either way.
+        np.testing.assert_array_equal(fast, env.renderer.silhouette(env.scene.data, box))
+        with pytest.raises(ValueError, match=r"geom group 7 is not allowed: groups are ints 0..5"):
+            env.renderer.silhouette(env.scene.data, box, (1, 7))
+    finally:
+        env.close()

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from ambigrasp.perception.verify import ContourVerifier, edge_score, sobel
 
@@ -70,3 +73,13 @@ def test_contour_verifier_equals_edge_score_on_silhouettes() -> None:
     assert verifier.score(np.zeros((64, 72), bool)) == 0.0
     with pytest.raises(ValueError, match=r"mask must have shape \(64, 72\)"):
         verifier.score(np.zeros((8, 8), bool))
+
+
+@given(
+    arrays(np.float64, st.tuples(st.integers(1, 9), st.integers(1, 9)), elements=st.floats(-5, 5))
+)
+def test_pad_edge_equals_numpy_pad(a: np.ndarray) -> None:
+    from ambigrasp.perception.verify import _pad_edge
+
+    np.testing.assert_array_equal(_pad_edge(a), np.pad(a, 1, mode="edge"))
+    np.testing.assert_array_equal(_pad_edge(a > 0), np.pad(a > 0, 1, mode="edge"))
