@@ -33,6 +33,7 @@ INFERENCE_FIELDS = frozenset(
         "max_detections",
         "ambiguity_threshold",
         "meanshift_bandwidth",
+        "cluster_unambiguous",
         "extra",
     }
 )
@@ -212,6 +213,31 @@ class Estimator:
             )
         return _to_detections(cand, quats, depths, batch.shape[0])
 
+    def analyze(
+        self,
+        detection: RawDetection,
+        K: np.ndarray,
+        mode_scorer: Callable[..., Any] | None = None,
+    ) -> Any:
+        """Algorithm 1's pose-set analysis (``poseset.analyze_hypotheses``) of one detection
+        with this estimator's threshold, bandwidth and ``cluster_unambiguous``; camera frame."""
+        from .poseset import analyze_hypotheses
+
+        cfg = self.config
+        return analyze_hypotheses(
+            detection.quaternions,
+            detection.depths_m,
+            detection.center_px,
+            K,
+            threshold=cfg.ambiguity_threshold,
+            bandwidth=cfg.meanshift_bandwidth,
+            mode_scorer=mode_scorer,
+            class_id=detection.class_id,
+            score=detection.score,
+            box_xyxy=detection.box_xyxy,
+            cluster_unambiguous=cfg.cluster_unambiguous,
+        )
+
     def perceive(
         self,
         images: np.ndarray,
@@ -231,8 +257,6 @@ class Estimator:
         Returns:
             Per image, one ``PoseSet`` per detection (see ``poseset.analyze_hypotheses``).
         """
-        from .poseset import analyze_hypotheses
-
         batch, _ = self._check_images(images)
         b = batch.shape[0]
         k = np.asarray(K, dtype=np.float64)
@@ -251,26 +275,9 @@ class Estimator:
                     f"mode_scorer has {len(scorers)} entries; allowed: one callable, or one "
                     f"per image ({b})"
                 )
-        cfg = self.config
         results: list[list[Any]] = []
         for i, dets in enumerate(self.detect(batch)):
-            results.append(
-                [
-                    analyze_hypotheses(
-                        d.quaternions,
-                        d.depths_m,
-                        d.center_px,
-                        k[i],
-                        threshold=cfg.ambiguity_threshold,
-                        bandwidth=cfg.meanshift_bandwidth,
-                        mode_scorer=scorers[i],
-                        class_id=d.class_id,
-                        score=d.score,
-                        box_xyxy=d.box_xyxy,
-                    )
-                    for d in dets
-                ]
-            )
+            results.append([self.analyze(d, k[i], scorers[i]) for d in dets])
         return results
 
 

@@ -97,6 +97,10 @@ class EstimatorConfig:
     ``ambiguity.is_ambiguous``; calibrate on validation renders and record it here)."""
     meanshift_bandwidth: float = 0.5
     """Mean-shift bandwidth, radians of rotation angle."""
+    cluster_unambiguous: bool = False
+    """Take the pose from the mean-shift modes (and the mode check) also for sets the
+    ambiguity test calls unambiguous (``analyze_hypotheses``); False is the paper's
+    Algorithm 1."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
 
@@ -155,6 +159,10 @@ class EstimatorConfig:
         _check_range("max_detections", self.max_detections, 1, 10_000)
         _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, math.sqrt(0.5))
         _check_range("meanshift_bandwidth", self.meanshift_bandwidth, 1e-4, math.pi)
+        if not isinstance(self.cluster_unambiguous, bool):
+            raise ValueError(
+                f"cluster_unambiguous={self.cluster_unambiguous!r}; allowed: True or False"
+            )
 
     @property
     def strides(self) -> tuple[int, ...]:

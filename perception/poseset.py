@@ -260,6 +260,7 @@ def analyze_hypotheses(
     class_id: int = 0,
     score: float = 1.0,
     box_xyxy: ArrayLike | None = None,
+    cluster_unambiguous: bool = False,
 ) -> PoseSet:
     """Algorithm "Pose Inference" (seed paper supplement) for one detection.
 
@@ -272,6 +273,13 @@ def analyze_hypotheses(
     3. unambiguous: geodesic median (Weiszfeld) of all hypotheses, median of all depths;
     4. confidence: RMS angle of all hypotheses to their Karcher mean.
 
+    With ``cluster_unambiguous`` step 2 runs for every set and step 3 never: the ``ambiguous``
+    flag and the axis stay the PCA test's, but the pose comes from the modes. A set that really
+    has collapsed forms one mode, whose member median is step 3's geodesic median (up to the
+    solver's tolerance); a set the test calls unambiguous that still has several modes gets the
+    mode check instead of a median across them. The paper's test assumes the hypotheses of
+    unambiguous views collapse; use this where they do not (see assets/checkpoints/README.md).
+
     Args:
         quats: ``(M, 4)`` w-x-y-z rotation hypotheses (object -> camera), any signs.
         depths_m: ``(M,)`` depth hypotheses, metres, > 0.
@@ -281,6 +289,7 @@ def analyze_hypotheses(
         bandwidth: mean-shift bandwidth, radians of rotation angle.
         mode_scorer: optional ``(K, 4), (K, 3) -> (K,)`` scores, highest wins.
         class_id, score, box_xyxy: carried into the ``PoseSet`` (box defaults to zeros).
+        cluster_unambiguous: take the pose from the modes whatever the flag (see above).
     """
     q = _upper(validate_quaternion_set(quats, "quats"))
     m = q.shape[0]
@@ -297,7 +306,7 @@ def analyze_hypotheses(
     ambiguous = bool(sv[1] > threshold)
     axis = axis_from_reference(q, vecs[:, 0])
     ones = np.ones(m)
-    if ambiguous:
+    if ambiguous or cluster_unambiguous:
         modes, labels = _mean_shift(q, float(bandwidth), 300)
         k = modes.shape[0]
         counts = np.bincount(labels, minlength=k)
