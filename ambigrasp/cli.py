@@ -241,6 +241,38 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_train_estimator)
 
 
+# -------------------------------------------------------- calibrate-estimator
+def _cmd_calibrate_estimator(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from ambigrasp.envs.estimator_eval import resolve_checkpoint
+    from ambigrasp.envs.estimator_training import calibrate_checkpoint
+    from ambigrasp.perception.data import ShardDataset
+
+    stem = resolve_checkpoint(args.checkpoint)
+    command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
+    figures = calibrate_checkpoint(stem, ShardDataset(args.val), args.images, command=command)
+    print(json.dumps({"checkpoint": str(stem), **figures}, indent=2))
+    if args.json:
+        write_json_atomic(args.json, figures)
+    return 0
+
+
+def _add_calibrate_estimator(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate-estimator",
+        help="re-calibrate an exported estimator's Algorithm 1 settings on labelled renders",
+    )
+    p.add_argument("--checkpoint", required=True, help="multi, single or a checkpoint stem")
+    p.add_argument("--val", required=True, help="validation shards with ground truth")
+    p.add_argument(
+        "--images", type=int, default=256, help="validation images used (train-estimator: 256)"
+    )
+    p.add_argument("--json", default=None)
+    p.set_defaults(func=_cmd_calibrate_estimator)
+
+
 # ---------------------------------------------------------------------- bench
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ambigrasp.policies.benchmark import format_table, run_bench, write_csv
@@ -496,6 +528,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_render_dataset,
     _add_train_estimator,
+    _add_calibrate_estimator,
     _add_eval_estimator,
     _add_eval_policy,
     _add_bench,

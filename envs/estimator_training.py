@@ -22,6 +22,7 @@ from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
 from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.perception.ambiguity import singular_values
 from ambigrasp.perception.checkpoint import load_estimator, save_estimator
+from ambigrasp.perception.clustering import mean_shift
 from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
 from ambigrasp.perception.metrics import iou
 from ambigrasp.perception.model import EstimatorConfig
@@ -29,6 +30,9 @@ from ambigrasp.perception.train import preset, train
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
 THRESHOLD_FLOOR = 0.05  # sigma_2 of a 3 deg spread; anything lower is noise
+SPLIT_LIMIT = 0.1
+"""Largest share of the validation sets the ambiguity test calls unambiguous that may still
+fall into several mean-shift modes before the calibration sets ``cluster_unambiguous``."""
 
 
 def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
@@ -58,9 +62,14 @@ def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, 
     return best_t, best_acc
 
 
-def ambiguity_statistics(estimator: Any, data: Any, limit: int) -> tuple[np.ndarray, np.ndarray]:
-    """sigma2 of each ground-truth object's matched detection, and its true ambiguity label."""
-    sig, lab = [], []
+def ambiguity_statistics(
+    estimator: Any, data: Any, limit: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each ground-truth object's matched detection (IoU >= 0.5) in the first ``limit``
+    samples: sigma_2 of its hypotheses, its true ambiguity label, and its number of
+    mean-shift modes (the estimator's bandwidth)."""
+    sig, lab, modes = [], [], []
+    bandwidth = estimator.config.meanshift_bandwidth
     for i in range(min(limit, len(data))):
         s = data[i]
         if "ambiguous" not in s:
@@ -78,7 +87,59 @@ def ambiguity_statistics(estimator: Any, data: Any, limit: int) -> tuple[np.ndar
                 continue
             sig.append(float(singular_values(same[k].quaternions)[1]))
             lab.append(bool(s["ambiguous"][j]))
-    return np.asarray(sig), np.asarray(lab, dtype=bool)
+            modes.append(len(mean_shift(same[k].quaternions, bandwidth)[0]))
+    return np.asarray(sig), np.asarray(lab, dtype=bool), np.asarray(modes, dtype=np.int64)
+
+
+def calibrate(estimator: Any, data: Any, limit: int) -> tuple[EstimatorConfig, dict[str, Any]]:
+    """Calibrate Algorithm 1 on labelled validation renders; returns the new config and the
+    figures that set it (recorded in the checkpoint's metrics).
+
+    - ``ambiguity_threshold``: the sigma_2 threshold of best balanced accuracy
+      (:func:`calibrate_threshold`); kept for M = 1, which cannot express ambiguity.
+    - ``cluster_unambiguous``: set when more than :data:`SPLIT_LIMIT` of the sets the
+      threshold calls unambiguous still fall into several mean-shift modes, i.e. when the
+      paper's assumption that such sets collapse (so that their geodesic median is the pose)
+      does not hold for this estimator.
+    """
+    cfg = estimator.config
+    sigma2, labels, modes = ambiguity_statistics(estimator, data, limit)
+    if len(sigma2) and estimator.num_hypotheses > 1:
+        threshold, bal_acc = calibrate_threshold(sigma2, labels)
+    else:
+        threshold, bal_acc = cfg.ambiguity_threshold, float("nan")
+    called_unambiguous = sigma2 <= threshold
+    split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
+    cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)
+    calibrated = dataclasses.replace(
+        cfg, ambiguity_threshold=threshold, cluster_unambiguous=cluster
+    )
+    metrics = {
+        "ambiguity_threshold": threshold,
+        "ambiguity_balanced_accuracy_val": bal_acc,
+        "ambiguity_calibration_objects": int(len(sigma2)),
+        "unambiguous_sets_split_val": split,
+        "cluster_unambiguous": cluster,
+    }
+    return calibrated, metrics
+
+
+def calibrate_checkpoint(
+    stem: str | Path, data: Any, limit: int, command: str | None = None
+) -> dict[str, Any]:
+    """Re-run :func:`calibrate` on an exported estimator and rewrite it in place (atomically;
+    the same weights, the new config). ``command`` is recorded as ``calibration_command``."""
+    if not isinstance(limit, int) or limit < 1:
+        raise ValueError(f"limit must be an int >= 1 (validation images), got {limit!r}")
+    est = load_estimator(stem)
+    calibrated, figures = calibrate(est, data, limit)
+    meta = Path(stem).with_suffix(".json")
+    doc = json.loads(meta.read_text())
+    metrics = {**doc.get("metrics", {}), **figures}
+    if command is not None:
+        metrics["calibration_command"] = command
+    save_estimator(est, calibrated, Path(stem), metrics=metrics, command=doc.get("command"))
+    return figures
 
 
 def run_training(args: argparse.Namespace) -> dict[str, Any]:
@@ -136,24 +197,13 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
             return result
         out = Path(args.out)
         est = load_estimator(out / "estimator")
-        sigma2, labels = ambiguity_statistics(est, val_data, limit=train_cfg.val_images)
-        # One hypothesis cannot express ambiguity: its sigma_2 is 0 and any threshold is moot.
-        if len(sigma2) and est.num_hypotheses > 1:
-            threshold, bal_acc = calibrate_threshold(sigma2, labels)
-        else:
-            threshold, bal_acc = est.config.ambiguity_threshold, float("nan")
-        calibrated = dataclasses.replace(est.config, ambiguity_threshold=threshold)
+        calibrated, figures = calibrate(est, val_data, train_cfg.val_images)
         doc = json.loads((out / "estimator.json").read_text())
-        metrics = {
-            **doc.get("metrics", {}),
-            "ambiguity_threshold": threshold,
-            "ambiguity_balanced_accuracy_val": bal_acc,
-            "ambiguity_calibration_objects": int(len(sigma2)),
-        }
+        metrics = {**doc.get("metrics", {}), **figures}
         targets = [out / "estimator"] + ([Path(args.export)] if args.export else [])
         for stem in targets:
             save_estimator(est, calibrated, stem, metrics=metrics, command=doc.get("command"))
-        result.update(ambiguity_threshold=threshold, ambiguity_balanced_accuracy_val=bal_acc)
+        result.update(figures)
         return result
     finally:
         for s in samplers:
