@@ -70,6 +70,10 @@ class PerceivedObjectEnv(gym.Env):
         render_mode: None or "rgb_array" (a 256 px view from the overview camera).
         render_overlay: draw the perceived hypotheses (thin axes), the robust pose (thick) and
             the true pose (white) on the rendered frames.
+        support_plane: single/multi perception of an object at rest places the estimated
+            poses on the table top (``estimator_perception.place_on_support``: the depth
+            along the camera ray comes from the table and the estimated rotation, not from
+            the network); False keeps the network's depth. Oracle perception ignores it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -86,8 +90,12 @@ class PerceivedObjectEnv(gym.Env):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
+        support_plane: bool = True,
     ):
         self.object_names = resolve_objects(object)
+        if not isinstance(support_plane, bool):
+            raise ValueError(f"support_plane must be True or False, got {support_plane!r}")
+        self.support_plane = support_plane
         self.perception = validate_mode(perception)
         validate_choice("reward_type", reward_type, ["sparse", "dense"])
         validate_choice("render_mode", render_mode, [None, *self.metadata["render_modes"]])
@@ -205,7 +213,8 @@ class PerceivedObjectEnv(gym.Env):
         raise RuntimeError(f"could not place {name!r} at rest after {_MAX_PLACEMENT_TRIES} tries")
 
     # ---------------------------------------------------------- perception
-    def _perceive(self) -> None:
+    def _perceive(self, at_rest: bool = True) -> None:
+        """Perceive; ``at_rest``: the object lies on the table (reset, after a resettle)."""
         sc = self.scene
         sc.forward()
         image = self.renderer.rgb(sc.data)
@@ -222,7 +231,8 @@ class PerceivedObjectEnv(gym.Env):
             cls = self.class_names.index(self._object)
             self._pose_set = oracle_pose_set(cls, t, q, cam, K, self._truth)
         else:
-            self._pose_set = self._perceiver.perceive(image, K, cam, self._object)
+            support = sc.table_top_z if self.support_plane and at_rest else None
+            self._pose_set = self._perceiver.perceive(image, K, cam, self._object, support)
 
     def _info(self) -> dict[str, Any]:
         t, q = self.scene.object_pose(self._object)

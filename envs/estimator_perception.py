@@ -9,6 +9,7 @@ pose, and the mode whose rendered edges agree best with the observed image wins
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,11 +18,14 @@ import numpy as np
 
 from ambigrasp.envs.camera import CameraPose
 from ambigrasp.perception.poseset import ModeScorer, PoseSet
-from ambigrasp.perception.rotations import _qmul, matrix_to_quat
+from ambigrasp.perception.rotations import _qmul, matrix_to_quat, quat_to_matrix
 from ambigrasp.perception.verify import ContourVerifier
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
+
+DEFAULT_MIN_SCORE = 0.1
+"""Lowest detection confidence the env's perception accepts for its single target."""
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 SHIPPED = {"single": "single", "multi": "multi"}
@@ -33,6 +37,61 @@ def shipped_checkpoint(kind: str) -> Path | None:
         raise ValueError(f"kind must be one of {list(SHIPPED)}, got {kind!r}")
     stem = CHECKPOINT_DIR / SHIPPED[kind]
     return stem if stem.with_suffix(".safetensors").exists() else None
+
+
+def support_vertices(name: str) -> np.ndarray:
+    """``(V, 3)`` object-frame vertices of the convex hull of ``name``'s collision parts: what
+    the object rests on (read-only, cached)."""
+    import trimesh
+
+    from ambigrasp.envs.objects import load_object
+
+    if name not in _SUPPORT_CACHE:
+        parts = [trimesh.load(p, force="mesh") for p in load_object(name).collision_meshes]
+        verts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in parts])
+        hull = np.array(trimesh.convex.convex_hull(verts).vertices, dtype=np.float64)
+        hull.setflags(write=False)
+        _SUPPORT_CACHE[name] = hull
+    return _SUPPORT_CACHE[name]
+
+
+_SUPPORT_CACHE: dict[str, np.ndarray] = {}
+
+
+def place_on_support(
+    ps: PoseSet, vertices: np.ndarray, support_z: float, camera_center: np.ndarray
+) -> PoseSet:
+    """The world-frame ``ps`` with every position (hypotheses, modes, robust pose) moved along
+    its camera ray to where the object, at that pose's rotation, rests on the plane
+    ``z = support_z``: its lowest vertex touches the plane.
+
+    The image fixes the ray through the object's centre well; the depth along it is the
+    network's least accurate output, and the scene's geometry fixes it instead for an object
+    lying on the table. Rays that do not point down to the plane keep their positions.
+
+    Args:
+        ps: a world-frame pose set.
+        vertices: ``(V, 3)`` object-frame support vertices (:func:`support_vertices`).
+        support_z: world height of the supporting plane, metres.
+        camera_center: ``(3,)`` camera position in the world frame.
+    """
+    c = np.asarray(camera_center, dtype=np.float64)
+
+    def snap(quats: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        lowest = np.min(quat_to_matrix(quats)[:, 2, :] @ vertices.T, axis=1)  # (N,)
+        ray = positions - c
+        scale = np.divide(
+            support_z - lowest - c[2], ray[:, 2], out=np.ones(len(ray)), where=ray[:, 2] < -1e-9
+        )
+        ok = scale > 0
+        return np.where(ok[:, None], c + np.where(ok, scale, 1.0)[:, None] * ray, positions)
+
+    return dataclasses.replace(
+        ps,
+        translations_m=snap(ps.hypotheses, ps.translations_m),
+        mode_translations_m=snap(ps.modes, ps.mode_translations_m),
+        translation_m=snap(ps.rotation[None], ps.translation_m[None])[0],
+    )
 
 
 def _movable_groups(model: mujoco.MjModel, option: mujoco.MjvOption) -> tuple[int, ...] | None:
@@ -53,13 +112,29 @@ class EstimatorPerceiver:
         env: the env whose scene renders the candidate modes.
         verify_modes: choose the best mode by the edge score against renders (else by weight).
         max_verified_modes: render and score at most this many (heaviest) modes per detection.
+        min_score: the env's scene always holds the object to grasp, so when no detection
+            reaches the estimator's ``score_threshold`` the most confident one down to this
+            score is taken (objects in unusual poses, e.g. a cylinder on its side, score
+            lower); at most the estimator's threshold. The top detection is the same either
+            way whenever one passes the estimator's threshold.
     """
 
     def __init__(
-        self, estimator: Any, env: GraspEnv, verify_modes: bool = True, max_verified_modes: int = 4
+        self,
+        estimator: Any,
+        env: GraspEnv,
+        verify_modes: bool = True,
+        max_verified_modes: int = 4,
+        min_score: float = DEFAULT_MIN_SCORE,
     ):
         if not isinstance(max_verified_modes, int) or max_verified_modes < 1:
             raise ValueError(f"max_verified_modes must be an int >= 1, got {max_verified_modes!r}")
+        if not (0.0 < min_score <= 1.0):
+            raise ValueError(f"min_score must be in (0, 1], got {min_score!r}")
+        threshold = estimator.config.score_threshold
+        self._detector = (
+            estimator.replace(score_threshold=min_score) if min_score < threshold else estimator
+        )
         self.estimator = estimator
         self.env = env
         self.verify_modes = verify_modes
@@ -95,35 +170,30 @@ class EstimatorPerceiver:
         return cls(est, env)
 
     def perceive(
-        self, image: np.ndarray, K: np.ndarray, cam: CameraPose, target: str
+        self,
+        image: np.ndarray,
+        K: np.ndarray,
+        cam: CameraPose,
+        target: str,
+        support_z: float | None = None,
     ) -> PoseSet | None:
         """World-frame pose set of the most confident detection (None: nothing detected).
 
         Only that detection goes through Algorithm 1's analysis and the render-based mode
         check: the env has one object to grasp, and the rest would be work thrown away.
+        With ``support_z`` (the table top's height, for an object known to rest on it) the
+        positions are placed on that plane (:func:`place_on_support`).
         """
-        from ambigrasp.perception.poseset import analyze_hypotheses
-
-        dets = self.estimator.detect(image)[0]
+        dets = self._detector.detect(image)[0]
         if not dets:
             return None
         d = max(dets, key=lambda det: det.score)
-        cfg = self.estimator.config
         name = self.estimator.class_names[d.class_id]
         scorer = self._mode_scorer(image, cam, name) if self.verify_modes else None
-        ps = analyze_hypotheses(
-            d.quaternions,
-            d.depths_m,
-            d.center_px,
-            K,
-            threshold=cfg.ambiguity_threshold,
-            bandwidth=cfg.meanshift_bandwidth,
-            mode_scorer=scorer,
-            class_id=d.class_id,
-            score=d.score,
-            box_xyxy=d.box_xyxy,
-        )
-        return ps.transformed(cam.T_world_cam)
+        ps = self.estimator.analyze(d, K, scorer).transformed(cam.T_world_cam)
+        if support_z is None:
+            return ps
+        return place_on_support(ps, support_vertices(name), support_z, cam.t_world_cam)
 
     def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:
         if name not in self.env.scene.objects:

@@ -195,6 +195,8 @@ class GraspEnv(PerceivedObjectEnv):
         render_mode: None or "rgb_array" (a 256 px view from the overview camera).
         render_overlay: draw the perceived hypotheses (thin axes), the robust pose (thick) and
             the true pose (white) on the rendered frames.
+        support_plane: place single/multi pose estimates on the table top (the object is at
+            rest whenever this env perceives); False keeps the network's depth.
     """
 
     def __init__(
@@ -210,34 +212,25 @@ class GraspEnv(PerceivedObjectEnv):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
+        support_plane: bool = True,
     ):
-        self._init_kwargs = dict(
-            render_overlay=render_overlay,
+        base = dict(
             object=object,
             perception=perception,
             checkpoint=checkpoint,
             image_size=image_size,
-            action_frame=action_frame,
-            max_attempts=max_attempts,
             reward_type=reward_type,
             randomize=randomize,
             ground_truth=ground_truth,
             render_mode=render_mode,
+            render_overlay=render_overlay,
+            support_plane=support_plane,
         )
+        self._init_kwargs = dict(base, action_frame=action_frame, max_attempts=max_attempts)
         validate_choice("action_frame", action_frame, ["world", "object"])
         if not isinstance(max_attempts, int) or max_attempts < 1:
             raise ValueError(f"max_attempts must be an int >= 1, got {max_attempts!r}")
-        super().__init__(
-            object=object,
-            perception=perception,
-            checkpoint=checkpoint,
-            image_size=image_size,
-            reward_type=reward_type,
-            randomize=randomize,
-            ground_truth=ground_truth,
-            render_mode=render_mode,
-            render_overlay=render_overlay,
-        )
+        super().__init__(**base)
         self.action_frame = action_frame
         self.max_attempts = max_attempts
         self.observation_space = observation_space(self.class_names)

@@ -159,6 +159,9 @@ class LiftEnv(PerceivedObjectEnv):
         ground_truth: compute the per-view ambiguity ground truth for ``info``.
         render_mode: None or "rgb_array" (a 256 px view from the overview camera).
         render_overlay: draw the perceived hypotheses and the true pose on rendered frames.
+        support_plane: place single/multi pose estimates on the table top when perceiving at
+            reset (the object is at rest then; the periodic perceptions of
+            ``perception_interval`` keep the network's depth, as the object may be in the hand).
     """
 
     def __init__(
@@ -173,19 +176,21 @@ class LiftEnv(PerceivedObjectEnv):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
+        support_plane: bool = True,
     ):
-        self._init_kwargs = dict(
+        base = dict(
             object=object,
             perception=perception,
             checkpoint=checkpoint,
             image_size=image_size,
             reward_type=reward_type,
-            perception_interval=perception_interval,
             randomize=randomize,
             ground_truth=ground_truth,
             render_mode=render_mode,
             render_overlay=render_overlay,
+            support_plane=support_plane,
         )
+        self._init_kwargs = dict(base, perception_interval=perception_interval)
         if (
             not isinstance(perception_interval, int)
             or isinstance(perception_interval, bool)
@@ -195,17 +200,7 @@ class LiftEnv(PerceivedObjectEnv):
                 f"perception_interval must be an int >= 0 (0: reset only), "
                 f"got {perception_interval!r}"
             )
-        super().__init__(
-            object=object,
-            perception=perception,
-            checkpoint=checkpoint,
-            image_size=image_size,
-            reward_type=reward_type,
-            randomize=randomize,
-            ground_truth=ground_truth,
-            render_mode=render_mode,
-            render_overlay=render_overlay,
-        )
+        super().__init__(**base)
         self.perception_interval = perception_interval
         self.distance_threshold_m = DISTANCE_THRESHOLD_M
         low, high = _vector_bounds(self.class_names)
@@ -269,7 +264,7 @@ class LiftEnv(PerceivedObjectEnv):
         self._steps += 1
         diverged = sc.diverged()
         if self.perception_interval and self._steps % self.perception_interval == 0:
-            self._perceive()
+            self._perceive(at_rest=False)
             self._cache_perception()
         obs = self._observation()
         info = self._step_info(obs)

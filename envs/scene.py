@@ -155,6 +155,10 @@ class Scene:
         self.tcp_site_id = m.site("tcp").id
         self.camera_id = m.camera("perception").id
         self.table_geom_id = m.geom("table_top").id
+        # The table top is a world-body box: its upper face is the support plane.
+        self.table_top_z = float(
+            m.geom_pos[self.table_geom_id][2] + m.geom_size[self.table_geom_id][2]
+        )
         self.home_gripper_pos = np.array(m.body("gripper_target").pos, dtype=np.float64)
         self._nominal_cam_pos = m.cam_pos[self.camera_id].copy()
         self._nominal_cam_quat = m.cam_quat[self.camera_id].copy()

@@ -228,7 +228,7 @@ class _ShiftedPerceiver:
         self.env = env
         self.shift = np.array([0.03, 0.0, 0.0])
 
-    def perceive(self, image, K, cam, name):
+    def perceive(self, image, K, cam, name, support_z=None):
         from ambigrasp.envs.perception_modes import oracle_pose_set
 
         t, q = self.env.scene.object_pose(name)

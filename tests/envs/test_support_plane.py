@@ -1,0 +1,129 @@
+"""Perception details of the envs: poses placed on the table top, the detection floor for the
+env's single target, and Algorithm 1's ``cluster_unambiguous`` option."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ambigrasp.envs.estimator_perception import (
+    EstimatorPerceiver,
+    place_on_support,
+    support_vertices,
+)
+from ambigrasp.envs.grasp import GraspEnv
+from ambigrasp.perception.poseset import analyze_hypotheses
+from ambigrasp.perception.rotations import quat_to_matrix
+
+_K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 64.0], [0.0, 0.0, 1.0]])
+
+
+def _axis_quat(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    return np.concatenate(([np.cos(angle / 2)], np.sin(angle / 2) * axis))
+
+
+def test_support_vertices_are_the_collision_hull() -> None:
+    v = support_vertices("cube")
+    assert v.flags.writeable is False and v.shape[1] == 3
+    # The cube's collision box: every hull vertex is a corner, at +-half the side on each axis.
+    half = np.abs(v).max()
+    np.testing.assert_allclose(np.abs(v), half, atol=1e-6)
+    assert len(v) == 8
+
+
+def test_place_on_support_moves_along_the_camera_ray_onto_the_plane() -> None:
+    verts = support_vertices("asym_bracket")
+    cam = np.array([0.1, -0.2, 0.6])
+    rng = np.random.default_rng(0)
+    q = np.stack([_axis_quat(rng.normal(size=3), rng.uniform(0, np.pi)) for _ in range(5)])
+    # World-frame set: hypotheses at assorted wrong depths along rays below the camera.
+    targets = np.array([[0.02, 0.01, 0.03]] * 5) + rng.normal(scale=0.01, size=(5, 3))
+    scale = rng.uniform(0.7, 1.3, size=5)
+    positions = cam + scale[:, None] * (targets - cam)
+    cam_ps = analyze_hypotheses(q, np.full(5, 0.5), [64.0, 64.0], _K, cluster_unambiguous=True)
+    ps = dataclasses.replace(
+        cam_ps.transformed(np.eye(4)),
+        translations_m=positions,
+        mode_translations_m=positions[: cam_ps.num_modes],
+        translation_m=positions[0],
+    )
+    out = place_on_support(ps, verts, 0.0, cam)
+    for quats, before, after in (
+        (out.hypotheses, positions, out.translations_m),
+        (out.modes, positions[: out.num_modes], out.mode_translations_m),
+        (out.rotation[None], positions[:1], out.translation_m[None]),
+    ):
+        lowest = np.einsum("nij,vj->nvi", quat_to_matrix(quats), verts)[..., 2].min(axis=1)
+        np.testing.assert_allclose(after[:, 2] + lowest, 0.0, atol=1e-12)  # resting on z = 0
+        ray_before = (before - cam) / np.linalg.norm(before - cam, axis=1, keepdims=True)
+        ray_after = (after - cam) / np.linalg.norm(after - cam, axis=1, keepdims=True)
+        np.testing.assert_allclose(ray_after, ray_before, atol=1e-12)  # the same camera ray
+    # Rotations, weights and the flag are untouched.
+    np.testing.assert_array_equal(out.hypotheses, ps.hypotheses)
+    assert out.ambiguous == ps.ambiguous
+    # A ray that does not reach the plane (pointing up) keeps its position.
+    up = dataclasses.replace(ps, translation_m=cam + np.array([0.0, 0.0, 0.1]))
+    np.testing.assert_array_equal(
+        place_on_support(up, verts, 0.0, cam).translation_m, up.translation_m
+    )
+
+
+def test_cluster_unambiguous_takes_the_pose_from_the_checked_mode() -> None:
+    def mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        w = a[0] * b[0] - a[1:] @ b[1:]
+        return np.concatenate(([w], a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])))
+
+    base = _axis_quat([0.2, 0.5, 1.0], 0.4)
+    turned = mul(_axis_quat([0.0, 0.0, 1.0], np.pi), base)
+    rng = np.random.default_rng(1)
+    jitter = [_axis_quat(rng.normal(size=3), 0.02) for _ in range(20)]
+
+    q = np.stack([mul(j, base) for j in jitter[:12]] + [mul(j, turned) for j in jitter[12:]])
+    d = np.full(20, 0.5)
+    pick_second = lambda modes, t: np.array([float(abs(m @ turned) > 0.99) for m in modes])  # noqa: E731
+    # A threshold above sigma_2 calls the two-mode set unambiguous: the paper's median across
+    # both modes lands in the majority whatever the check says; with cluster_unambiguous the
+    # mode check picks the minority mode it prefers.
+    paper = analyze_hypotheses(q, d, [64.0, 64.0], _K, threshold=0.7, mode_scorer=pick_second)
+    ours = analyze_hypotheses(
+        q, d, [64.0, 64.0], _K, threshold=0.7, mode_scorer=pick_second, cluster_unambiguous=True
+    )
+    assert not paper.ambiguous and not ours.ambiguous  # the flag is the PCA test's either way
+    assert paper.num_modes == 1 and ours.num_modes == 2
+    assert abs(ours.rotation @ turned) > 0.999
+    assert abs(paper.rotation @ base) > 0.999
+    # A collapsed set forms one mode: the same pose as the paper's median.
+    one = q[:12]
+    a = analyze_hypotheses(one, d[:12], [64.0, 64.0], _K)
+    b = analyze_hypotheses(one, d[:12], [64.0, 64.0], _K, cluster_unambiguous=True)
+    assert b.num_modes == 1
+    assert abs(float(a.rotation @ b.rotation)) > 1 - 1e-12
+    np.testing.assert_allclose(a.translation_m, b.translation_m)
+
+
+def test_env_perception_rests_the_estimate_on_the_table_and_accepts_low_scores() -> None:
+    env = GraspEnv(object="cube", perception="multi", randomize=False)
+    flat = GraspEnv(object="cube", perception="multi", randomize=False, support_plane=False)
+    try:
+        env.reset(seed=0)
+        flat.reset(seed=0)
+        ps, raw = env._pose_set, flat._pose_set
+        assert ps is not None and raw is not None
+        lowest = (quat_to_matrix(ps.rotation) @ support_vertices("cube").T)[2].min()
+        assert ps.translation_m[2] + lowest == pytest.approx(env.scene.table_top_z, abs=1e-9)
+        assert raw.translation_m[2] + lowest != pytest.approx(env.scene.table_top_z, abs=1e-4)
+        np.testing.assert_array_equal(ps.hypotheses, raw.hypotheses)  # rotations unchanged
+        perceiver = env._perceiver
+        assert isinstance(perceiver, EstimatorPerceiver)
+        assert perceiver._detector.config.score_threshold == 0.1
+        assert perceiver.estimator.config.score_threshold == 0.5
+        with pytest.raises(ValueError, match=r"min_score must be in \(0, 1\], got 0.0"):
+            EstimatorPerceiver(perceiver.estimator, env, min_score=0.0)
+    finally:
+        env.close()
+        flat.close()
+    with pytest.raises(ValueError, match="support_plane must be True or False, got 'yes'"):
+        GraspEnv(object="cube", support_plane="yes")  # type: ignore[arg-type]
