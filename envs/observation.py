@@ -3,6 +3,11 @@
 One policy network serves every ablation arm, so the keys and shapes never depend on the
 mode: the hypothesis slots are masked, the mode slots weighted. Positions are in the world
 frame (metres, origin at the table centre), quaternions w-x-y-z in the upper hemisphere.
+
+``mode_scores`` holds the mode check's agreement of each mode slot with the image (the edge
+score, 0..1; 0 where the mode was not checked: beyond the check's render budget, a single
+mode, or oracle perception). Symmetric poses render alike and score alike, so it tells the
+modes the image cannot separate from those it rules out.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ def observation_space(object_names: Sequence[str]) -> spaces.Dict:
                 np.tile(pose_low, (MAX_MODES, 1)), np.tile(pose_high, (MAX_MODES, 1)), dtype=f32
             ),
             "mode_weights": spaces.Box(0.0, 1.0, (MAX_MODES,), dtype=f32),
+            "mode_scores": spaces.Box(0.0, 1.0, (MAX_MODES,), dtype=f32),
             "ambiguity": spaces.Box(
                 np.array([0, 0, 0, 0, 0, -1, -1, -1, 0, 0], dtype=f32),
                 np.array([1, 1, 1, 1, 1, 1, 1, 1, np.pi, 1], dtype=f32),
@@ -63,6 +69,7 @@ def empty_observation(num_classes: int) -> dict[str, np.ndarray]:
         "pose": np.zeros(7, np.float32),
         "modes": np.zeros((MAX_MODES, 7), np.float32),
         "mode_weights": np.zeros(MAX_MODES, np.float32),
+        "mode_scores": np.zeros(MAX_MODES, np.float32),
         "ambiguity": np.zeros(AMBIGUITY_DIM, np.float32),
         "object_class": np.zeros(num_classes, np.float32),
         "detection": np.zeros(2, np.float32),
@@ -84,6 +91,8 @@ def pose_set_observation(pose_set: PoseSet | None, num_classes: int) -> dict[str
     for slot, j in enumerate(order):
         obs["modes"][slot] = _pose7(pose_set.mode_translations_m[j], pose_set.modes[j])
         obs["mode_weights"][slot] = float(pose_set.mode_weights[j])
+        score = float(pose_set.mode_scores[j])
+        obs["mode_scores"][slot] = float(np.clip(score, 0.0, 1.0)) if np.isfinite(score) else 0.0
     amb = obs["ambiguity"]
     amb[0] = float(pose_set.ambiguous)
     amb[1:5] = np.clip(pose_set.singular_values, 0.0, 1.0)

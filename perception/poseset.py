@@ -103,6 +103,9 @@ class PoseSet:
         class_id: detected class; score: detection score; box_xyxy: ``(4,)`` pixels;
         center_px: ``(2,)`` pixels (the back-projected point).
         frame: ``"camera"`` (OpenCV) or the name given to ``transformed``.
+        mode_scores: ``(K,)`` the mode check's score of each mode (highest = best agreement
+            with the image; the env's check gives -1 to the modes beyond its render budget);
+            NaN where no check ran (the default).
     """
 
     hypotheses: FloatArray
@@ -124,6 +127,7 @@ class PoseSet:
     box_xyxy: FloatArray = field(default_factory=lambda: np.zeros(4))
     center_px: FloatArray = field(default_factory=lambda: np.zeros(2))
     frame: str = "camera"
+    mode_scores: FloatArray | None = None
 
     def __post_init__(self) -> None:
         f, i = np.float64, np.int64
@@ -151,6 +155,15 @@ class PoseSet:
         }
         for name, (shape, dtype) in specs.items():
             object.__setattr__(self, name, _frozen(getattr(self, name), shape, name, dtype))
+        scores = np.full(k, np.nan) if self.mode_scores is None else self.mode_scores
+        scores = np.array(scores, dtype=f, copy=True)
+        if scores.shape != (k,) or np.any(np.isinf(scores)):
+            raise ValueError(
+                f"PoseSet.mode_scores must have shape ({k},) and no infinities (NaN = not "
+                f"checked), got {scores}"
+            )
+        scores.setflags(write=False)
+        object.__setattr__(self, "mode_scores", scores)
         for name in ("hypotheses", "modes", "rotation"):
             arr = getattr(self, name)
             if np.abs(np.einsum("...i,...i->...", arr, arr) - 1.0).max() > 2e-6:
@@ -177,6 +190,11 @@ class PoseSet:
             object.__setattr__(obj, name, value)
         if "frame" not in fields:
             object.__setattr__(obj, "frame", "camera")
+        if fields.get("mode_scores") is None:
+            k = int(np.shape(fields["modes"])[0])  # type: ignore[arg-type]
+            nan = np.full(k, np.nan)
+            nan.setflags(write=False)
+            object.__setattr__(obj, "mode_scores", nan)
         return obj
 
     @property
@@ -238,6 +256,7 @@ class PoseSet:
             box_xyxy=self.box_xyxy,
             center_px=self.center_px,
             frame=frame,
+            mode_scores=self.mode_scores,
         )
 
 
@@ -312,6 +331,7 @@ def analyze_hypotheses(
         counts = np.bincount(labels, minlength=k)
         mode_t = _grouped_median(d, labels, counts)[:, None] * ray
         weights = counts / m
+        mode_scores = None
         if mode_scorer is None:
             best = int(np.argmax(weights))
         else:
@@ -321,6 +341,7 @@ def analyze_hypotheses(
                     f"mode_scorer must return {k} finite scores (one per mode), got {scores}"
                 )
             best = int(np.argmax(scores))
+            mode_scores = scores.copy()
         # The Karcher mean for the spread starts from the chordal mean (the top eigenvector).
         # Multi-modal sets converge slowly and the RMS angle is flat near the mean, so the
         # iterations are capped: the spread only needs to say "large".
@@ -332,6 +353,7 @@ def analyze_hypotheses(
         mode_t = np.median(d) * ray[None, :]
         weights = np.ones(1)
         best = 0
+        mode_scores = None
         # Start the Karcher mean at the median: both sit in the cluster, so ~2 steps suffice.
         mean = _karcher(q, ones, median[0], 100, _STD_MEAN_TOL_RAD)
     spread = _geodesic(mean[None, :], q)
@@ -357,6 +379,7 @@ def analyze_hypotheses(
         score=float(score),
         box_xyxy=box,
         center_px=np.array(center_px, dtype=np.float64),
+        mode_scores=mode_scores,
     )
 
 

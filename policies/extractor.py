@@ -28,7 +28,13 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-SET_KEYS: tuple[str, ...] = ("pose_hypotheses", "hypothesis_mask", "modes", "mode_weights")
+SET_KEYS: tuple[str, ...] = (
+    "pose_hypotheses",
+    "hypothesis_mask",
+    "modes",
+    "mode_weights",
+    "mode_scores",
+)
 OTHER_KEYS: tuple[str, ...] = ("pose", "ambiguity", "object_class", "detection")
 _POSE_FEATURES = 15  # position (3) + relative position (3) + rotation matrix (9)
 _RELATIVE_SCALE = 100.0  # metres -> centimetres: hypotheses differ by millimetres to centimetres
@@ -129,7 +135,7 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
             int(observation_space.spaces[k].shape[0]) for k in OTHER_KEYS if k != "pose"
         )
         self.hypothesis_net = _mlp([_POSE_FEATURES, set_hidden, set_hidden])
-        self.mode_net = _mlp([_POSE_FEATURES + 1, set_hidden, set_hidden])
+        self.mode_net = _mlp([_POSE_FEATURES + 2, set_hidden, set_hidden])  # + weight, score
         self.other_net = _mlp([other_in, other_hidden, other_hidden])
         self.head = _mlp([4 * set_hidden + other_hidden, features_dim])
 
@@ -140,7 +146,12 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
         hyp_pooled = masked_mean_max(hyp, observations["hypothesis_mask"])
         weights = observations["mode_weights"]
         mode_in = torch.cat(
-            [pose_features(observations["modes"], anchor), weights.unsqueeze(-1)], dim=-1
+            [
+                pose_features(observations["modes"], anchor),
+                weights.unsqueeze(-1),
+                observations["mode_scores"].unsqueeze(-1),
+            ],
+            dim=-1,
         )
         mode_pooled = masked_mean_max(self.mode_net(mode_in), weights)
         other = torch.cat(

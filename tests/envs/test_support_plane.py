@@ -127,3 +127,30 @@ def test_env_perception_rests_the_estimate_on_the_table_and_accepts_low_scores()
         flat.close()
     with pytest.raises(ValueError, match="support_plane must be True or False, got 'yes'"):
         GraspEnv(object="cube", support_plane="yes")  # type: ignore[arg-type]
+
+
+def test_mode_scores_reach_the_observation() -> None:
+    """The mode check's scores of the verified modes (at most 4) are in the observation, slot
+    by slot as the modes; the rest of the slots, and oracle perception, carry 0."""
+    from ambigrasp.envs.observation import pose_set_observation
+
+    env = GraspEnv(object="box", perception="multi", randomize=False)
+    oracle = GraspEnv(object="box", randomize=False)
+    try:
+        obs, _ = env.reset(seed=0)
+        ps = env._pose_set
+        assert ps is not None and ps.num_modes > 4
+        checked = np.isfinite(ps.mode_scores) & (ps.mode_scores >= 0)
+        assert checked.sum() == 4 and np.all(ps.mode_scores[~checked] == -1.0)
+        assert ps.mode_scores[ps.best_mode] == ps.mode_scores.max()
+        order = np.argsort(-ps.mode_weights, kind="stable")[:8]
+        expected = np.clip(ps.mode_scores[order], 0.0, 1.0).astype(np.float32)
+        np.testing.assert_array_equal(obs["mode_scores"][: len(order)], expected)
+        assert env.observation_space.contains(obs)
+        again = pose_set_observation(ps, len(env.class_names))
+        np.testing.assert_array_equal(again["mode_scores"], obs["mode_scores"])
+        o_obs, _ = oracle.reset(seed=0)
+        assert np.all(o_obs["mode_scores"] == 0.0) and np.isnan(oracle._pose_set.mode_scores).all()
+    finally:
+        env.close()
+        oracle.close()

@@ -54,6 +54,7 @@ def test_permuting_filled_slots_changes_nothing(space):
     p["pose_hypotheses"][0, :12] = obs["pose_hypotheses"][0, perm_h]
     p["modes"][0, :3] = obs["modes"][0, perm_m]
     p["mode_weights"][0, :3] = obs["mode_weights"][0, perm_m]
+    p["mode_scores"][0, :3] = obs["mode_scores"][0, perm_m]
     # Moving the filled slots to the end of the set (mask follows) is a permutation too.
     p["pose_hypotheses"][2] = torch.flip(obs["pose_hypotheses"][2], dims=[0])
     p["hypothesis_mask"][2] = torch.flip(obs["hypothesis_mask"][2], dims=[0])
@@ -62,6 +63,10 @@ def test_permuting_filled_slots_changes_nothing(space):
     q = {k: v.clone() for k, v in obs.items()}
     q["pose_hypotheses"][0, 0, :3] += 0.05
     assert not torch.allclose(ext(q)[0], ref[0], atol=1e-6)
+    # ...and so does a filled mode's score (the mode check's evidence is a mode feature).
+    r = {k: v.clone() for k, v in obs.items()}
+    r["mode_scores"][0, 0] = 1.0 - obs["mode_scores"][0, 0]
+    assert not torch.allclose(ext(r)[0], ref[0], atol=1e-6)
 
 
 def test_values_in_masked_slots_change_nothing(space):
