@@ -163,3 +163,30 @@ def grasp_is_valid(
         centre_tolerance_m,
     )
     return bool(ok[0])
+
+
+REST_TILT_TOLERANCE_RAD = np.radians(15.0)
+"""Tilt from the nearest stable pose within which a rotation counts as a resting one."""
+
+
+def rest_tilt_rad(obj: ObjectModel, R_world_obj: np.ndarray) -> np.ndarray:
+    """Angle (radians) between the world's up direction seen from the object at rotation(s)
+    ``R_world_obj`` ``(3, 3)`` or ``(N, 3, 3)`` and the nearest of its stable poses' up
+    directions (any yaw; a rolling stable pose, e.g. a lying cylinder, allows every roll).
+
+    An object at rest on the table lies in one of its stable poses, so a pose estimate with a
+    large tilt is physically implausible for it. Returns ``()`` or ``(N,)``.
+    """
+    R = np.asarray(R_world_obj, dtype=np.float64)
+    up = R[..., 2, :]  # R^T e_z: the world's up in the object frame
+    tilts = []
+    for T, roll in zip(obj.stable_poses, obj.stable_pose_roll_axes, strict=True):
+        u_k = np.asarray(T, dtype=np.float64)[2, :3]
+        if roll is None:
+            tilts.append(np.arccos(np.clip(up @ u_k, -1.0, 1.0)))
+        else:  # every roll about the axis a: the up vectors keep their angle to a
+            a = np.asarray(roll[0], dtype=np.float64)
+            a = a / np.linalg.norm(a)
+            want = np.arccos(np.clip(u_k @ a, -1.0, 1.0))
+            tilts.append(np.abs(np.arccos(np.clip(up @ a, -1.0, 1.0)) - want))
+    return np.min(np.stack(tilts), axis=0)

@@ -27,9 +27,11 @@ from ambigrasp.envs.grasp import (
 )
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
 from ambigrasp.envs.planner import (
+    REST_TILT_TOLERANCE_RAD,
     Grasp,
     grasp_validity_over_yaws,
     plan_top_down_grasp,
+    rest_tilt_rad,
     wrap_half_turn,
 )
 from ambigrasp.perception.rotations import geodesic_distance, quat_to_matrix
@@ -106,7 +108,8 @@ class GraspChoice:
         slot: the mode slot whose frame expresses it (the mode it was planned under).
         support: weighted share (0..1) of the support poses under which it is valid.
         candidate_support: (C,) the share of every candidate; the first K are the per-mode
-            plans in slot order, the rest the yaw sweep.
+            plans in slot order, the rest the yaw sweeps of the plans that compete (all, or
+            with the rest prior the resting modes' and the robust one).
     """
 
     grasp: Grasp
@@ -129,6 +132,12 @@ class AmbiguityAwareGraspPolicy:
         action_frame: the env's ``action_frame``.
         support: ``"modes"`` (weighted by ``mode_weights``) or ``"hypotheses"`` (every filled
             hypothesis slot, equally weighted).
+        rest_prior: count only the support poses in which the object could lie on the table
+            (within 15 deg of tilt of one of its stable poses, :func:`~ambigrasp.envs.planner.
+            rest_tilt_rad`), whenever at least one does. Hypotheses that do not collapse on
+            unambiguous views leave physically impossible modes (a bracket balanced on an
+            edge) whose plans would otherwise pull the grasp; the symmetric modes of an
+            ambiguous object all rest alike and all stay.
     """
 
     def __init__(
@@ -136,8 +145,12 @@ class AmbiguityAwareGraspPolicy:
         class_names: tuple[str, ...] = OBJECT_NAMES,
         action_frame: str = "world",
         support: str = "modes",
+        rest_prior: bool = True,
     ):
         _check_frame(action_frame)
+        if not isinstance(rest_prior, bool):
+            raise ValueError(f"rest_prior must be True or False, got {rest_prior!r}")
+        self.rest_prior = rest_prior
         if support not in ("modes", "hypotheses"):
             raise ValueError(f"support must be one of ['modes', 'hypotheses'], got {support!r}")
         self.class_names = tuple(class_names)
@@ -145,16 +158,22 @@ class AmbiguityAwareGraspPolicy:
         self.support: SupportSet = support  # type: ignore[assignment]
 
     def _support_poses(
-        self, obs: dict[str, np.ndarray], frames: np.ndarray
+        self, obs: dict[str, np.ndarray], frames: np.ndarray, obj: ObjectModel
     ) -> tuple[np.ndarray, np.ndarray]:
+        poses, w = frames, None
         if self.support == "hypotheses":
             mask = np.asarray(obs["hypothesis_mask"]) > 0.5
             if mask.any():
                 poses = np.asarray(obs["pose_hypotheses"], dtype=np.float64)[mask]
-                return poses, np.full(len(poses), 1.0 / len(poses))
-        w = np.asarray(obs["mode_weights"], dtype=np.float64)
-        w = w[w > 0] if (w > 0).any() else np.ones(len(frames))
-        return frames, w / w.sum()
+                w = np.ones(len(poses))
+        if w is None:
+            w = np.asarray(obs["mode_weights"], dtype=np.float64)
+            w = w[w > 0] if (w > 0).any() else np.ones(len(frames))
+        if self.rest_prior:
+            resting = rest_tilt_rad(obj, quat_to_matrix(poses[:, 3:])) <= REST_TILT_TOLERANCE_RAD
+            if resting.any():
+                w = np.where(resting, w, 0.0)
+        return poses, w / w.sum()
 
     def choose(self, obs: dict[str, np.ndarray]) -> GraspChoice:
         """Plan, score and pick the grasp for one detected (unbatched) observation."""
@@ -162,7 +181,7 @@ class AmbiguityAwareGraspPolicy:
         pose = np.asarray(obs["pose"], dtype=np.float64)
         frames = object_frames(obs["modes"], obs["mode_weights"], pose[:3])
         robust = robust_slot(obs, frames)
-        support, weights = self._support_poses(obs, frames)
+        support, weights = self._support_poses(obs, frames, obj)
         rotations = quat_to_matrix(support[:, 3:])
 
         def score(position_m: np.ndarray, yaws: np.ndarray) -> np.ndarray:
@@ -175,20 +194,31 @@ class AmbiguityAwareGraspPolicy:
             return weights @ valid
 
         plans = [plan_top_down_grasp(obj, quat_to_matrix(f[3:]), f[:3]) for f in frames]
+        # With the rest prior, only the plans of resting modes (and the robust one) compete.
+        planned = np.ones(len(frames), dtype=bool)
+        if self.rest_prior:
+            resting = rest_tilt_rad(obj, quat_to_matrix(frames[:, 3:])) <= REST_TILT_TOLERANCE_RAD
+            if resting.any():
+                planned = resting.copy()
+        planned[robust] = True
         grasps: list[Grasp] = list(plans)
         slots = list(range(len(frames)))
         scores = [float(score(g.position_m, np.array([g.yaw_rad]))[0]) for g in plans]
-        if max(scores) < 1.0 - 1e-9:
+        allowed = list(planned)
+        if max(s for s, ok in zip(scores, allowed, strict=True) if ok) < 1.0 - 1e-9:
             sweep = np.arange(-np.pi / 2, np.pi / 2, _SWEEP_STEP_RAD)
             for slot, g in enumerate(plans):
+                if not planned[slot]:
+                    continue
                 s = score(g.position_m, sweep)
                 grasps += [Grasp(g.position_m.copy(), float(y), float("nan")) for y in sweep]
                 slots += [slot] * len(sweep)
                 scores += [float(v) for v in s]
+                allowed += [True] * len(sweep)
         scores_arr = np.asarray(scores)
         # Preference order among equal scores: the robust plan, heavier modes' plans, the sweep.
-        order = [robust, *[i for i in range(len(scores_arr)) if i != robust]]
-        top = float(scores_arr.max())
+        order = [robust, *[i for i in range(len(scores_arr)) if i != robust and allowed[i]]]
+        top = float(scores_arr[order].max())
         best = next(i for i in order if scores_arr[i] >= top - 1e-9)
         g = grasps[best]
         chosen = Grasp(g.position_m, float(wrap_half_turn(g.yaw_rad)), g.width_m)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from policy_helpers import quat_z
 
-from ambigrasp.envs.grasp import action_from_grasp
+from ambigrasp.envs.grasp import action_from_grasp, object_frames
 from ambigrasp.envs.objects import load_object
 from ambigrasp.envs.planner import (
     Grasp,
@@ -136,3 +136,50 @@ def test_nothing_detected_gives_the_null_action(make_obs):
     obs = empty_observation(8)
     assert AmbiguityAwareGraspPolicy().predict(obs).shape == (4,)
     assert not AmbiguityAwareGraspPolicy(action_frame="object").predict(obs).any()
+
+
+def _tilted(R: np.ndarray, deg: float) -> np.ndarray:
+    """``R`` tipped by ``deg`` about the world x axis."""
+    c, s = np.cos(np.deg2rad(deg)), np.sin(np.deg2rad(deg))
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ R
+
+
+@pytest.mark.parametrize("name", ["asym_bracket", "box", "cylinder", "cup"])
+def test_rest_tilt_is_zero_at_rest_and_the_tilt_otherwise(name):
+    from ambigrasp.envs.planner import rest_tilt_rad
+
+    obj = load_object(name)
+    rng = np.random.default_rng(3)
+    rests = [sample_resting_pose(obj, rng, 0.1)[1] for _ in range(20)]  # rolls and yaws too
+    # 0.07 deg at most: the library stores stable poses and roll axes rounded.
+    np.testing.assert_allclose(rest_tilt_rad(obj, np.stack(rests)), 0.0, atol=2e-3)
+    # A small tip moves away from the nearest stable pose by exactly the tip while no other
+    # stable up-direction (nor, for rolling poses, the circle of them) is closer.
+    tipped = rest_tilt_rad(obj, _tilted(rests[0], 4.0))
+    assert np.deg2rad(0.5) < tipped <= np.deg2rad(4.0) + 2e-3
+
+
+def test_rest_prior_ignores_a_mode_that_cannot_rest(make_obs):
+    """Bracket: the robust mode at rest, and a heavier mode tipped 40 deg (no stable pose is
+    that close) whose plan would otherwise compete: with the rest prior only the resting
+    mode supports and plans, so the grasp is the robust plan; without it the support halves."""
+    from ambigrasp.envs.planner import rest_tilt_rad
+
+    obj, pos, R = _upright("asym_bracket", seed=1)
+    bad = _tilted(R, 40.0)
+    assert rest_tilt_rad(obj, bad) > np.deg2rad(15.0)
+    obs = make_obs(
+        "asym_bracket", [(pos, matrix_to_quat(R), 0.4), (pos, matrix_to_quat(bad), 0.6)], robust=0
+    )
+    with_prior = AmbiguityAwareGraspPolicy().choose(obs)
+    plan = plan_top_down_grasp(obj, R, pos)
+    assert with_prior.support == pytest.approx(1.0)
+    np.testing.assert_allclose(with_prior.grasp.position_m, plan.position_m, atol=1e-9)
+    assert _yaw_diff(with_prior.grasp.yaw_rad, plan.yaw_rad) < 1e-6
+    frames = object_frames(obs["modes"], obs["mode_weights"], obs["pose"][:3])
+    _, w_prior = AmbiguityAwareGraspPolicy()._support_poses(obs, frames, obj)
+    _, w_plain = AmbiguityAwareGraspPolicy(rest_prior=False)._support_poses(obs, frames, obj)
+    np.testing.assert_allclose(w_prior, [0.0, 1.0])  # slots by weight: the tipped mode first
+    np.testing.assert_allclose(w_plain, [0.6, 0.4])
+    with pytest.raises(ValueError, match="rest_prior must be True or False, got 1"):
+        AmbiguityAwareGraspPolicy(rest_prior=1)  # type: ignore[arg-type]
