@@ -469,6 +469,7 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             ppo_steps=args.ppo_steps,
             ppo_n_steps=args.ppo_n_steps,
+            ppo_bc_episodes=args.ppo_bc_episodes,
             checkpoints=checkpoints or None,
         )
         previous = []
@@ -509,6 +510,12 @@ def _add_ablate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=None, help="episodes per cell and seed")
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per arm")
     p.add_argument("--ppo-n-steps", type=int, default=None, help="PPO rollout length")
+    p.add_argument(
+        "--ppo-bc-episodes",
+        type=int,
+        default=None,
+        help="episodes of the behaviour-cloning warm start of PPO (0: from scratch)",
+    )
     p.add_argument("--single-checkpoint", default=None, help="M = 1 estimator (default: shipped)")
     p.add_argument("--multi-checkpoint", default=None, help="M = 30 estimator (default: shipped)")
     p.add_argument(

@@ -5,7 +5,9 @@ hypothesis, and how close does it come to the ground-truth oracle? Every cell is
 rate over seeded episodes with a 95% Wilson interval; the policies are the scripted planner
 trusting the robust pose (``scripted-naive``), the ambiguity-aware planner
 (``scripted-aware``) and PPO with the DeepSets extractor (``ppo``; one policy per perception,
-action frame and seed, trained on the preset's objects together).
+action frame and seed, trained on the preset's objects together, warm-started by behaviour
+cloning the scripted-aware planner's successful actions under the same perception on
+``ppo_bc_episodes`` episodes whose seeds ``300_000 + 1000 s + i`` no evaluation uses).
 
 Pairing: for a given seed every (perception, frame, policy) arm sees the same episode seeds,
 hence the same scenes. Ablation seed ``s`` uses episode seeds ``1_000_000 + 1000 s + i``.
@@ -41,6 +43,7 @@ POLICIES: tuple[str, ...] = ("scripted-naive", "scripted-aware", "ppo")
 ENV_ID = "ambigrasp/Grasp-v0"
 _EPISODE_SEED_BASE = 1_000_000
 _EPISODE_SEED_STRIDE = 1000
+_BC_SEED_BASE = 300_000  # demonstration episodes of PPO's warm start: never evaluated
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,8 @@ class AblationConfig:
         episodes: evaluation episodes per (object, arm, seed).
         ppo_steps: PPO training steps per (perception, frame, seed).
         ppo_n_steps: PPO rollout length (steps per update).
+        ppo_bc_episodes: demonstration episodes of the behaviour-cloning warm start of PPO
+            (0: PPO from scratch).
         checkpoints: estimator checkpoint stem per perception (None: the shipped one).
         image_size: perception image side (px).
     """
@@ -68,6 +73,7 @@ class AblationConfig:
     episodes: int = 5
     ppo_steps: int = 64
     ppo_n_steps: int = 64
+    ppo_bc_episodes: int = 0
     checkpoints: tuple[tuple[str, str | None], ...] = ()
     image_size: int = 128
 
@@ -89,6 +95,8 @@ class AblationConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        if not isinstance(self.ppo_bc_episodes, int) or self.ppo_bc_episodes < 0:
+            raise ValueError(f"ppo_bc_episodes must be an int >= 0, got {self.ppo_bc_episodes!r}")
 
     def checkpoint(self, perception: str) -> str | None:
         return dict(self.checkpoints).get(perception)
@@ -96,10 +104,15 @@ class AblationConfig:
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Measured on the 2-core machine: see the README's "Policies and the ablation".
-    "quick": dict(objects=("cube", "box"), episodes=5, ppo_steps=64, ppo_n_steps=64),
+    "quick": dict(
+        objects=("cube", "box"), episodes=5, ppo_steps=64, ppo_n_steps=64, ppo_bc_episodes=16
+    ),
     # Sized for one 2-core session (~25 min with --workers 2): 3 seeds x 20 episodes per cell,
     # PPO 1024 grasp attempts per (perception, frame, seed) on all objects at once.
-    "full": dict(objects=OBJECT_NAMES, episodes=20, ppo_steps=1024, ppo_n_steps=256),
+    # PPO starts from a behaviour-cloned copy of the scripted-aware planner (200 episodes).
+    "full": dict(
+        objects=OBJECT_NAMES, episodes=20, ppo_steps=1024, ppo_n_steps=256, ppo_bc_episodes=200
+    ),
 }
 
 
@@ -238,6 +251,8 @@ def _ppo_rows(
         n_steps=cfg.ppo_n_steps,
         batch_size=min(64, cfg.ppo_n_steps),
         seed=seed,
+        bc_episodes=cfg.ppo_bc_episodes,
+        bc_seed=_BC_SEED_BASE + _EPISODE_SEED_STRIDE * seed,
         out=str(out / "ppo"),
         checkpoint_freq=0,
         eval_episodes=0,
@@ -402,7 +417,12 @@ def markdown_table(rows: Sequence[dict[str, Any]], cfg: AblationConfig) -> str:
     head = ["object", "perception", "frame", *cfg.policies]
     lines = [
         f"Success rate [95% Wilson interval], % — {n_seeds} seed(s) x {cfg.episodes} episodes "
-        f"pooled per cell; PPO {cfg.ppo_steps} training steps.",
+        f"pooled per cell; PPO {cfg.ppo_steps} training steps"
+        + (
+            f" after behaviour cloning of scripted-aware on {cfg.ppo_bc_episodes} episodes."
+            if cfg.ppo_bc_episodes
+            else " from scratch."
+        ),
         "",
         "| " + " | ".join(head) + " |",
         "|" + "|".join("---" for _ in head) + "|",

@@ -99,6 +99,17 @@ class TrainConfig:
         ),
     )
     features_dim: int = field(default=128, metadata=_help("'set' extractor output size"))
+    bc_episodes: int = field(
+        default=0,
+        metadata=_help(
+            "PPO on Grasp-v0: pretrain the policy by behaviour cloning the successful actions "
+            "of the scripted ambiguity-aware planner on this many episodes (0: none)"
+        ),
+    )
+    bc_epochs: int = field(default=100, metadata=_help("behaviour-cloning epochs"))
+    bc_seed: int = field(
+        default=300_000, metadata=_help("demonstration episode i is reset with bc_seed + i")
+    )
     out: str = field(default="runs/policies", metadata=_help("parent folder of the run folders"))
     run_name: str | None = field(
         default=None, metadata=_help("run folder name (default: env__perception__algo__sSEED)")
@@ -128,12 +139,12 @@ class TrainConfig:
             value = getattr(self, f.name)
             if allowed is not None and value not in allowed:
                 raise ValueError(f"{f.name} must be one of {allowed}, got {value!r}")
-        positive = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs")
+        positive = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "bc_epochs")
         for name in (*positive, "buffer_size", "features_dim", "threads", "image_size"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("checkpoint_freq", "eval_episodes", "learning_starts"):
+        for name in ("checkpoint_freq", "eval_episodes", "learning_starts", "bc_episodes"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
@@ -141,6 +152,11 @@ class TrainConfig:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if self.bc_episodes and (self.algo != "ppo" or self.env != "ambigrasp/Grasp-v0"):
+            raise ValueError(
+                "bc_episodes needs algo='ppo' on ambigrasp/Grasp-v0 (the demonstrator is the "
+                f"scripted grasp planner), got algo={self.algo!r}, env={self.env!r}"
+            )
         if self.her and self.algo != "sac":
             raise ValueError(
                 f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}"
@@ -399,6 +415,10 @@ def train(cfg: TrainConfig) -> TrainResult:
             if cfg.resume and cfg.progress:
                 print(f"no checkpoint in {run_dir / 'checkpoints'}: starting a fresh run")
             model = build_model(cfg, env, tb)
+            if cfg.bc_episodes:
+                demos = collect_demonstrations(cfg)
+                bc = behaviour_clone(model, *demos, epochs=cfg.bc_epochs, seed=cfg.seed)
+                write_json_atomic(run_dir / "bc.json", bc)
         callbacks: list[BaseCallback] = []
         if cfg.checkpoint_freq > 0:
             callbacks.append(
@@ -434,6 +454,96 @@ def train(cfg: TrainConfig) -> TrainResult:
     return TrainResult(
         run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation
     )
+
+
+# --------------------------------------------------------- behaviour cloning
+_BC_MIN_LOG_STD = float(np.log(0.05))  # the cloned Gaussian keeps some exploration for PPO
+
+
+def collect_demonstrations(cfg: TrainConfig) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
+    """Observations and actions of the scripted ambiguity-aware planner on ``cfg.bc_episodes``
+    episodes of the configured Grasp-v0 (same perception and action frame), reset with seeds
+    ``bc_seed + i``; only the episodes it wins are kept. Returns (obs, actions, episodes)."""
+    from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy
+
+    env = gym.make(cfg.env, **env_kwargs(cfg))
+    try:
+        expert = AmbiguityAwareGraspPolicy(
+            env.unwrapped.class_names,  # type: ignore[attr-defined]
+            action_frame=cfg.action_frame,
+        )
+        keep_obs: list[dict[str, np.ndarray]] = []
+        keep_act: list[np.ndarray] = []
+        for i in range(cfg.bc_episodes):
+            obs, _ = env.reset(seed=cfg.bc_seed + i)
+            action = np.asarray(expert.predict(obs), dtype=np.float32)
+            _, _, _, _, info = env.step(action)
+            if info["is_success"]:
+                keep_obs.append(obs)
+                keep_act.append(action)
+    finally:
+        env.close()
+    if not keep_obs:
+        raise ValueError(
+            f"the scripted planner won none of the {cfg.bc_episodes} demonstration episodes; "
+            "nothing to clone (raise bc_episodes or check the perception)"
+        )
+    stacked = {k: np.stack([o[k] for o in keep_obs]) for k in keep_obs[0]}
+    return stacked, np.stack(keep_act), cfg.bc_episodes
+
+
+def behaviour_clone(
+    model: BaseAlgorithm,
+    obs: dict[str, np.ndarray],
+    actions: np.ndarray,
+    episodes: int,
+    epochs: int = 100,
+    seed: int = 0,
+    batch_size: int = 64,
+) -> dict[str, Any]:
+    """Fit a PPO policy's Gaussian to demonstrations by maximum likelihood: the mean by
+    least squares (Adam, ``epochs`` passes), then the state-independent std as the residual
+    RMS per action dimension, floored at 0.05 so that PPO still explores. Returns the figures
+    written to ``bc.json``."""
+    import torch
+
+    policy = model.policy
+    n = len(actions)
+    obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
+    act_t = torch.as_tensor(actions, dtype=torch.float32)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(int(seed))
+
+    def mean_of(o: dict[str, torch.Tensor]) -> torch.Tensor:
+        return policy.get_distribution(o).distribution.mean
+
+    policy.set_training_mode(True)
+    first = float("nan")
+    for epoch in range(epochs):
+        order = torch.randperm(n, generator=gen)
+        total = 0.0
+        for start in range(0, n, batch_size):
+            idx = order[start : start + batch_size]
+            loss = ((mean_of({k: v[idx] for k, v in obs_t.items()}) - act_t[idx]) ** 2).mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * len(idx)
+        if epoch == 0:
+            first = total / n
+    policy.set_training_mode(False)
+    with torch.no_grad():
+        residual = mean_of(obs_t) - act_t
+        rms = residual.pow(2).mean(dim=0).sqrt().clamp_min(float(np.exp(_BC_MIN_LOG_STD)))
+        policy.log_std.copy_(torch.log(rms))
+    return {
+        "episodes": int(episodes),
+        "demonstrations": int(n),
+        "epochs": int(epochs),
+        "action_mse_first_epoch": first,
+        "action_mse": float(residual.pow(2).mean()),
+        "std": [float(x) for x in rms],
+    }
 
 
 def _tensorboard_dir(cfg: TrainConfig, run_dir: Path) -> str | None:

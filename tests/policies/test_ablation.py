@@ -43,6 +43,8 @@ def test_micro_ablation_end_to_end(tmp_path):
             "16",
             "--ppo-n-steps",
             "16",
+            "--ppo-bc-episodes",
+            "4",
             "--json",
             str(js),
             "--out",
@@ -54,6 +56,7 @@ def test_micro_ablation_end_to_end(tmp_path):
     payload = json.loads(js.read_text())
     rows = payload["results"]
     assert payload["complete"] is True
+    assert payload["config"]["ppo_bc_episodes"] == 4
     assert all(set(r) == ROW_KEYS for r in rows)
     cells = {(r["object"], r["action_frame"], r["policy"]) for r in rows}
     assert cells == {
@@ -117,6 +120,9 @@ def test_presets_and_validation():
     from ambigrasp.envs.objects import OBJECT_NAMES
 
     assert set(full.objects) == set(OBJECT_NAMES)
+    assert full.ppo_bc_episodes == 200 and quick.ppo_bc_episodes == 16
+    with pytest.raises(ValueError, match="ppo_bc_episodes must be an int >= 0, got -1"):
+        AblationConfig(preset="quick", objects=("box",), ppo_bc_episodes=-1)
     with pytest.raises(ValueError, match="preset must be one of"):
         preset_config("huge")
     with pytest.raises(ValueError, match="perceptions must be a non-empty subset"):

@@ -47,6 +47,8 @@ def test_config_round_trips_through_argparse():
         (dict(total_timesteps=0), "total_timesteps must be an int >= 1"),
         (dict(her=True), "her needs algo='sac'"),
         (dict(gamma=1.5), r"gamma must be in \[0, 1\]"),
+        (dict(bc_episodes=-1), "bc_episodes must be an int >= 0, got -1"),
+        (dict(bc_episodes=8, algo="sac"), "bc_episodes needs algo='ppo' on ambigrasp/Grasp-v0"),
     ],
 )
 def test_bad_config_names_the_value(kwargs, match):
@@ -154,3 +156,35 @@ def test_sac_trains_a_few_steps(tmp_path):
 def test_cli_lists_the_new_subcommands():
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     assert {"train-policy", "ablate", "eval-policy"} <= set(sub.choices)
+
+
+def test_behaviour_cloning_copies_the_scripted_planner(tmp_path):
+    """The warm start fits the PPO policy's mean to the planner's successful actions (its
+    deterministic actions then match them closely), sets the std from the residuals (floored
+    at 0.05), and is recorded in bc.json; PPO then trains from there."""
+    from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy
+    from ambigrasp.policies.train import collect_demonstrations
+
+    cfg = TrainConfig(
+        object="box", perception="oracle", total_timesteps=8, n_steps=8, batch_size=8,
+        bc_episodes=12, bc_epochs=150, out=str(tmp_path), checkpoint_freq=0, eval_episodes=0,
+        tensorboard=False, progress=False,
+    )  # fmt: skip
+    obs, actions, episodes = collect_demonstrations(cfg)
+    assert episodes == 12 and len(actions) == 12  # the oracle planner wins every episode
+    env = gym.make("ambigrasp/Grasp-v0", object="box")
+    expert = AmbiguityAwareGraspPolicy(env.unwrapped.class_names)
+    o, _ = env.reset(seed=cfg.bc_seed + 3)
+    np.testing.assert_allclose(actions[3], expert.predict(o), atol=1e-6)
+    result = train(cfg)
+    bc = json.loads((result.run_dir / "bc.json").read_text())
+    assert bc["demonstrations"] == 12 and bc["action_mse"] < 0.2 * bc["action_mse_first_epoch"]
+    assert min(bc["std"]) >= 0.05 - 1e-9
+    from ambigrasp.policies.rl import load_model
+
+    model = load_model(result.model_path)
+    predicted = np.stack(
+        [model.predict({k: v[i] for k, v in obs.items()}, deterministic=True)[0] for i in range(12)]
+    )
+    assert np.mean((predicted - actions) ** 2) < 0.05  # still the planner's after 8 PPO steps
+    env.close()
