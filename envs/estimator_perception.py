@@ -17,6 +17,8 @@ import mujoco
 import numpy as np
 
 from ambigrasp.envs.camera import CameraPose
+from ambigrasp.envs.objects import ObjectModel, load_object
+from ambigrasp.envs.planner import REST_TILT_TOLERANCE_RAD, rest_tilt_rad
 from ambigrasp.perception.poseset import ModeScorer, PoseSet
 from ambigrasp.perception.rotations import _qmul, matrix_to_quat, quat_to_matrix
 from ambigrasp.perception.verify import ContourVerifier
@@ -44,8 +46,6 @@ def support_vertices(name: str) -> np.ndarray:
     the object rests on (read-only, cached)."""
     import trimesh
 
-    from ambigrasp.envs.objects import load_object
-
     if name not in _SUPPORT_CACHE:
         parts = [trimesh.load(p, force="mesh") for p in load_object(name).collision_meshes]
         verts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in parts])
@@ -59,31 +59,41 @@ _SUPPORT_CACHE: dict[str, np.ndarray] = {}
 
 
 def place_on_support(
-    ps: PoseSet, vertices: np.ndarray, support_z: float, camera_center: np.ndarray
+    ps: PoseSet,
+    obj: ObjectModel,
+    support_z: float,
+    camera_center: np.ndarray,
+    max_tilt_rad: float = REST_TILT_TOLERANCE_RAD,
 ) -> PoseSet:
-    """The world-frame ``ps`` with every position (hypotheses, modes, robust pose) moved along
-    its camera ray to where the object, at that pose's rotation, rests on the plane
-    ``z = support_z``: its lowest vertex touches the plane.
+    """The world-frame ``ps`` with each position (hypotheses, modes, robust pose) whose
+    rotation could rest on the table moved along its camera ray to where the object, at that
+    rotation, rests on the plane ``z = support_z``: its lowest hull vertex touches the plane.
 
     The image fixes the ray through the object's centre well; the depth along it is the
     network's least accurate output, and the scene's geometry fixes it instead for an object
-    lying on the table. Rays that do not point down to the plane keep their positions.
+    lying on the table. The geometry is only as right as the rotation, so poses tilted more
+    than ``max_tilt_rad`` from every stable pose of ``obj``
+    (:func:`~ambigrasp.envs.planner.rest_tilt_rad`), which the object cannot rest in, keep
+    the network's depth, as do rays that do not point down to the plane.
 
     Args:
         ps: a world-frame pose set.
-        vertices: ``(V, 3)`` object-frame support vertices (:func:`support_vertices`).
+        obj: the detected object's model (its collision hull and stable poses).
         support_z: world height of the supporting plane, metres.
         camera_center: ``(3,)`` camera position in the world frame.
+        max_tilt_rad: the largest tilt from a stable pose that is still placed.
     """
     c = np.asarray(camera_center, dtype=np.float64)
+    vertices = support_vertices(obj.name)
 
     def snap(quats: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        lowest = np.min(quat_to_matrix(quats)[:, 2, :] @ vertices.T, axis=1)  # (N,)
+        R = quat_to_matrix(quats)
+        lowest = np.min(R[:, 2, :] @ vertices.T, axis=1)  # (N,)
         ray = positions - c
         scale = np.divide(
             support_z - lowest - c[2], ray[:, 2], out=np.ones(len(ray)), where=ray[:, 2] < -1e-9
         )
-        ok = scale > 0
+        ok = (scale > 0) & (rest_tilt_rad(obj, R) <= max_tilt_rad)
         return np.where(ok[:, None], c + np.where(ok, scale, 1.0)[:, None] * ray, positions)
 
     return dataclasses.replace(
@@ -193,7 +203,7 @@ class EstimatorPerceiver:
         ps = self.estimator.analyze(d, K, scorer).transformed(cam.T_world_cam)
         if support_z is None:
             return ps
-        return place_on_support(ps, support_vertices(name), support_z, cam.t_world_cam)
+        return place_on_support(ps, load_object(name), support_z, cam.t_world_cam)
 
     def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:
         if name not in self.env.scene.objects:

@@ -14,8 +14,11 @@ from ambigrasp.envs.estimator_perception import (
     support_vertices,
 )
 from ambigrasp.envs.grasp import GraspEnv
+from ambigrasp.envs.objects import load_object
+from ambigrasp.envs.planner import rest_tilt_rad
+from ambigrasp.envs.scene import sample_resting_pose
 from ambigrasp.perception.poseset import analyze_hypotheses
-from ambigrasp.perception.rotations import quat_to_matrix
+from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
 
 _K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 64.0], [0.0, 0.0, 1.0]])
 
@@ -34,26 +37,32 @@ def test_support_vertices_are_the_collision_hull() -> None:
     assert len(v) == 8
 
 
-def test_place_on_support_moves_along_the_camera_ray_onto_the_plane() -> None:
+def test_place_on_support_moves_resting_poses_along_the_camera_ray_onto_the_plane() -> None:
+    obj = load_object("asym_bracket")
     verts = support_vertices("asym_bracket")
     cam = np.array([0.1, -0.2, 0.6])
     rng = np.random.default_rng(0)
-    q = np.stack([_axis_quat(rng.normal(size=3), rng.uniform(0, np.pi)) for _ in range(5)])
+    rests = [sample_resting_pose(obj, rng, 0.05)[1] for _ in range(5)]
+    q = np.stack([matrix_to_quat(R) for R in rests])
+    tipped = matrix_to_quat(rests[0] @ quat_to_matrix(_axis_quat([1.0, 0.0, 0.0], 0.7)))
+    q = np.concatenate([q, tipped[None]])  # the last one cannot rest (tilt ~40 deg)
+    assert rest_tilt_rad(obj, quat_to_matrix(tipped)) > np.deg2rad(15)
     # World-frame set: hypotheses at assorted wrong depths along rays below the camera.
-    targets = np.array([[0.02, 0.01, 0.03]] * 5) + rng.normal(scale=0.01, size=(5, 3))
-    scale = rng.uniform(0.7, 1.3, size=5)
-    positions = cam + scale[:, None] * (targets - cam)
-    cam_ps = analyze_hypotheses(q, np.full(5, 0.5), [64.0, 64.0], _K, cluster_unambiguous=True)
+    targets = np.array([[0.02, 0.01, 0.03]] * 6) + rng.normal(scale=0.01, size=(6, 3))
+    positions = cam + rng.uniform(0.7, 1.3, size=6)[:, None] * (targets - cam)
+    cam_ps = analyze_hypotheses(q, np.full(6, 0.5), [64.0, 64.0], _K, cluster_unambiguous=True)
     ps = dataclasses.replace(
         cam_ps.transformed(np.eye(4)),
         translations_m=positions,
         mode_translations_m=positions[: cam_ps.num_modes],
         translation_m=positions[0],
     )
-    out = place_on_support(ps, verts, 0.0, cam)
+    out = place_on_support(ps, obj, 0.0, cam)
+    moved = rest_tilt_rad(obj, quat_to_matrix(out.hypotheses)) <= np.deg2rad(15)
+    assert moved[:5].all() and not moved[5]
+    np.testing.assert_array_equal(out.translations_m[5], positions[5])  # kept: cannot rest
     for quats, before, after in (
-        (out.hypotheses, positions, out.translations_m),
-        (out.modes, positions[: out.num_modes], out.mode_translations_m),
+        (out.hypotheses[:5], positions[:5], out.translations_m[:5]),
         (out.rotation[None], positions[:1], out.translation_m[None]),
     ):
         lowest = np.einsum("nij,vj->nvi", quat_to_matrix(quats), verts)[..., 2].min(axis=1)
@@ -67,7 +76,7 @@ def test_place_on_support_moves_along_the_camera_ray_onto_the_plane() -> None:
     # A ray that does not reach the plane (pointing up) keeps its position.
     up = dataclasses.replace(ps, translation_m=cam + np.array([0.0, 0.0, 0.1]))
     np.testing.assert_array_equal(
-        place_on_support(up, verts, 0.0, cam).translation_m, up.translation_m
+        place_on_support(up, obj, 0.0, cam).translation_m, up.translation_m
     )
 
 
