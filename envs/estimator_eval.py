@@ -51,7 +51,7 @@ from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
 from ambigrasp.perception.bingham import Z_FLOOR, Bingham, fit_bingham, normalization_constant
 from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
-from ambigrasp.perception.poseset import PoseSet, analyze_hypotheses, backproject
+from ambigrasp.perception.poseset import PoseSet, backproject
 from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
 from ambigrasp.perception.verify import edge_score
 
@@ -589,18 +589,7 @@ def iterate_views(
                 d = max(own, key=lambda det: det.score)
 
                 scorer = functools.partial(view.edge_scores, image, cam, name)
-                ps = analyze_hypotheses(
-                    d.quaternions,
-                    d.depths_m,
-                    d.center_px,
-                    s["K"],
-                    threshold=cfg.ambiguity_threshold,
-                    bandwidth=cfg.meanshift_bandwidth,
-                    mode_scorer=scorer if verify_modes else None,
-                    class_id=d.class_id,
-                    score=d.score,
-                    box_xyxy=d.box_xyxy,
-                )
+                ps = estimator.analyze(d, s["K"], scorer if verify_modes else None)
                 j = _single_gt_index(s, class_id)
                 t_gt = backproject(s["centers_px"][j], float(s["depths_m"][j]), s["K"])
                 masks = (
