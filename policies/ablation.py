@@ -109,9 +109,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     ),
     # Sized for one 2-core session (~25 min with --workers 2): 3 seeds x 20 episodes per cell,
     # PPO 1024 grasp attempts per (perception, frame, seed) on all objects at once.
-    # PPO starts from a behaviour-cloned copy of the scripted-aware planner (200 episodes).
+    # PPO starts from a behaviour-cloned copy of the scripted-aware planner (800 episodes:
+    # with 200 and 100 epochs the clone alone lifted 93% under oracle perception, with 800
+    # and 300 epochs 100%, 20 episodes per object; README, "Policies and the ablation").
     "full": dict(
-        objects=OBJECT_NAMES, episodes=20, ppo_steps=1024, ppo_n_steps=256, ppo_bc_episodes=200
+        objects=OBJECT_NAMES, episodes=20, ppo_steps=1024, ppo_n_steps=256, ppo_bc_episodes=800
     ),
 }
 

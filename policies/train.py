@@ -106,7 +106,7 @@ class TrainConfig:
             "of the scripted ambiguity-aware planner on this many episodes (0: none)"
         ),
     )
-    bc_epochs: int = field(default=100, metadata=_help("behaviour-cloning epochs"))
+    bc_epochs: int = field(default=300, metadata=_help("behaviour-cloning epochs"))
     bc_seed: int = field(
         default=300_000, metadata=_help("demonstration episode i is reset with bc_seed + i")
     )
@@ -497,7 +497,7 @@ def behaviour_clone(
     obs: dict[str, np.ndarray],
     actions: np.ndarray,
     episodes: int,
-    epochs: int = 100,
+    epochs: int = 300,
     seed: int = 0,
     batch_size: int = 64,
 ) -> dict[str, Any]:

@@ -120,7 +120,7 @@ def test_presets_and_validation():
     from ambigrasp.envs.objects import OBJECT_NAMES
 
     assert set(full.objects) == set(OBJECT_NAMES)
-    assert full.ppo_bc_episodes == 200 and quick.ppo_bc_episodes == 16
+    assert full.ppo_bc_episodes == 800 and quick.ppo_bc_episodes == 16
     with pytest.raises(ValueError, match="ppo_bc_episodes must be an int >= 0, got -1"):
         AblationConfig(preset="quick", objects=("box",), ppo_bc_episodes=-1)
     with pytest.raises(ValueError, match="preset must be one of"):
