@@ -48,7 +48,10 @@ def support_vertices(name: str) -> np.ndarray:
 
     if name not in _SUPPORT_CACHE:
         parts = [trimesh.load(p, force="mesh") for p in load_object(name).collision_meshes]
-        verts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in parts])
+        meshes = [m for m in parts if isinstance(m, trimesh.Trimesh)]
+        if len(meshes) != len(parts):
+            raise ValueError(f"{name}: a collision part is not a single mesh")
+        verts = np.concatenate([np.asarray(m.vertices, dtype=np.float64) for m in meshes])
         hull = np.array(trimesh.convex.convex_hull(verts).vertices, dtype=np.float64)
         hull.setflags(write=False)
         _SUPPORT_CACHE[name] = hull

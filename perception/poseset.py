@@ -191,7 +191,9 @@ class PoseSet:
         if "frame" not in fields:
             object.__setattr__(obj, "frame", "camera")
         if fields.get("mode_scores") is None:
-            k = int(np.shape(fields["modes"])[0])  # type: ignore[arg-type]
+            modes = fields["modes"]
+            assert isinstance(modes, np.ndarray)  # _trusted's callers pass fresh arrays
+            k = int(modes.shape[0])
             nan = np.full(k, np.nan)
             nan.setflags(write=False)
             object.__setattr__(obj, "mode_scores", nan)

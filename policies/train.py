@@ -506,8 +506,15 @@ def behaviour_clone(
     RMS per action dimension, floored at 0.05 so that PPO still explores. Returns the figures
     written to ``bc.json``."""
     import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
     policy = model.policy
+    log_std = getattr(policy, "log_std", None)
+    if not isinstance(policy, ActorCriticPolicy) or not isinstance(log_std, torch.Tensor):
+        raise ValueError(
+            f"behaviour cloning needs a PPO policy with a Gaussian action head, got "
+            f"{type(policy).__name__}"
+        )
     n = len(actions)
     obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
     act_t = torch.as_tensor(actions, dtype=torch.float32)
@@ -515,7 +522,9 @@ def behaviour_clone(
     gen = torch.Generator().manual_seed(int(seed))
 
     def mean_of(o: dict[str, torch.Tensor]) -> torch.Tensor:
-        return policy.get_distribution(o).distribution.mean
+        dist = policy.get_distribution(o).distribution
+        assert isinstance(dist, torch.distributions.Normal)  # a Box action space's Gaussian
+        return dist.mean
 
     policy.set_training_mode(True)
     first = float("nan")
@@ -535,7 +544,7 @@ def behaviour_clone(
     with torch.no_grad():
         residual = mean_of(obs_t) - act_t
         rms = residual.pow(2).mean(dim=0).sqrt().clamp_min(float(np.exp(_BC_MIN_LOG_STD)))
-        policy.log_std.copy_(torch.log(rms))
+        log_std.copy_(torch.log(rms))
     return {
         "episodes": int(episodes),
         "demonstrations": int(n),
