@@ -99,11 +99,16 @@ def place_on_support(
         ok = (scale > 0) & (rest_tilt_rad(obj, R) <= max_tilt_rad)
         return np.where(ok[:, None], c + np.where(ok, scale, 1.0)[:, None] * ray, positions)
 
+    modes = snap(ps.modes, ps.mode_translations_m)
+    robust_is_mode = np.array_equal(ps.translation_m, ps.mode_translations_m[ps.best_mode])
     return dataclasses.replace(
         ps,
         translations_m=snap(ps.hypotheses, ps.translations_m),
-        mode_translations_m=snap(ps.modes, ps.mode_translations_m),
-        translation_m=snap(ps.rotation[None], ps.translation_m[None])[0],
+        mode_translations_m=modes,
+        # The robust pose is its best mode (Algorithm 1): placed once, not twice.
+        translation_m=modes[ps.best_mode]
+        if robust_is_mode
+        else snap(ps.rotation[None], ps.translation_m[None])[0],
     )
 
 

@@ -158,7 +158,11 @@ class AmbiguityAwareGraspPolicy:
         self.support: SupportSet = support  # type: ignore[assignment]
 
     def _support_poses(
-        self, obs: dict[str, np.ndarray], frames: np.ndarray, obj: ObjectModel
+        self,
+        obs: dict[str, np.ndarray],
+        frames: np.ndarray,
+        obj: ObjectModel,
+        frames_resting: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         poses, w = frames, None
         if self.support == "hypotheses":
@@ -170,7 +174,12 @@ class AmbiguityAwareGraspPolicy:
             w = np.asarray(obs["mode_weights"], dtype=np.float64)
             w = w[w > 0] if (w > 0).any() else np.ones(len(frames))
         if self.rest_prior:
-            resting = rest_tilt_rad(obj, quat_to_matrix(poses[:, 3:])) <= REST_TILT_TOLERANCE_RAD
+            if poses is frames and frames_resting is not None:
+                resting = frames_resting  # already computed by the caller
+            else:
+                resting = (
+                    rest_tilt_rad(obj, quat_to_matrix(poses[:, 3:])) <= REST_TILT_TOLERANCE_RAD
+                )
             if resting.any():
                 w = np.where(resting, w, 0.0)
         return poses, w / w.sum()
@@ -181,7 +190,12 @@ class AmbiguityAwareGraspPolicy:
         pose = np.asarray(obs["pose"], dtype=np.float64)
         frames = object_frames(obs["modes"], obs["mode_weights"], pose[:3])
         robust = robust_slot(obs, frames)
-        support, weights = self._support_poses(obs, frames, obj)
+        resting = (
+            rest_tilt_rad(obj, quat_to_matrix(frames[:, 3:])) <= REST_TILT_TOLERANCE_RAD
+            if self.rest_prior
+            else None
+        )
+        support, weights = self._support_poses(obs, frames, obj, resting)
         rotations = quat_to_matrix(support[:, 3:])
 
         def score(position_m: np.ndarray, yaws: np.ndarray) -> np.ndarray:
@@ -196,10 +210,8 @@ class AmbiguityAwareGraspPolicy:
         plans = [plan_top_down_grasp(obj, quat_to_matrix(f[3:]), f[:3]) for f in frames]
         # With the rest prior, only the plans of resting modes (and the robust one) compete.
         planned = np.ones(len(frames), dtype=bool)
-        if self.rest_prior:
-            resting = rest_tilt_rad(obj, quat_to_matrix(frames[:, 3:])) <= REST_TILT_TOLERANCE_RAD
-            if resting.any():
-                planned = resting.copy()
+        if resting is not None and resting.any():
+            planned = resting.copy()
         planned[robust] = True
         grasps: list[Grasp] = list(plans)
         slots = list(range(len(frames)))
