@@ -54,6 +54,18 @@ def parse_objects(text: str) -> list[str]:
 
 
 # ---------------------------------------------------------------- eval-policy
+def _int_list(text: str) -> tuple[int, ...]:
+    """``"256,256"`` -> ``(256, 256)``; ``"none"`` or ``""`` -> ``()``."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of integers (e.g. 256,256) or 'none'"
+        ) from None
+
+
 def _cmd_eval_policy(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
@@ -194,6 +206,13 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
         default="relaxed",
         choices=["relaxed", "annealed"],
         help="relaxed WTA as the paper (Eq. 7) or annealed/evolving WTA (Makansi et al. 2019)",
+    )
+    p.add_argument(
+        "--pose-hidden",
+        type=_int_list,
+        default=None,
+        metavar="W1,W2",
+        help="hidden layer widths of the pose branch (default: the preset's; 'none' = linear)",
     )
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--batch-size", type=int, default=None)

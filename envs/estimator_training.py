@@ -162,7 +162,10 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
             overrides[key] = getattr(args, key)
     train_cfg = preset(args.preset, **overrides)
     est_cfg = EstimatorConfig(
-        num_classes=len(OBJECT_NAMES), class_names=OBJECT_NAMES, num_hypotheses=args.hypotheses
+        num_classes=len(OBJECT_NAMES),
+        class_names=OBJECT_NAMES,
+        num_hypotheses=args.hypotheses,
+        pose_hidden=tuple(getattr(args, "pose_hidden", None) or ()),
     )
     samplers: list[SceneSampler] = []
     if args.data:

@@ -70,6 +70,9 @@ class EstimatorConfig:
     """Channels of each backbone stage; every stage halves the resolution."""
     head_width: int = 64
     """Channels of the top-down pathway and of the prediction heads."""
+    pose_hidden: tuple[int, ...] = ()
+    """Widths of the hidden layers (1x1 conv + ReLU, per feature map) of the pose branch
+    before its predictor; empty = a linear 1x1 predictor, as SSD's heads (see the class)."""
     anchor_sizes: tuple[tuple[float, ...], ...] = ((16.0, 24.0), (32.0, 48.0), (64.0, 96.0))
     """Square anchor sides per feature map, for the last ``len(anchor_sizes)`` stages."""
     aspect_ratios: tuple[float, ...] = (2.0, 0.5)
@@ -128,6 +131,12 @@ class EstimatorConfig:
                 f"widths={self.widths!r}; allowed: 2 to 8 stage widths, each in [4, 1024]"
             )
         _check_range("head_width", self.head_width, 4, 1024)
+        object.__setattr__(self, "pose_hidden", tuple(int(w) for w in self.pose_hidden))
+        if len(self.pose_hidden) > 4 or any(not 4 <= w <= 4096 for w in self.pose_hidden):
+            raise ValueError(
+                f"pose_hidden={self.pose_hidden!r}; allowed: up to 4 layer widths, each in "
+                "[4, 4096]"
+            )
         if not 1 <= len(self.anchor_sizes) <= len(self.widths):
             raise ValueError(
                 f"anchor_sizes has {len(self.anchor_sizes)} levels; allowed: 1 to "
@@ -196,7 +205,7 @@ class EstimatorConfig:
             raise ValueError(f"unknown EstimatorConfig keys {unknown}; allowed: {sorted(known)}")
         if "anchor_sizes" in data:
             data["anchor_sizes"] = tuple(tuple(lv) for lv in data["anchor_sizes"])
-        for key in ("class_names", "widths", "aspect_ratios", "box_variances"):
+        for key in ("class_names", "widths", "aspect_ratios", "box_variances", "pose_hidden"):
             if key in data:
                 data[key] = tuple(data[key])
         return cls(**data)
@@ -261,8 +270,16 @@ class MultiHypothesisSSD(nn.Module):
         self.det_predictors = nn.ModuleList(
             nn.Conv2d(h, a * self.num_det, 1) for a in config.anchors_per_cell
         )
+        pose_in = config.pose_hidden[-1] if config.pose_hidden else h
+        self.pose_hidden = nn.ModuleList(
+            nn.ModuleList(
+                nn.Conv2d(c_in, c_out, 1)
+                for c_in, c_out in itertools.pairwise((h, *config.pose_hidden))
+            )
+            for _ in level_widths
+        )
         self.pose_predictors = nn.ModuleList(
-            nn.Conv2d(h, a * self.num_pose, 1) for a in config.anchors_per_cell
+            nn.Conv2d(pose_in, a * self.num_pose, 1) for a in config.anchors_per_cell
         )
         self.register_buffer(
             "anchors",
@@ -307,6 +324,18 @@ class MultiHypothesisSSD(nn.Module):
             tops.append(y)
         return [head(t) for head, t in zip(self.heads, reversed(tops), strict=True)]
 
+    def _pose_features(self, level: int, f: torch.Tensor) -> torch.Tensor:
+        """The pose branch's hidden layers on a ``(B, h, H, W)`` map of ``level``."""
+        for conv in self.pose_hidden[level]:
+            f = F.relu(conv(f))
+        return f
+
+    def _pose_vectors(self, level: int, vec: torch.Tensor) -> torch.Tensor:
+        """The same layers on ``(K, h)`` cell features (a 1x1 conv is a linear map per cell)."""
+        for conv in self.pose_hidden[level]:
+            vec = F.relu(F.linear(vec, conv.weight.flatten(1), conv.bias))
+        return vec
+
     def forward(
         self, x: torch.Tensor, pose_index: tuple[torch.Tensor, torch.Tensor] | None = None
     ) -> ModelOutput:
@@ -333,8 +362,8 @@ class MultiHypothesisSSD(nn.Module):
         if pose_index is None:
             p = torch.cat(
                 [
-                    pp(f).permute(0, 2, 3, 1).reshape(b, -1, m, 5)
-                    for f, pp in zip(feats, self.pose_predictors, strict=True)
+                    pp(self._pose_features(lv, f)).permute(0, 2, 3, 1).reshape(b, -1, m, 5)
+                    for lv, (f, pp) in enumerate(zip(feats, self.pose_predictors, strict=True))
                 ],
                 dim=1,
             )
@@ -367,8 +396,8 @@ class MultiHypothesisSSD(nn.Module):
         m = self.config.num_hypotheses
         out = features[0].new_zeros(anchor_index.shape[0], 5 * m)
         start = 0
-        for f, pp, a in zip(
-            features, self.pose_predictors, self.config.anchors_per_cell, strict=True
+        for lv, (f, pp, a) in enumerate(
+            zip(features, self.pose_predictors, self.config.anchors_per_cell, strict=True)
         ):
             stop = start + f.shape[-2] * f.shape[-1] * a
             # Every level enters the graph, even with no anchor selected, so that each
@@ -376,7 +405,7 @@ class MultiHypothesisSSD(nn.Module):
             sel = torch.nonzero((anchor_index >= start) & (anchor_index < stop)).squeeze(1)
             local = anchor_index[sel] - start
             cell, shape = local // a, local % a
-            vec = f.flatten(2)[image_index[sel], :, cell]  # (k_l, head_width)
+            vec = self._pose_vectors(lv, f.flatten(2)[image_index[sel], :, cell])  # (k_l, in)
             weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, head_width)
             bias = pp.bias.view(a, self.num_pose)[shape]
             level_out = torch.bmm(weight, vec[:, :, None])[..., 0] + bias

@@ -39,7 +39,7 @@ def test_train_estimator_cli_smoke(tmp_path):
     rc = main(
         [
             "train-estimator", "--preset", "smoke", "--hypotheses", "4", "--out", str(out),
-            "--export", str(export), "--on-the-fly-images", "64", "--quiet",
+            "--pose-hidden", "8", "--export", str(export), "--on-the-fly-images", "64", "--quiet",
             "--json", str(tmp_path / "result.json"),
         ]
     )  # fmt: skip
@@ -47,7 +47,7 @@ def test_train_estimator_cli_smoke(tmp_path):
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["step"] == 20 and not result["interrupted"]
     est = load_estimator(export)
-    assert est.num_hypotheses == 4
+    assert est.num_hypotheses == 4 and est.config.pose_hidden == (8,)
     doc = json.loads(export.with_suffix(".json").read_text())
     assert doc["metrics"]["ambiguity_threshold"] == est.config.ambiguity_threshold
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
@@ -154,3 +154,9 @@ def test_calibrate_sets_cluster_unambiguous_only_when_unambiguous_sets_split() -
     cfg, fig = calibrate(_FakeEstimator(1), single, limit=100)
     assert cfg.cluster_unambiguous is False and np.isnan(fig["ambiguity_balanced_accuracy_val"])
     assert cfg.ambiguity_threshold == 0.2
+
+
+def test_train_estimator_rejects_a_bad_pose_hidden(capsys):
+    with pytest.raises(SystemExit):
+        main(["train-estimator", "--preset", "smoke", "--pose-hidden", "64,x"])
+    assert "'64,x' is not a comma-separated list of integers" in capsys.readouterr().err

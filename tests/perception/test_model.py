@@ -34,14 +34,19 @@ def test_config_validation_names_value_and_range() -> None:
         EstimatorConfig(num_classes=1, class_names=("a",), image_size=100)
     with pytest.raises(ValueError, match=r"score_threshold=1.5"):
         EstimatorConfig(num_classes=1, class_names=("a",), score_threshold=1.5)
+    with pytest.raises(ValueError, match=r"pose_hidden=\(64, 2\).*\[4, 4096\]"):
+        EstimatorConfig(num_classes=1, class_names=("a",), pose_hidden=(64, 2))
     with pytest.raises(ValueError, match=r"anchor_sizes has 6 levels"):
         EstimatorConfig(num_classes=1, class_names=("a",), anchor_sizes=((8.0,),) * 6)
 
 
 def test_config_json_round_trip() -> None:
-    cfg = toy_config(7, score_threshold=0.3, extra={"note": "x"})
+    cfg = toy_config(7, score_threshold=0.3, extra={"note": "x"}, pose_hidden=(32, 16))
     again = EstimatorConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
-    assert again == cfg
+    assert again == cfg and again.pose_hidden == (32, 16)
+    # Checkpoints written before the field existed load as the linear predictor.
+    old = {k: v for k, v in cfg.to_dict().items() if k != "pose_hidden"}
+    assert EstimatorConfig.from_dict(old).pose_hidden == ()
     with pytest.raises(ValueError, match=r"unknown EstimatorConfig keys"):
         EstimatorConfig.from_dict({**cfg.to_dict(), "bogus": 1})
 
@@ -71,8 +76,9 @@ def test_default_config_is_small() -> None:
     assert 200_000 < n < 1_500_000  # a few MB of float32
 
 
-def test_pose_at_matches_dense_output() -> None:
-    cfg = toy_config(5)
+@pytest.mark.parametrize("hidden", [(), (16,), (24, 8)])
+def test_pose_at_matches_dense_output(hidden: tuple[int, ...]) -> None:
+    cfg = toy_config(5, pose_hidden=hidden)
     torch.manual_seed(1)
     model = MultiHypothesisSSD(cfg).eval()
     x = preprocess(torch.randint(0, 256, (3, 64, 64, 3), dtype=torch.uint8))
@@ -84,6 +90,19 @@ def test_pose_at_matches_dense_output() -> None:
         q, d = model.pose_at(feats, img, anc)
     torch.testing.assert_close(q, out.quaternions[img, anc])
     torch.testing.assert_close(d, out.depth_offsets[img, anc])
+
+
+def test_pose_hidden_layers_change_the_pose_branch_only() -> None:
+    torch.manual_seed(0)
+    linear = MultiHypothesisSSD(toy_config(4))
+    torch.manual_seed(0)
+    deep = MultiHypothesisSSD(toy_config(4, pose_hidden=(16,)))
+    extra = set(deep.state_dict()) - set(linear.state_dict())
+    assert extra and all(k.startswith("pose_hidden.") for k in extra)
+    h = toy_config(4).head_width
+    assert deep.pose_hidden[0][0].weight.shape == (16, h, 1, 1)
+    assert deep.pose_predictors[0].weight.shape[1] == 16
+    assert linear.pose_predictors[0].weight.shape[1] == h
 
 
 def test_anchor_layout() -> None:
@@ -172,9 +191,10 @@ def test_batched_nms_keeps_classes_apart() -> None:
         assert sorted(p[kept].tolist()) == [0, 1]
 
 
-def test_every_parameter_gets_a_gradient_without_positives() -> None:
+@pytest.mark.parametrize("hidden", [(), (16, 16)])
+def test_every_parameter_gets_a_gradient_without_positives(hidden: tuple[int, ...]) -> None:
     # DDP (gloo) needs a gradient for every parameter on every rank, every step.
-    model = MultiHypothesisSSD(toy_config(3))
+    model = MultiHypothesisSSD(toy_config(3, pose_hidden=hidden))
     x = preprocess(torch.zeros(1, 64, 64, 3, dtype=torch.uint8))
     empty = torch.zeros(0, dtype=torch.int64)
     out = model(x, pose_index=(empty, empty))
