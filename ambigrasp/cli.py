@@ -210,9 +210,10 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--pose-hidden",
         type=_int_list,
-        default=None,
+        default=(256, 256),
         metavar="W1,W2",
-        help="hidden layer widths of the pose branch (default: the preset's; 'none' = linear)",
+        help="hidden layer widths of the pose branch's per-cell MLP (default: 256,256, as the "
+        "shipped checkpoints; 'none' = a linear predictor)",
     )
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--batch-size", type=int, default=None)

@@ -165,7 +165,7 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
         num_classes=len(OBJECT_NAMES),
         class_names=OBJECT_NAMES,
         num_hypotheses=args.hypotheses,
-        pose_hidden=tuple(getattr(args, "pose_hidden", None) or ()),
+        pose_hidden=tuple(getattr(args, "pose_hidden", ())),
     )
     samplers: list[SceneSampler] = []
     if args.data:

@@ -247,7 +247,14 @@ class MultiHypothesisSSD(nn.Module):
     Backbone: a strided 3x3 stem, then one stage per further entry of ``widths`` (a strided and a
     plain 3x3 conv, BatchNorm, ReLU). The last ``len(anchor_sizes)`` stages feed a top-down
     pathway (1x1 laterals + nearest upsampling, as FPN), then per level a 3x3 conv and two 1x1
-    predictors: detection (C + 1 + 4 + 2 per anchor) and pose (5 M per anchor).
+    predictors: detection (C + 1 + 4 + 2 per anchor) and pose (5 M per anchor). With
+    ``config.pose_hidden`` the pose predictor reads the cell's features through that many
+    1x1 conv + ReLU layers (a per-cell MLP, shared by the anchor shapes of a level) instead of
+    directly: a linear read-out of this small backbone's 64 features cannot express an
+    object's rotation over all views (a linear probe on the features of a model trained with
+    the linear head: median error 97 deg on the asymmetric bracket, against 46 deg for an MLP,
+    ``benchmarks/pose_probe.py``), so each hypothesis slot of a linear head is right only on
+    the views it wins.
 
     Input: ``(B, 3, H, W)`` from :func:`preprocess`. Output: :class:`ModelOutput`.
     """

@@ -160,8 +160,10 @@ def bench_perception(quick: bool) -> dict[str, float]:
     out["perception_ms_per_frame"] = median_ms(frame, reps)
     # Issue 4's figure: CNN + Algorithm 1 on a given image (the camera render excluded, the
     # mode check's silhouette renders included).
+    # 3x the repetitions: this figure has a target, and a 20-sample median on a shared
+    # 2-core machine wanders by ~1 ms.
     out["estimator_algorithm1_ms_m30"] = median_ms(
-        lambda: perceiver.perceive(image, K, cam, "box"), reps
+        lambda: perceiver.perceive(image, K, cam, "box"), 3 * reps
     )
     out["estimators_trained"] = float(trained["single"] and trained["multi"])
     env.close()

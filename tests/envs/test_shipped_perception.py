@@ -25,7 +25,7 @@ def test_shipped_checkpoint_loads(kind, m):
     assert (
         doc["command"].startswith("ambigrasp train-estimator") and doc["metrics"]["step"] == 10000
     )
-    assert stem.with_suffix(".safetensors").stat().st_size < 5_000_000  # "a few MB"
+    assert stem.with_suffix(".safetensors").stat().st_size < 6_000_000  # "a few MB"
 
 
 @pytest.mark.parametrize(("kind", "m"), [("single", 1), ("multi", 30)])
