@@ -32,7 +32,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -333,13 +333,14 @@ class MultiHypothesisSSD(nn.Module):
 
     def _pose_features(self, level: int, f: torch.Tensor) -> torch.Tensor:
         """The pose branch's hidden layers on a ``(B, h, H, W)`` map of ``level``."""
-        for conv in self.pose_hidden[level]:
+        for conv in cast(nn.ModuleList, self.pose_hidden[level]):
             f = F.relu(conv(f))
         return f
 
     def _pose_vectors(self, level: int, vec: torch.Tensor) -> torch.Tensor:
         """The same layers on ``(K, h)`` cell features (a 1x1 conv is a linear map per cell)."""
-        for conv in self.pose_hidden[level]:
+        for conv in cast(nn.ModuleList, self.pose_hidden[level]):
+            assert isinstance(conv, nn.Conv2d)
             vec = F.relu(F.linear(vec, conv.weight.flatten(1), conv.bias))
         return vec
 
