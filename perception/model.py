@@ -252,7 +252,7 @@ class MultiHypothesisSSD(nn.Module):
     1x1 conv + ReLU layers (a per-cell MLP, shared by the anchor shapes of a level) instead of
     directly: a linear read-out of this small backbone's 64 features cannot express an
     object's rotation over all views (a linear probe on the features of a model trained with
-    the linear head: median error 97 deg on the asymmetric bracket, against 46 deg for an MLP,
+    the linear head: median error 95 deg on the asymmetric bracket, against 44 deg for an MLP,
     ``benchmarks/pose_probe.py``), so each hypothesis slot of a linear head is right only on
     the views it wins.
 
@@ -414,7 +414,7 @@ class MultiHypothesisSSD(nn.Module):
             local = anchor_index[sel] - start
             cell, shape = local // a, local % a
             vec = self._pose_vectors(lv, f.flatten(2)[image_index[sel], :, cell])  # (k_l, in)
-            weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, head_width)
+            weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, in)
             bias = pp.bias.view(a, self.num_pose)[shape]
             level_out = torch.bmm(weight, vec[:, :, None])[..., 0] + bias
             out = out.index_copy(0, sel, level_out)
