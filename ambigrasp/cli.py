@@ -54,18 +54,6 @@ def parse_objects(text: str) -> list[str]:
 
 
 # ---------------------------------------------------------------- eval-policy
-def _int_list(text: str) -> tuple[int, ...]:
-    """``"256,256"`` -> ``(256, 256)``; ``"none"`` or ``""`` -> ``()``."""
-    if text.strip().lower() in ("", "none"):
-        return ()
-    try:
-        return tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a comma-separated list of integers (e.g. 256,256) or 'none'"
-        ) from None
-
-
 def _cmd_eval_policy(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
@@ -210,10 +198,11 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--pose-hidden",
         type=_int_list,
-        default=(256, 256),
+        default=None,
         metavar="W1,W2",
-        help="hidden layer widths of the pose branch's per-cell MLP (default: 256,256, as the "
-        "shipped checkpoints; 'none' = a linear predictor)",
+        help="hidden layer widths of the pose branch's per-cell MLP (default: the shipped "
+        "checkpoints', perception.model.DEFAULT_POSE_HIDDEN = 256,256; 'none' = a linear "
+        "predictor)",
     )
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--batch-size", type=int, default=None)
@@ -452,6 +441,18 @@ def _add_train_policy(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------------- ablate
+def _int_list(text: str) -> tuple[int, ...]:
+    """``"256,256"`` -> ``(256, 256)``; ``"none"`` or ``""`` -> ``()``."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of integers (e.g. 256,256) or 'none'"
+        ) from None
+
+
 def _comma_list(allowed: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
     def parse(text: str) -> tuple[str, ...]:
         if text == "all":

@@ -25,7 +25,7 @@ from ambigrasp.perception.checkpoint import load_estimator, save_estimator
 from ambigrasp.perception.clustering import mean_shift
 from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
 from ambigrasp.perception.metrics import iou
-from ambigrasp.perception.model import EstimatorConfig
+from ambigrasp.perception.model import DEFAULT_POSE_HIDDEN, EstimatorConfig
 from ambigrasp.perception.train import preset, train
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
@@ -165,7 +165,9 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
         num_classes=len(OBJECT_NAMES),
         class_names=OBJECT_NAMES,
         num_hypotheses=args.hypotheses,
-        pose_hidden=tuple(getattr(args, "pose_hidden", ())),
+        pose_hidden=tuple(
+            DEFAULT_POSE_HIDDEN if getattr(args, "pose_hidden", None) is None else args.pose_hidden
+        ),
     )
     samplers: list[SceneSampler] = []
     if args.data:

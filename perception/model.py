@@ -40,7 +40,17 @@ from torch import nn
 
 from .anchors import generate_anchors
 
-__all__ = ["EstimatorConfig", "ModelOutput", "MultiHypothesisSSD", "preprocess"]
+__all__ = [
+    "DEFAULT_POSE_HIDDEN",
+    "EstimatorConfig",
+    "ModelOutput",
+    "MultiHypothesisSSD",
+    "preprocess",
+]
+
+DEFAULT_POSE_HIDDEN: tuple[int, ...] = (256, 256)
+"""The pose branch of new trainings and of the shipped checkpoints (``EstimatorConfig``'s own
+default stays ``()``, the linear head, so that JSONs written before the field load as such)."""
 
 _CONFIG_VERSION = 1
 

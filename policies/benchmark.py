@@ -93,7 +93,11 @@ def _estimator(kind: str):
     from ambigrasp.envs.objects import OBJECT_NAMES
     from ambigrasp.perception.checkpoint import load_estimator
     from ambigrasp.perception.inference import Estimator
-    from ambigrasp.perception.model import EstimatorConfig, MultiHypothesisSSD
+    from ambigrasp.perception.model import (
+        DEFAULT_POSE_HIDDEN,
+        EstimatorConfig,
+        MultiHypothesisSSD,
+    )
 
     stem = shipped_checkpoint(kind)
     if stem is not None:
@@ -102,6 +106,7 @@ def _estimator(kind: str):
         num_classes=len(OBJECT_NAMES),
         class_names=OBJECT_NAMES,
         num_hypotheses=1 if kind == "single" else 30,
+        pose_hidden=DEFAULT_POSE_HIDDEN,
     )
     return Estimator(MultiHypothesisSSD(cfg).eval(), cfg), False
 

@@ -11,6 +11,7 @@ from ambigrasp.envs.estimator_perception import CHECKPOINT_DIR, shipped_checkpoi
 from ambigrasp.envs.grasp import GraspEnv
 from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.perception.checkpoint import load_estimator
+from ambigrasp.perception.model import DEFAULT_POSE_HIDDEN
 from ambigrasp.policies.scripted import ScriptedGraspPolicy
 
 
@@ -20,6 +21,7 @@ def test_shipped_checkpoint_loads(kind, m):
     assert stem is not None, f"{CHECKPOINT_DIR / kind}.safetensors is not installed"
     est = load_estimator(stem)
     assert est.num_hypotheses == m
+    assert est.config.pose_hidden == DEFAULT_POSE_HIDDEN  # what train-estimator trains by default
     assert tuple(est.class_names) == OBJECT_NAMES
     doc = json.loads(stem.with_suffix(".json").read_text())
     assert (
