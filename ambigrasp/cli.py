@@ -261,7 +261,14 @@ def _cmd_calibrate_estimator(args: argparse.Namespace) -> int:
 
     stem = resolve_checkpoint(args.checkpoint)
     command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
-    figures = calibrate_checkpoint(stem, ShardDataset(args.val), args.images, command=command)
+    figures = calibrate_checkpoint(
+        stem,
+        ShardDataset(args.val),
+        args.images,
+        command=command,
+        ambiguity_test=args.ambiguity_test,
+        views_per_object=args.views,
+    )
     print(json.dumps({"checkpoint": str(stem), **figures}, indent=2))
     if args.json:
         write_json_atomic(args.json, figures)
@@ -277,6 +284,19 @@ def _add_calibrate_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--val", required=True, help="validation shards with ground truth")
     p.add_argument(
         "--images", type=int, default=256, help="validation images used (train-estimator: 256)"
+    )
+    p.add_argument(
+        "--ambiguity-test",
+        choices=("pca", "render"),
+        default="pca",
+        help="pca: the paper's test (contour mode check); render: the photometric mode check "
+        "and the render-equivalence test, its threshold calibrated on validation views",
+    )
+    p.add_argument(
+        "--views",
+        type=int,
+        default=40,
+        help="validation views per object rendered for --ambiguity-test render",
     )
     p.add_argument("--json", default=None)
     p.set_defaults(func=_cmd_calibrate_estimator)
@@ -318,7 +338,9 @@ def _cmd_eval_estimator(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     try:
-        estimator, stem = load_for_evaluation(args.checkpoint, args.score_threshold)
+        estimator, stem = load_for_evaluation(
+            args.checkpoint, args.score_threshold, args.mode_check, args.ambiguity_test
+        )
     except (OSError, ValueError) as exc:
         print(
             f"ambigrasp eval-estimator: error: --checkpoint {args.checkpoint}: {exc}",
@@ -363,6 +385,19 @@ def _add_eval_estimator(sub: argparse._SubParsersAction) -> None:
         type=float,
         default=None,
         help="override the checkpoint's detection confidence threshold",
+    )
+    p.add_argument(
+        "--mode-check",
+        choices=("contour", "photometric"),
+        default=None,
+        help="override the checkpoint's mode check (contour: the paper's; contour alone also "
+        "selects the PCA ambiguity test)",
+    )
+    p.add_argument(
+        "--ambiguity-test",
+        choices=("pca", "render"),
+        default=None,
+        help="override the checkpoint's ambiguity test (render needs the photometric check)",
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--views", action="store_true", help="also write every per-view record")

@@ -74,6 +74,11 @@ class PerceivedObjectEnv(gym.Env):
             poses on the table top (``estimator_perception.place_on_support``: the depth
             along the camera ray comes from the table and the estimated rotation, not from
             the network); False keeps the network's depth. Oracle perception ignores it.
+        mode_check: how single/multi perception picks the best mode: ``"contour"`` (the
+            paper's silhouette check, one cheap segmentation render per mode; the default,
+            for RL throughput) or ``"photometric"`` (an RGB render per mode compared with the
+            image and with each other, and the checkpoint's render-equivalence ambiguity test
+            when it has one; ~2x the perception time). Oracle perception ignores it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -91,8 +96,11 @@ class PerceivedObjectEnv(gym.Env):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
+        mode_check: str = "contour",
     ):
         self.object_names = resolve_objects(object)
+        validate_choice("mode_check", mode_check, ["contour", "photometric"])
+        self.mode_check = mode_check
         if not isinstance(support_plane, bool):
             raise ValueError(f"support_plane must be True or False, got {support_plane!r}")
         self.support_plane = support_plane
@@ -119,7 +127,9 @@ class PerceivedObjectEnv(gym.Env):
         if self.perception != "oracle":
             from ambigrasp.envs.estimator_perception import EstimatorPerceiver
 
-            self._perceiver = EstimatorPerceiver.from_mode(self.perception, checkpoint, self)
+            self._perceiver = EstimatorPerceiver.from_mode(
+                self.perception, checkpoint, self, mode_check
+            )
         self._object: str | None = None
         self._rest_height = 0.0
         self._pose_set: PoseSet | None = None

@@ -51,9 +51,10 @@ from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
 from ambigrasp.perception.bingham import Z_FLOOR, Bingham, fit_bingham, normalization_constant
 from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
-from ambigrasp.perception.poseset import PoseSet, backproject
+from ambigrasp.perception.model import MODE_CHECKS
+from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backproject
 from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import edge_score
+from ambigrasp.perception.verify import edge_score, photometric_check
 
 ADD_THRESHOLD = 0.1  # ADD/ADI success below this fraction of the diameter (Hinterstoisser 2012)
 DETECTION_IOU = 0.5  # a detection is a true positive at IoU >= this (seed paper, Tab. 3)
@@ -545,6 +546,29 @@ class PoseRenderer:
             scores[k] = edge_score(image, rendered, mask) if mask.any() else 0.0
         return scores
 
+    def photometric_check(
+        self, image: np.ndarray, cam: CameraPose, name: str, quats: np.ndarray, ts: np.ndarray
+    ) -> ModeCheck:
+        """The photometric mode check (:func:`~ambigrasp.perception.verify.photometric_check`):
+        the scene rendered with the object at each pose, scored against ``image``, and the
+        renders' agreement with each other (the render-equivalence ambiguity test)."""
+        ids = list(self.scene.handles[name].visual_geom_ids.values())
+        renders, masks = [], []
+        for q, t in zip(quats, ts, strict=True):
+            self._place(name, q, t, cam)
+            renders.append(self.renderer.rgb(self._data))
+            masks.append(np.isin(self.renderer.segmentation(self._data), ids))
+        scores, similarity = photometric_check(image, np.stack(renders), np.stack(masks))
+        return ModeCheck(scores, similarity)
+
+    def scorer(self, image: np.ndarray, cam: CameraPose, name: str, kind: str) -> ModeScorer:
+        """The mode check ``kind`` (``EstimatorConfig.mode_check``) of ``name`` in ``image``."""
+        if kind == "photometric":
+            return functools.partial(self.photometric_check, image, cam, name)
+        if kind == "contour":
+            return functools.partial(self.edge_scores, image, cam, name)
+        raise ValueError(f"mode_check={kind!r}; allowed: {list(MODE_CHECKS)}")
+
 
 @dataclass(frozen=True, eq=False)
 class AnalysedView:
@@ -563,9 +587,13 @@ def iterate_views(
     indices: Sequence[int],
     seed: int,
     verify_modes: bool = True,
+    split: str = "test",
+    scorer_hook: Callable[[ModeScorer], ModeScorer] | None = None,
 ) -> Any:
-    """Yield an :class:`AnalysedView` for each test-split index of single-object scenes of
-    ``name`` (renders on the fly; deterministic in ``(seed, index)``)."""
+    """Yield an :class:`AnalysedView` for each index of ``split`` (the test split unless told;
+    calibration uses ``"val"``) of single-object scenes of ``name`` (renders on the fly;
+    deterministic in ``(seed, split, index)``). ``scorer_hook`` wraps each view's mode check
+    (e.g. to record what it returns)."""
     if name not in estimator.class_names:
         raise ValueError(
             f"the estimator does not know object {name!r}; its classes: {list(estimator.class_names)}"
@@ -579,7 +607,7 @@ def iterate_views(
     try:
         view = PoseRenderer(sampler)
         for i in indices:
-            s = sampler.sample(seed, "test", int(i))
+            s = sampler.sample(seed, split, int(i))
             image = s["image"]
             cam = sampler.renderer.camera_pose(sampler.scene.data)
             dets = estimator.detect(image)[0]
@@ -588,7 +616,9 @@ def iterate_views(
             if own:
                 d = max(own, key=lambda det: det.score)
 
-                scorer = functools.partial(view.edge_scores, image, cam, name)
+                scorer = view.scorer(image, cam, name, cfg.mode_check)
+                if scorer_hook is not None:
+                    scorer = scorer_hook(scorer)
                 ps = estimator.analyze(d, s["K"], scorer if verify_modes else None)
                 j = _single_gt_index(s, class_id)
                 t_gt = backproject(s["centers_px"][j], float(s["depths_m"][j]), s["K"])
@@ -748,20 +778,32 @@ def resolve_checkpoint(spec: str) -> Path:
     return stem
 
 
-def load_for_evaluation(spec: str, score_threshold: float | None = None) -> tuple[Estimator, Path]:
-    """Load a checkpoint for evaluation, optionally overriding its detection threshold."""
-    import dataclasses
-
+def load_for_evaluation(
+    spec: str,
+    score_threshold: float | None = None,
+    mode_check: str | None = None,
+    ambiguity_test: str | None = None,
+) -> tuple[Estimator, Path]:
+    """Load a checkpoint for evaluation, optionally overriding its detection threshold, its
+    mode check and its ambiguity test (``mode_check="contour"`` alone also selects the PCA
+    test: the render test needs the photometric check's renders)."""
     from ambigrasp.perception.checkpoint import load_estimator
 
     stem = resolve_checkpoint(spec)
     est = load_estimator(stem)
+    changes: dict[str, Any] = {}
     if score_threshold is not None:
         if not 0.0 <= score_threshold <= 1.0:
             raise ValueError(f"score_threshold must be in [0, 1], got {score_threshold!r}")
-        cfg = dataclasses.replace(est.config, score_threshold=float(score_threshold))
-        est.model.config = cfg
-        est = Estimator(est.model, cfg)
+        changes["score_threshold"] = float(score_threshold)
+    if mode_check is not None:
+        changes["mode_check"] = mode_check
+        if mode_check == "contour" and ambiguity_test is None:
+            changes["ambiguity_test"] = "pca"
+    if ambiguity_test is not None:
+        changes["ambiguity_test"] = ambiguity_test
+    if changes:
+        est = est.replace(**changes)
     return est, stem
 
 

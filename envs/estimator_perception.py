@@ -19,9 +19,10 @@ import numpy as np
 from ambigrasp.envs.camera import CameraPose
 from ambigrasp.envs.objects import ObjectModel, load_object
 from ambigrasp.envs.planner import REST_TILT_TOLERANCE_RAD, rest_tilt_rad
-from ambigrasp.perception.poseset import ModeScorer, PoseSet
+from ambigrasp.perception.model import MODE_CHECKS
+from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet
 from ambigrasp.perception.rotations import _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import ContourVerifier
+from ambigrasp.perception.verify import ContourVerifier, photometric_check
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
@@ -130,6 +131,10 @@ class EstimatorPerceiver:
         env: the env whose scene renders the candidate modes.
         verify_modes: choose the best mode by the edge score against renders (else by weight).
         max_verified_modes: render and score at most this many (heaviest) modes per detection.
+        mode_check: ``"contour"`` (the paper's silhouette check, one segmentation render per
+            mode) or ``"photometric"`` (an RGB and a segmentation render per mode, compared
+            with the camera image and with each other, which the render-equivalence ambiguity
+            test reads); default: the estimator config's ``mode_check``.
         min_score: the env's scene always holds the object to grasp, so when no detection
             reaches the estimator's ``score_threshold`` the most confident one down to this
             score is taken (objects in unusual poses, e.g. a cylinder on its side, score
@@ -144,7 +149,11 @@ class EstimatorPerceiver:
         verify_modes: bool = True,
         max_verified_modes: int = 4,
         min_score: float = DEFAULT_MIN_SCORE,
+        mode_check: str | None = None,
     ):
+        mode_check = estimator.config.mode_check if mode_check is None else mode_check
+        if mode_check not in MODE_CHECKS:
+            raise ValueError(f"mode_check={mode_check!r}; allowed: {list(MODE_CHECKS)}")
         if not isinstance(max_verified_modes, int) or max_verified_modes < 1:
             raise ValueError(f"max_verified_modes must be an int >= 1, got {max_verified_modes!r}")
         if not (0.0 < min_score <= 1.0):
@@ -153,6 +162,13 @@ class EstimatorPerceiver:
         self._detector = (
             estimator.replace(score_threshold=min_score) if min_score < threshold else estimator
         )
+        if mode_check != estimator.config.mode_check:
+            changes: dict[str, Any] = {"mode_check": mode_check}
+            if mode_check == "contour":
+                changes["ambiguity_test"] = "pca"  # the render test needs the renders
+            estimator = estimator.replace(**changes)
+            self._detector = self._detector.replace(**changes)
+        self.mode_check = mode_check
         self.estimator = estimator
         self.env = env
         self.verify_modes = verify_modes
@@ -164,7 +180,9 @@ class EstimatorPerceiver:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
 
     @classmethod
-    def from_mode(cls, mode: str, checkpoint: str | None, env: GraspEnv) -> EstimatorPerceiver:
+    def from_mode(
+        cls, mode: str, checkpoint: str | None, env: GraspEnv, mode_check: str | None = None
+    ) -> EstimatorPerceiver:
         from ambigrasp.perception.checkpoint import load_estimator
 
         if checkpoint is None:
@@ -185,7 +203,7 @@ class EstimatorPerceiver:
             raise ValueError(
                 f"perception='multi' needs an M >= 2 checkpoint; {checkpoint} has M = 1"
             )
-        return cls(est, env)
+        return cls(est, env, mode_check=mode_check)
 
     def perceive(
         self,
@@ -217,10 +235,67 @@ class EstimatorPerceiver:
         if name not in self.env.scene.objects:
             return None  # the detected class is not in this scene: fall back to mode weights
 
+        if self.mode_check == "photometric":
+
+            def check(mode_quats: np.ndarray, mode_translations: np.ndarray) -> ModeCheck:
+                return self.photometric_scores(image, cam, name, mode_quats, mode_translations)
+
+            return check
+
         def score(mode_quats: np.ndarray, mode_translations: np.ndarray) -> np.ndarray:
             return self.render_scores(image, cam, name, mode_quats, mode_translations)
 
         return score
+
+    def _place_modes(
+        self, cam: CameraPose, quats_cam: np.ndarray, translations_cam: np.ndarray
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        """Copy the scene into the scratch data; the world poses of the first
+        ``max_verified_modes`` modes (``q_w = q_world_cam * q_cam``, ``t_w = R t + c``)."""
+        sc, d = self.env.scene, self._scratch
+        mujoco.mj_resetData(sc.model, d)
+        d.qpos[:] = sc.data.qpos
+        d.mocap_pos[:] = sc.data.mocap_pos
+        d.mocap_quat[:] = sc.data.mocap_quat
+        n = min(len(quats_cam), self.max_verified_modes)
+        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
+        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
+        return n, q_world, t_world
+
+    def _move(self, name: str, q_world: np.ndarray, t_world: np.ndarray) -> None:
+        sc, d = self.env.scene, self._scratch
+        h = sc.handles[name]
+        d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_world
+        d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world
+        mujoco.mj_kinematics(sc.model, d)
+        mujoco.mj_camlight(sc.model, d)
+
+    def photometric_scores(
+        self,
+        image: np.ndarray,
+        cam: CameraPose,
+        name: str,
+        quats_cam: np.ndarray,
+        translations_cam: np.ndarray,
+    ) -> ModeCheck:
+        """The photometric mode check: the whole scene rendered (RGB) with ``name`` at each of
+        the ``max_verified_modes`` first modes, plus its silhouette, scored against ``image``
+        and against each other (:func:`~ambigrasp.perception.verify.photometric_check`). The
+        other modes score -1 and have NaN similarity, so they are never chosen nor called
+        equivalent."""
+        n, q_world, t_world = self._place_modes(cam, quats_cam, translations_cam)
+        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
+        renders, masks = [], []
+        for k in range(n):
+            self._move(name, q_world[k], t_world[k])
+            renders.append(self.env.renderer.rgb(self._scratch))
+            masks.append(self.env.renderer.silhouette(self._scratch, geoms))
+        scores = np.full(len(quats_cam), -1.0)
+        similarity = np.full((len(quats_cam), len(quats_cam)), np.nan)
+        s, sim = photometric_check(image, np.stack(renders), np.stack(masks))
+        scores[:n] = s
+        similarity[:n, :n] = sim
+        return ModeCheck(scores, similarity)
 
     def render_scores(
         self,
@@ -239,27 +314,13 @@ class EstimatorPerceiver:
         occludes it, and leaving it out halves the render. Only the ``max_verified_modes`` first modes — Algorithm 1 orders
         them heaviest first — are rendered; the rest score -1 and are never chosen over them.
         """
-        sc = self.env.scene
-        d = self._scratch
-        m = sc.model
-        mujoco.mj_resetData(m, d)
-        # Copy the scene, then move every object out of view but the one to verify.
-        d.qpos[:] = sc.data.qpos
-        d.mocap_pos[:] = sc.data.mocap_pos
-        d.mocap_quat[:] = sc.data.mocap_quat
-        h = sc.handles[name]
-        geoms = list(h.visual_geom_ids.values())
+        n, q_world, t_world = self._place_modes(cam, quats_cam, translations_cam)
+        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
         scores = np.full(len(quats_cam), -1.0)
         verifier = ContourVerifier(image)
-        n = min(len(quats_cam), self.max_verified_modes)
-        # World poses of the rendered modes at once: q_w = q_world_cam * q_cam, t_w = R t + c.
-        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
-        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
+        d = self._scratch
         for k in range(n):
-            d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_world[k]
-            d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world[k]
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_camlight(m, d)
+            self._move(name, q_world[k], t_world[k])
             # The score only reads the silhouette's contour (the verifier crops to its box).
             mask = self.env.renderer.silhouette(d, geoms, self._silhouette_groups)
             scores[k] = verifier.score(mask)

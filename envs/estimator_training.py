@@ -124,15 +124,121 @@ def calibrate(estimator: Any, data: Any, limit: int) -> tuple[EstimatorConfig, d
     return calibrated, metrics
 
 
+def render_equivalence_statistics(
+    estimator: Any, views_per_object: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The render-equivalence statistic (``poseset.equivalence_statistic``) of the top
+    detection in ``views_per_object`` validation-split views of each object the estimator
+    knows (single-object scenes rendered on the fly, never the test split), with the
+    photometric mode check; returns the statistics, the true ambiguity labels and the
+    object names."""
+    from ambigrasp.envs.estimator_eval import _single_gt_index, iterate_views
+    from ambigrasp.perception.poseset import ModeCheck, equivalence_statistic
+
+    est = estimator.replace(mode_check="photometric", ambiguity_test="render")
+    stats, labels, names = [], [], []
+    for name in est.class_names:
+        if name not in OBJECT_NAMES:
+            continue
+        seen: list[Any] = []
+
+        def hook(scorer: Any, seen: list[Any] = seen) -> Any:
+            def recorded(modes: np.ndarray, translations: np.ndarray) -> Any:
+                out = scorer(modes, translations)
+                seen.append(out)
+                return out
+
+            return recorded
+
+        cid = est.class_names.index(name)
+        views = iterate_views(
+            est, name, range(views_per_object), seed, split="val", scorer_hook=hook
+        )
+        for view in views:
+            ps = view.pose_set
+            if ps is None:
+                continue
+            check = seen[-1]
+            assert isinstance(check, ModeCheck) and check.similarity is not None
+            stats.append(equivalence_statistic(ps.modes, ps.best_mode, check.similarity))
+            labels.append(bool(view.sample["ambiguous"][_single_gt_index(view.sample, cid)]))
+            names.append(name)
+    return np.asarray(stats), np.asarray(labels, dtype=bool), np.asarray(names)
+
+
+def calibrate_render_test(
+    estimator: Any, views_per_object: int, seed: int = 0
+) -> tuple[EstimatorConfig, dict[str, Any]]:
+    """Switch an estimator to the photometric mode check and the render-equivalence
+    ambiguity test, with ``equivalence_threshold`` set to the value of best balanced accuracy
+    on validation views (:func:`render_equivalence_statistics`); returns the new config and
+    the figures that set it. Needs M > 1 (one hypothesis gives one mode)."""
+    if estimator.num_hypotheses < 2:
+        raise ValueError(
+            f"the render test compares modes; this estimator has M = {estimator.num_hypotheses}, "
+            "allowed: M >= 2"
+        )
+    if not isinstance(views_per_object, int) or views_per_object < 1:
+        raise ValueError(f"views_per_object={views_per_object!r}; allowed: an int >= 1")
+    stats, labels, names = render_equivalence_statistics(estimator, views_per_object, seed)
+    if len(stats) == 0:
+        raise ValueError("no validation view had a detection; cannot calibrate the render test")
+    threshold, bal_acc = calibrate_threshold(stats, labels)
+    pred = stats > threshold
+    calibrated = dataclasses.replace(
+        estimator.config,
+        mode_check="photometric",
+        ambiguity_test="render",
+        equivalence_threshold=threshold,
+    )
+    metrics = {
+        "equivalence_threshold": threshold,
+        "equivalence_balanced_accuracy_val": bal_acc,
+        "equivalence_accuracy_unambiguous_val": float(np.mean(~pred[~labels]))
+        if (~labels).any()
+        else None,
+        "equivalence_accuracy_ambiguous_val": float(np.mean(pred[labels]))
+        if labels.any()
+        else None,
+        "equivalence_accuracy_per_object_val": {
+            str(n): float(np.mean(pred[names == n] == labels[names == n]))
+            for n in dict.fromkeys(names.tolist())
+        },
+        "equivalence_calibration_views": int(len(stats)),
+        "equivalence_calibration_seed": int(seed),
+    }
+    return calibrated, metrics
+
+
 def calibrate_checkpoint(
-    stem: str | Path, data: Any, limit: int, command: str | None = None
+    stem: str | Path,
+    data: Any,
+    limit: int,
+    command: str | None = None,
+    ambiguity_test: str = "pca",
+    views_per_object: int = 40,
 ) -> dict[str, Any]:
     """Re-run :func:`calibrate` on an exported estimator and rewrite it in place (atomically;
-    the same weights, the new config). ``command`` is recorded as ``calibration_command``."""
+    the same weights, the new config). With ``ambiguity_test="render"`` the render test is
+    then calibrated on ``views_per_object`` validation views per object
+    (:func:`calibrate_render_test`); the PCA threshold stays calibrated as well. ``command``
+    is recorded as ``calibration_command``."""
     if not isinstance(limit, int) or limit < 1:
         raise ValueError(f"limit must be an int >= 1 (validation images), got {limit!r}")
+    if ambiguity_test not in ("pca", "render"):
+        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: 'pca', 'render'")
     est = load_estimator(stem)
     calibrated, figures = calibrate(est, data, limit)
+    if ambiguity_test == "render":
+        pca_only = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
+        from ambigrasp.perception.inference import Estimator
+
+        calibrated, render_figures = calibrate_render_test(
+            Estimator(est.model, pca_only), views_per_object
+        )
+        figures = {**figures, **render_figures}
+    else:
+        calibrated = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
     meta = Path(stem).with_suffix(".json")
     doc = json.loads(meta.read_text())
     metrics = {**doc.get("metrics", {}), **figures}

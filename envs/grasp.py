@@ -197,6 +197,8 @@ class GraspEnv(PerceivedObjectEnv):
             the true pose (white) on the rendered frames.
         support_plane: place single/multi pose estimates on the table top (the object is at
             rest whenever this env perceives); False keeps the network's depth.
+        mode_check: "contour" (default, the paper's check) or "photometric" (see
+            :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
     """
 
     def __init__(
@@ -213,6 +215,7 @@ class GraspEnv(PerceivedObjectEnv):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
+        mode_check: str = "contour",
     ):
         base = dict(
             object=object,
@@ -225,6 +228,7 @@ class GraspEnv(PerceivedObjectEnv):
             render_mode=render_mode,
             render_overlay=render_overlay,
             support_plane=support_plane,
+            mode_check=mode_check,
         )
         self._init_kwargs = dict(base, action_frame=action_frame, max_attempts=max_attempts)
         validate_choice("action_frame", action_frame, ["world", "object"])

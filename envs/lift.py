@@ -162,6 +162,8 @@ class LiftEnv(PerceivedObjectEnv):
         support_plane: place single/multi pose estimates on the table top when perceiving at
             reset (the object is at rest then; the periodic perceptions of
             ``perception_interval`` keep the network's depth, as the object may be in the hand).
+        mode_check: "contour" (default, the paper's check) or "photometric" (see
+            :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
     """
 
     def __init__(
@@ -177,6 +179,7 @@ class LiftEnv(PerceivedObjectEnv):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
+        mode_check: str = "contour",
     ):
         base = dict(
             object=object,
@@ -189,6 +192,7 @@ class LiftEnv(PerceivedObjectEnv):
             render_mode=render_mode,
             render_overlay=render_overlay,
             support_plane=support_plane,
+            mode_check=mode_check,
         )
         self._init_kwargs = dict(base, perception_interval=perception_interval)
         if (

@@ -30,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     "singular_values": "ambiguity",
     "is_ambiguous": "ambiguity",
     "ambiguity_axis": "ambiguity",
+    "equivalence_axis": "ambiguity",
     "DEFAULT_AMBIGUITY_THRESHOLD": "ambiguity",
     # clustering.py
     "mean_shift": "clustering",
@@ -55,11 +56,15 @@ _EXPORTS: dict[str, str] = {
     # verify.py
     "edge_score": "verify",
     "ContourVerifier": "verify",
+    "appearance_agreement": "verify",
+    "photometric_check": "verify",
     # poseset.py
     "PoseSet": "poseset",
     "analyze_hypotheses": "poseset",
     "backproject": "poseset",
     "ModeScorer": "poseset",
+    "ModeCheck": "poseset",
+    "equivalence_statistic": "poseset",
     # plotting.py (matplotlib, Agg)
     "plot_bingham": "plotting",
     # checkpoint.py / model.py / inference.py (torch)

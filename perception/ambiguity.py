@@ -114,3 +114,30 @@ def axis_from_reference(q: FloatArray, ref: FloatArray) -> FloatArray:
 def upper_hemisphere_set(q: ArrayLike) -> FloatArray:
     """Validated ``(M, 4)`` hypothesis set mapped to ``w >= 0`` (the paper's first step, Sec. 3.4)."""
     return _upper(validate_quaternion_set(q))
+
+
+def equivalence_axis(reference: ArrayLike, equivalents: ArrayLike) -> FloatArray:
+    """Unit ambiguity axis ``(3,)`` from poses that give the same image as ``reference``.
+
+    ``reference (4,)`` is the chosen pose and ``equivalents (E, 4)`` the poses found to look
+    the same (the render-equivalence test's modes). Each relative rotation
+    ``r_e = q_e * q_ref^-1`` turns the object about some axis; for a continuous symmetry every
+    one of them turns about the same axis ``s`` (in the quaternions' frame), whatever its angle.
+    The result is the dominant eigenvector of ``sum_e a_e a_e^T`` over the *unit* axes
+    ``a_e``: unlike :func:`ambiguity_axis`, a half-turn flip (a cylinder's end-over-end
+    symmetry, about an axis orthogonal to ``s``) then weighs no more than a small turn about
+    ``s``, and flips about different orthogonal axes spread over the plane orthogonal to ``s``
+    instead of outvoting it. Sign fixed so that the largest component is positive; ``(0, 0, 1)``
+    when every equivalent pose equals the reference.
+    """
+    ref = validate_quaternion_set(np.reshape(reference, (1, 4)), "reference")[0]
+    eq = validate_quaternion_set(equivalents, "equivalents")
+    v = _qmul(eq, _conj(ref)[None, :])[:, 1:]
+    norm = np.linalg.norm(v, axis=1)
+    keep = norm > 1e-9
+    if not keep.any():
+        return _DEGENERATE_AXIS.copy()
+    a = v[keep] / norm[keep, None]
+    _, vecs = np.linalg.eigh(a.T @ a)
+    axis = vecs[:, -1]
+    return axis * np.copysign(1.0, axis[np.argmax(np.abs(axis))])

@@ -34,6 +34,9 @@ INFERENCE_FIELDS = frozenset(
         "ambiguity_threshold",
         "meanshift_bandwidth",
         "cluster_unambiguous",
+        "mode_check",
+        "ambiguity_test",
+        "equivalence_threshold",
         "extra",
     }
 )
@@ -220,7 +223,8 @@ class Estimator:
         mode_scorer: Callable[..., Any] | None = None,
     ) -> Any:
         """Algorithm 1's pose-set analysis (``poseset.analyze_hypotheses``) of one detection
-        with this estimator's threshold, bandwidth and ``cluster_unambiguous``; camera frame."""
+        with this estimator's threshold, bandwidth, ``cluster_unambiguous`` and ambiguity
+        test; camera frame."""
         from .poseset import analyze_hypotheses
 
         cfg = self.config
@@ -236,6 +240,8 @@ class Estimator:
             score=detection.score,
             box_xyxy=detection.box_xyxy,
             cluster_unambiguous=cfg.cluster_unambiguous,
+            ambiguity_test=cfg.ambiguity_test,  # type: ignore[arg-type]
+            equivalence_threshold=cfg.equivalence_threshold,
         )
 
     def perceive(

@@ -42,6 +42,7 @@ from .anchors import generate_anchors
 
 __all__ = [
     "DEFAULT_POSE_HIDDEN",
+    "MODE_CHECKS",
     "EstimatorConfig",
     "ModelOutput",
     "MultiHypothesisSSD",
@@ -51,6 +52,9 @@ __all__ = [
 DEFAULT_POSE_HIDDEN: tuple[int, ...] = (256, 256)
 """The pose branch of new trainings and of the shipped checkpoints (``EstimatorConfig``'s own
 default stays ``()``, the linear head, so that JSONs written before the field load as such)."""
+
+MODE_CHECKS: tuple[str, ...] = ("contour", "photometric")
+"""Allowed ``EstimatorConfig.mode_check`` values."""
 
 _CONFIG_VERSION = 1
 
@@ -114,6 +118,19 @@ class EstimatorConfig:
     """Take the pose from the mean-shift modes (and the mode check) also for sets the
     ambiguity test calls unambiguous (``analyze_hypotheses``); False is the paper's
     Algorithm 1."""
+    mode_check: str = "contour"
+    """How the envs and the evaluation score each mode against the image (Algorithm 1's best
+    mode): ``"contour"`` is the paper's contour check (silhouette edges against image
+    gradients, :func:`~.verify.edge_score`); ``"photometric"`` compares the camera image with
+    a render of the scene at each mode (:func:`~.verify.photometric_check`), which also sees
+    the object's inside and lets the renders be compared with each other."""
+    ambiguity_test: str = "pca"
+    """``"pca"``: the paper's test on the hypotheses' singular values (``ambiguity_threshold``);
+    ``"render"``: ambiguous when another mode renders like the best one (needs
+    ``mode_check="photometric"``; see ``poseset.analyze_hypotheses``)."""
+    equivalence_threshold: float = 0.95
+    """Render test: agreement of two modes' renders above which they give the same image
+    (calibrated on validation renders with ground-truth labels, like ``ambiguity_threshold``)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
 
@@ -178,6 +195,16 @@ class EstimatorConfig:
         _check_range("max_detections", self.max_detections, 1, 10_000)
         _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, math.sqrt(0.5))
         _check_range("meanshift_bandwidth", self.meanshift_bandwidth, 1e-4, math.pi)
+        if self.mode_check not in MODE_CHECKS:
+            raise ValueError(f"mode_check={self.mode_check!r}; allowed: {list(MODE_CHECKS)}")
+        if self.ambiguity_test not in ("pca", "render"):
+            raise ValueError(f"ambiguity_test={self.ambiguity_test!r}; allowed: ['pca', 'render']")
+        if self.ambiguity_test == "render" and self.mode_check != "photometric":
+            raise ValueError(
+                "ambiguity_test='render' compares the renders of the photometric mode check; "
+                f"allowed with mode_check='photometric' only, got {self.mode_check!r}"
+            )
+        _check_range("equivalence_threshold", self.equivalence_threshold, 0.0, 1.0)
         if not isinstance(self.cluster_unambiguous, bool):
             raise ValueError(
                 f"cluster_unambiguous={self.cluster_unambiguous!r}; allowed: True or False"

@@ -9,13 +9,20 @@ to the frame named by ``frame`` (the OpenCV camera frame, x right, y down, z for
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .ambiguity import DEFAULT_AMBIGUITY_THRESHOLD, axis_from_reference, scatter_eigh
+from .ambiguity import (
+    DEFAULT_AMBIGUITY_THRESHOLD,
+    axis_from_reference,
+    equivalence_axis,
+    scatter_eigh,
+)
 from .clustering import DEFAULT_BANDWIDTH_RAD, _mean_shift
 from .rotations import (
     FloatArray,
@@ -33,8 +40,31 @@ from .rotations import (
 _STD_MEAN_TOL_RAD = 1e-7
 _AMBIGUOUS_MEAN_ITERS = 8
 
-ModeScorer = Callable[[FloatArray, FloatArray], ArrayLike]
-"""``(mode_rotations (K, 4), mode_translations_m (K, 3)) -> scores (K,)``; highest wins."""
+AmbiguityTest = Literal["pca", "render"]
+AMBIGUITY_TESTS: tuple[str, ...] = ("pca", "render")
+
+DEFAULT_EQUIVALENCE_THRESHOLD = 0.95
+"""Render-equivalence test: two modes' renders agreeing more than this
+(:func:`~.verify.appearance_agreement`) give the same image; re-calibrated on labelled
+renders and stored in the checkpoint config."""
+DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD = math.radians(30.0)
+"""Render-equivalence test: modes closer than this to the best mode are the same pose, not an
+alternative one (twice the mean-shift bandwidth's order: distinct modes are further apart)."""
+
+
+class ModeCheck(NamedTuple):
+    """What a render-based mode check may return instead of bare scores."""
+
+    scores: ArrayLike
+    """``(K,)`` agreement of each mode's render with the image; highest wins."""
+    similarity: ArrayLike | None = None
+    """``(K, K)`` agreement of the modes' renders with each other (symmetric, 1 on the
+    diagonal; NaN where a mode was not rendered), for the render-equivalence ambiguity test."""
+
+
+ModeScorer = Callable[[FloatArray, FloatArray], "ArrayLike | ModeCheck"]
+"""``(mode_rotations (K, 4), mode_translations_m (K, 3)) -> scores (K,)`` or a
+:class:`ModeCheck`; highest score wins."""
 
 
 def _intrinsics(k: ArrayLike) -> FloatArray:
@@ -87,10 +117,13 @@ class PoseSet:
         hypotheses: ``(M, 4)`` rotations, upper hemisphere.
         depths_m: ``(M,)`` predicted depths (z of the object origin in the camera frame).
         translations_m: ``(M, 3)`` back-projected translation of each hypothesis.
-        ambiguous: the PCA ambiguity flag (``singular_values[1] > threshold``).
+        ambiguous: the ambiguity flag: the PCA test's (``singular_values[1] > threshold``) or,
+            with ``ambiguity_test="render"`` and a mode check that compares its renders, the
+            render-equivalence test's (``equivalent_modes`` not empty).
         singular_values: ``(4,)`` normalised singular values (see ``ambiguity``).
         axis: ``(3,)`` unit ambiguity axis in ``frame`` (always computed; meaningful when
-            ``ambiguous``).
+            ``ambiguous``): from the relative rotations of the equivalent modes when the
+            render test found some, else the PCA axis of all hypotheses.
         modes: ``(K, 4)`` per-mode median rotations (K = 1 when unambiguous).
         mode_labels: ``(M,)`` mode index of each hypothesis.
         mode_translations_m: ``(K, 3)`` per-mode translation (median depth of its members).
@@ -106,6 +139,8 @@ class PoseSet:
         mode_scores: ``(K,)`` the mode check's score of each mode (highest = best agreement
             with the image; the env's check gives -1 to the modes beyond its render budget);
             NaN where no check ran (the default).
+        equivalent_modes: indices of the modes the render-equivalence test found to give the
+            same image as the best mode (empty for the PCA test and for unambiguous sets).
     """
 
     hypotheses: FloatArray
@@ -128,6 +163,7 @@ class PoseSet:
     center_px: FloatArray = field(default_factory=lambda: np.zeros(2))
     frame: str = "camera"
     mode_scores: FloatArray | None = None
+    equivalent_modes: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         f, i = np.float64, np.int64
@@ -173,6 +209,13 @@ class PoseSet:
         if not 0 <= int(self.best_mode) < k:
             raise ValueError(f"PoseSet.best_mode must lie in [0, {k}), got {self.best_mode}")
         object.__setattr__(self, "best_mode", int(self.best_mode))
+        eq = tuple(int(j) for j in self.equivalent_modes)
+        if any(not 0 <= j < k or j == self.best_mode for j in eq):
+            raise ValueError(
+                f"PoseSet.equivalent_modes must be mode indices in [0, {k}) other than "
+                f"best_mode={self.best_mode}, got {self.equivalent_modes}"
+            )
+        object.__setattr__(self, "equivalent_modes", eq)
         object.__setattr__(self, "ambiguous", bool(self.ambiguous))
         object.__setattr__(self, "class_id", int(self.class_id))
         object.__setattr__(self, "score", float(self.score))
@@ -190,6 +233,8 @@ class PoseSet:
             object.__setattr__(obj, name, value)
         if "frame" not in fields:
             object.__setattr__(obj, "frame", "camera")
+        if "equivalent_modes" not in fields:
+            object.__setattr__(obj, "equivalent_modes", ())
         if fields.get("mode_scores") is None:
             modes = fields["modes"]
             assert isinstance(modes, np.ndarray)  # _trusted's callers pass fresh arrays
@@ -259,6 +304,7 @@ class PoseSet:
             center_px=self.center_px,
             frame=frame,
             mode_scores=self.mode_scores,
+            equivalent_modes=self.equivalent_modes,
         )
 
 
@@ -282,6 +328,9 @@ def analyze_hypotheses(
     score: float = 1.0,
     box_xyxy: ArrayLike | None = None,
     cluster_unambiguous: bool = False,
+    ambiguity_test: AmbiguityTest = "pca",
+    equivalence_threshold: float = DEFAULT_EQUIVALENCE_THRESHOLD,
+    equivalence_min_angle_rad: float = DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD,
 ) -> PoseSet:
     """Algorithm "Pose Inference" (seed paper supplement) for one detection.
 
@@ -301,6 +350,16 @@ def analyze_hypotheses(
     mode check instead of a median across them. The paper's test assumes the hypotheses of
     unambiguous views collapse; use this where they do not (see assets/checkpoints/README.md).
 
+    ``ambiguity_test="render"`` (ours; the paper's test needs hypotheses that collapse on
+    unambiguous views) also takes every pose from the modes, and decides ambiguity after the
+    mode check: when ``mode_scorer`` returns a :class:`ModeCheck` with the similarity of its
+    renders, the set is ambiguous exactly when some other mode, at least
+    ``equivalence_min_angle_rad`` from the best one, renders like it (similarity above
+    ``equivalence_threshold``): a different pose gives the same image. Those modes are the
+    set's ``equivalent_modes`` and the axis comes from their relative rotations
+    (:func:`~.ambiguity.equivalence_axis`). Without such a similarity (no scorer, or bare
+    scores) the PCA flag and axis are kept.
+
     Args:
         quats: ``(M, 4)`` w-x-y-z rotation hypotheses (object -> camera), any signs.
         depths_m: ``(M,)`` depth hypotheses, metres, > 0.
@@ -311,6 +370,11 @@ def analyze_hypotheses(
         mode_scorer: optional ``(K, 4), (K, 3) -> (K,)`` scores, highest wins.
         class_id, score, box_xyxy: carried into the ``PoseSet`` (box defaults to zeros).
         cluster_unambiguous: take the pose from the modes whatever the flag (see above).
+        ambiguity_test: ``"pca"`` (the paper's) or ``"render"`` (see above).
+        equivalence_threshold: render test: similarity above which two renders are the same
+            image, in [0, 1].
+        equivalence_min_angle_rad: render test: smallest rotation from the best mode of a mode
+            that counts as another pose, in (0, pi].
     """
     q = _upper(validate_quaternion_set(quats, "quats"))
     m = q.shape[0]
@@ -321,13 +385,23 @@ def analyze_hypotheses(
         raise ValueError(f"threshold must be in [0, 1/sqrt(2)], got {threshold!r}")
     if not (np.isfinite(bandwidth) and 0.0 < bandwidth <= np.pi):
         raise ValueError(f"bandwidth must be in (0, pi] radians, got {bandwidth!r}")
+    if ambiguity_test not in AMBIGUITY_TESTS:
+        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: {list(AMBIGUITY_TESTS)}")
+    if not (np.isfinite(equivalence_threshold) and 0.0 <= equivalence_threshold <= 1.0):
+        raise ValueError(f"equivalence_threshold={equivalence_threshold!r}; allowed: [0, 1]")
+    if not (np.isfinite(equivalence_min_angle_rad) and 0.0 < equivalence_min_angle_rad <= np.pi):
+        raise ValueError(
+            f"equivalence_min_angle_rad={equivalence_min_angle_rad!r}; allowed: (0, pi] radians"
+        )
+    render_test = ambiguity_test == "render"
     ray = backproject(center_px, 1.0, K)
     vals, vecs = scatter_eigh(q)
     sv = np.sqrt(vals)
     ambiguous = bool(sv[1] > threshold)
     axis = axis_from_reference(q, vecs[:, 0])
     ones = np.ones(m)
-    if ambiguous or cluster_unambiguous:
+    equivalent: tuple[int, ...] = ()
+    if ambiguous or cluster_unambiguous or render_test:
         modes, labels = _mean_shift(q, float(bandwidth), 300)
         k = modes.shape[0]
         counts = np.bincount(labels, minlength=k)
@@ -337,13 +411,22 @@ def analyze_hypotheses(
         if mode_scorer is None:
             best = int(np.argmax(weights))
         else:
-            scores = np.asarray(mode_scorer(modes.copy(), mode_t.copy()), dtype=np.float64)
+            result = mode_scorer(modes.copy(), mode_t.copy())
+            check = result if isinstance(result, ModeCheck) else ModeCheck(result)
+            scores = np.asarray(check.scores, dtype=np.float64)
             if scores.shape != (k,) or not np.all(np.isfinite(scores)):
                 raise ValueError(
                     f"mode_scorer must return {k} finite scores (one per mode), got {scores}"
                 )
             best = int(np.argmax(scores))
             mode_scores = scores.copy()
+            if render_test and check.similarity is not None:
+                equivalent = _equivalent_modes(
+                    modes, best, check.similarity, equivalence_threshold, equivalence_min_angle_rad
+                )
+                ambiguous = bool(equivalent)
+                if ambiguous:
+                    axis = equivalence_axis(modes[best], modes[list(equivalent)])
         # The Karcher mean for the spread starts from the chordal mean (the top eigenvector).
         # Multi-modal sets converge slowly and the RMS angle is flat near the mean, so the
         # iterations are capped: the spread only needs to say "large".
@@ -382,7 +465,71 @@ def analyze_hypotheses(
         box_xyxy=box,
         center_px=np.array(center_px, dtype=np.float64),
         mode_scores=mode_scores,
+        equivalent_modes=equivalent,
     )
 
 
-__all__ = ["ModeScorer", "PoseSet", "analyze_hypotheses", "backproject"]
+def _far_similarity(
+    modes: FloatArray, best: int, similarity: ArrayLike, min_angle: float
+) -> FloatArray:
+    """``(K,)`` render agreement of each mode with ``modes[best]``; -inf for the best mode,
+    for modes closer than ``min_angle`` to it and for modes not rendered (NaN)."""
+    k = modes.shape[0]
+    sim = np.asarray(similarity, dtype=np.float64)
+    if sim.shape != (k, k) or np.any(np.isinf(sim)):
+        raise ValueError(
+            f"ModeCheck.similarity must be a ({k}, {k}) matrix without infinities (NaN = not "
+            f"rendered), got shape {sim.shape}"
+        )
+    row = np.nan_to_num(sim[best], nan=-np.inf)
+    far = _geodesic(modes[best][None, :], modes) >= min_angle
+    far[best] = False
+    return np.where(far, row, -np.inf)
+
+
+def _equivalent_modes(
+    modes: FloatArray, best: int, similarity: ArrayLike, threshold: float, min_angle: float
+) -> tuple[int, ...]:
+    """Modes at least ``min_angle`` from ``modes[best]`` whose render agrees with the best
+    mode's above ``threshold`` (the render-equivalence test)."""
+    row = _far_similarity(modes, best, similarity, min_angle)
+    return tuple(int(j) for j in np.flatnonzero(row > threshold))
+
+
+def equivalence_statistic(
+    modes: ArrayLike,
+    best: int,
+    similarity: ArrayLike,
+    min_angle_rad: float = DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD,
+) -> float:
+    """The render-equivalence test's statistic: the highest render agreement with the best
+    mode of any mode at least ``min_angle_rad`` from it (0.0 when there is none). The test
+    calls a set ambiguous when this exceeds ``equivalence_threshold``; calibration
+    thresholds it against ground-truth labels.
+
+    Args:
+        modes: ``(K, 4)`` mode rotations (w-x-y-z).
+        best: index of the chosen mode.
+        similarity: ``(K, K)`` :attr:`ModeCheck.similarity`.
+        min_angle_rad: see ``analyze_hypotheses``' ``equivalence_min_angle_rad``.
+    """
+    q = validate_quaternion_set(modes, "modes")
+    if not 0 <= int(best) < q.shape[0]:
+        raise ValueError(f"best={best!r}; allowed: a mode index in [0, {q.shape[0]})")
+    row = _far_similarity(q, int(best), similarity, float(min_angle_rad))
+    top = float(row.max())
+    return max(top, 0.0) if np.isfinite(top) else 0.0
+
+
+__all__ = [
+    "AMBIGUITY_TESTS",
+    "DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD",
+    "DEFAULT_EQUIVALENCE_THRESHOLD",
+    "AmbiguityTest",
+    "ModeCheck",
+    "ModeScorer",
+    "PoseSet",
+    "analyze_hypotheses",
+    "backproject",
+    "equivalence_statistic",
+]

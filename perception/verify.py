@@ -178,3 +178,96 @@ class ContourVerifier:
         dot = np.abs(rx[edges] * ox + ry[edges] * oy)
         cos = np.divide(dot, r_mag[edges] * o_mag, out=np.zeros(count), where=o_mag > _OBS_EPS)
         return float(np.clip(cos, 0.0, 1.0).sum() / count)
+
+
+def _rgb(image: ArrayLike, name: str) -> NDArray[np.float32]:
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
+        raise ValueError(f"{name} must be a uint8 RGB image (H, W, 3), got {arr.dtype} {arr.shape}")
+    return arr.astype(np.float32)
+
+
+def appearance_agreement(a: ArrayLike, b: ArrayLike, region: ArrayLike) -> float:
+    """Photometric agreement in ``[0, 1]`` of two RGB images over ``region``:
+    ``1 - mean |a - b| / 255`` over the region's pixels and the three channels.
+
+    The photometric mode check (``mode_check="photometric"``) compares the camera image with
+    a render of the *whole scene* with the object at each mode, over one region shared by all
+    modes (the box around the union of their silhouettes), so the scores rank the modes on the
+    same pixels; the render-equivalence ambiguity test compares two modes' renders with each
+    other over the union of their silhouettes. Unlike the contour check it sees the object's
+    inside (a cup's opening, a handle in front of the body, a painted mark), which the
+    silhouette alone cannot tell apart from an upside-down or turned pose.
+
+    Args:
+        a, b: uint8 RGB images ``(H, W, 3)`` of the same size.
+        region: boolean ``(H, W)`` mask of the pixels to compare.
+
+    Returns:
+        The agreement; 0.0 for an empty region.
+    """
+    x, y = _rgb(a, "a"), _rgb(b, "b")
+    if x.shape != y.shape:
+        raise ValueError(f"a and b must have the same size, got {x.shape} and {y.shape}")
+    m = np.asarray(region).astype(bool, copy=False)
+    if m.shape != x.shape[:2]:
+        raise ValueError(f"region must have shape {x.shape[:2]} (the image size), got {m.shape}")
+    n = int(np.count_nonzero(m))
+    if n == 0:
+        return 0.0
+    return float(1.0 - np.abs(x[m] - y[m]).mean() / 255.0)
+
+
+def box_region(masks: ArrayLike) -> NDArray[np.bool_]:
+    """Boolean ``(H, W)`` box around the union of ``masks (K, H, W)`` (all False if empty):
+    the shared region of the photometric mode check."""
+    m = np.asarray(masks).astype(bool, copy=False)
+    if m.ndim != 3:
+        raise ValueError(f"masks must be (K, H, W) booleans, got shape {m.shape}")
+    union = m.any(axis=0)
+    out = np.zeros_like(union)
+    rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
+    if rows.size:
+        out[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] = True
+    return out
+
+
+def photometric_check(
+    observed: ArrayLike, renders: ArrayLike, masks: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The photometric mode check of K candidate poses against one camera image.
+
+    Args:
+        observed: the camera image, uint8 RGB ``(H, W, 3)``.
+        renders: ``(K, H, W, 3)`` uint8 renders of the scene with the object at each pose.
+        masks: ``(K, H, W)`` boolean silhouettes of the object in each render.
+
+    Returns:
+        ``scores (K,)``: :func:`appearance_agreement` of the image with each render over
+        :func:`box_region` of all silhouettes; ``similarity (K, K)``: the agreement of each
+        pair of renders over the union of their two silhouettes (1 on the diagonal).
+    """
+    obs = _rgb(observed, "observed")
+    ren = np.asarray(renders)
+    m = np.asarray(masks).astype(bool, copy=False)
+    if ren.ndim != 4 or ren.shape[1:] != obs.shape or ren.dtype != np.uint8:
+        raise ValueError(
+            f"renders must be uint8 (K, {obs.shape[0]}, {obs.shape[1]}, 3), got {ren.dtype} "
+            f"{ren.shape}"
+        )
+    if m.shape != ren.shape[:3]:
+        raise ValueError(f"masks must have shape {ren.shape[:3]}, got {m.shape}")
+    k = ren.shape[0]
+    region = box_region(m)
+    r = ren.astype(np.float32)
+    n = max(int(np.count_nonzero(region)), 1)
+    diff = np.abs(r[:, region] - obs[region][None]).reshape(k, -1)
+    scores = 1.0 - diff.sum(axis=1) / (255.0 * 3 * n) if region.any() else np.zeros(k)
+    sim = np.eye(k)
+    for i in range(k):
+        for j in range(i + 1, k):
+            union = m[i] | m[j]
+            u = int(np.count_nonzero(union))
+            s = 1.0 - np.abs(r[i][union] - r[j][union]).mean() / 255.0 if u else 0.0
+            sim[i, j] = sim[j, i] = s
+    return scores.astype(np.float64), sim

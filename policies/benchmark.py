@@ -35,6 +35,7 @@ UNITS: dict[str, str] = {
     "analysis_ms_m30": "ms/set",
     "perception_ms_per_frame": "ms/frame",
     "estimator_algorithm1_ms_m30": "ms/image",
+    "estimator_algorithm1_photometric_ms_m30": "ms/image",
     "meanshift_speedup_vs_sklearn": "x",
     "grasp_steps_per_s_oracle": "env steps/s",
     "grasp_steps_per_s_multi": "env steps/s",
@@ -154,7 +155,8 @@ def bench_perception(quick: bool) -> dict[str, float]:
     out["analysis_ms_m30"] = analysis["analysis_ms_m30"]
     out["meanshift_speedup_vs_sklearn"] = analysis["meanshift_speedup_vs_sklearn"]
     est, _ = _estimator("multi")
-    perceiver = EstimatorPerceiver(est, env)
+    # The envs' default mode check: the paper's contour check.
+    perceiver = EstimatorPerceiver(est, env, mode_check="contour")
     cam = env.renderer.camera_pose(env.scene.data)
     K = env.renderer.K
 
@@ -169,6 +171,12 @@ def bench_perception(quick: bool) -> dict[str, float]:
     # 2-core machine wanders by ~1 ms.
     out["estimator_algorithm1_ms_m30"] = median_ms(
         lambda: perceiver.perceive(image, K, cam, "box"), 3 * reps
+    )
+    # The same with the photometric check (an RGB render per verified mode) and, for a
+    # checkpoint calibrated for it, the render-equivalence test: no target, the price of it.
+    photometric = EstimatorPerceiver(est, env, mode_check="photometric")
+    out["estimator_algorithm1_photometric_ms_m30"] = median_ms(
+        lambda: photometric.perceive(image, K, cam, "box"), reps
     )
     out["estimators_trained"] = float(trained["single"] and trained["multi"])
     env.close()

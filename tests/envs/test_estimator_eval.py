@@ -26,6 +26,7 @@ from ambigrasp.perception.inference import RawDetection
 from ambigrasp.perception.poseset import analyze_hypotheses
 from ambigrasp.perception.rotations import (
     axis_angle_to_quat,
+    geodesic_distance,
     matrix_to_quat,
     quat_multiply,
     quat_to_matrix,
@@ -246,3 +247,50 @@ def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
         assert json.loads((out / f"estimator_{table}.json").read_text())
         assert (out / f"estimator_{table}.md").read_text().startswith("Command: `")
     assert len(list((tmp_path / "records").glob("tiny-*.json"))) == 1  # multi = single: once
+
+
+def test_mode_check_overrides_and_the_photometric_eval(tiny_checkpoint, tmp_path) -> None:
+    from ambigrasp.cli import main
+    from ambigrasp.envs.estimator_eval import iterate_views, load_for_evaluation
+
+    est, _ = load_for_evaluation(str(tiny_checkpoint), None, "photometric", "render")
+    assert (est.config.mode_check, est.config.ambiguity_test) == ("photometric", "render")
+    back, _ = load_for_evaluation(str(tiny_checkpoint), None, "contour")
+    assert (back.config.mode_check, back.config.ambiguity_test) == ("contour", "pca")
+    with pytest.raises(ValueError, match="allowed with mode_check='photometric' only"):
+        load_for_evaluation(str(tiny_checkpoint), None, "contour", "render")
+    # Every view's best mode is the photometric check's top score, and the modes the render
+    # test calls equivalent are other modes at least 30 deg from it.
+    shipped, _ = load_for_evaluation("multi", None, "photometric", "render")
+    for view in iterate_views(shipped, "cube", range(3), 0):
+        ps = view.pose_set
+        assert ps is not None and np.all(np.isfinite(ps.mode_scores))
+        assert np.all((ps.mode_scores >= 0.0) & (ps.mode_scores <= 1.0))
+        assert ps.mode_scores[ps.best_mode] == ps.mode_scores.max()
+        assert ps.ambiguous == bool(ps.equivalent_modes)  # a cube always is
+        assert ps.best_mode not in ps.equivalent_modes
+        for j in ps.equivalent_modes:
+            assert geodesic_distance(ps.modes[j], ps.rotation) >= np.radians(30.0) - 1e-9
+    out = tmp_path / "eval.json"
+    argv = ["eval-estimator", "--checkpoint", str(tiny_checkpoint), "--objects", "cup"]
+    argv += ["--num-images", "2", "--mode-check", "photometric", "--ambiguity-test", "render"]
+    assert main([*argv, "--json", str(out), "--quiet"]) == 0
+    m = json.loads(out.read_text())["per_object"]["cup"]
+    assert m["images"] == 2 and 0.0 <= m["ambiguity_accuracy"] <= 1.0
+
+
+def test_render_test_calibration_on_validation_views() -> None:
+    from ambigrasp.envs.estimator_training import calibrate_render_test
+    from ambigrasp.perception.checkpoint import load_estimator
+
+    est = load_estimator("assets/checkpoints/multi")
+    cfg, figures = calibrate_render_test(est, 2)
+    assert (cfg.mode_check, cfg.ambiguity_test) == ("photometric", "render")
+    assert cfg.equivalence_threshold == figures["equivalence_threshold"]
+    assert 0.05 <= cfg.equivalence_threshold <= 1.0
+    assert 8 <= figures["equivalence_calibration_views"] <= 16  # 2 views of 8 objects
+    assert 0.5 <= figures["equivalence_balanced_accuracy_val"] <= 1.0
+    with pytest.raises(ValueError, match="M = 1, allowed: M >= 2"):
+        calibrate_render_test(load_estimator("assets/checkpoints/single"), 2)
+    with pytest.raises(ValueError, match="views_per_object=0; allowed"):
+        calibrate_render_test(est, 0)

@@ -78,6 +78,17 @@ def test_train_estimator_cli_smoke(tmp_path):
         meta["metrics"]["ambiguity_calibration_objects"] == figures["ambiguity_calibration_objects"]
     )
     assert meta["command"] == doc["command"]
+    # --ambiguity-test render needs detections to compare modes; 20 smoke steps give none, so
+    # it stops with an error naming why and leaves the checkpoint as it was.
+    before = export.with_suffix(".json").read_bytes()
+    with pytest.raises(ValueError, match="no validation view had a detection"):
+        main(
+            [
+                "calibrate-estimator", "--checkpoint", str(export), "--val", str(val),
+                "--images", "6", "--ambiguity-test", "render", "--views", "1",
+            ]
+        )  # fmt: skip
+    assert export.with_suffix(".json").read_bytes() == before
     with pytest.raises(ValueError, match="limit must be an int >= 1"):
         main(
             ["calibrate-estimator", "--checkpoint", str(export), "--val", str(val), "--images", "0"]

@@ -163,3 +163,45 @@ def test_mode_scores_reach_the_observation() -> None:
     finally:
         env.close()
         oracle.close()
+
+
+def test_photometric_mode_check_in_the_env() -> None:
+    """The env's photometric check renders the whole scene with the object at each of the
+    first ``max_verified_modes`` modes: at the true pose the render *is* the camera image."""
+    from ambigrasp.perception.poseset import ModeCheck
+
+    env = GraspEnv(object="asym_bracket", perception="multi", randomize=False)
+    try:
+        env.reset(seed=0)
+        base = env._perceiver
+        assert isinstance(base, EstimatorPerceiver)
+        p = EstimatorPerceiver(base.estimator, env, mode_check="photometric")
+        assert p.estimator.config.mode_check == "photometric"
+        image, cam = env._last_image, env.renderer.camera_pose(env.scene.data)
+        t_w, q_w = env.scene.object_pose("asym_bracket")
+        r_cw = cam.R_world_cam.T
+        q_cam = matrix_to_quat(r_cw @ quat_to_matrix(q_w))
+        t_cam = r_cw @ (np.asarray(t_w) - cam.t_world_cam)
+        turns = [
+            matrix_to_quat(quat_to_matrix(_axis_quat([0, 0, 1], a)) @ quat_to_matrix(q_cam))
+            for a in (1.5, 2.5, 3.0, 0.8, 2.0)
+        ]
+        quats = np.stack([turns[0], q_cam, *turns[1:]])
+        ts = np.repeat(t_cam[None], 6, axis=0)
+        check = p.photometric_scores(image, cam, "asym_bracket", quats, ts)
+        assert isinstance(check, ModeCheck)
+        scores, sim = np.asarray(check.scores), np.asarray(check.similarity)
+        assert scores[1] == pytest.approx(1.0, abs=1e-9) and int(np.argmax(scores)) == 1
+        assert np.all(scores[:4] < 1.0 + 1e-12) and np.all(scores[4:] == -1.0)  # 4 rendered
+        assert np.isnan(sim[4:]).all() and np.isnan(sim[:, 4:]).all()
+        np.testing.assert_allclose(sim[:4, :4], sim[:4, :4].T)
+        assert np.all(sim[:4, :4] <= 1.0) and np.all(np.diag(sim[:4, :4]) == 1.0)
+        # Contour on an estimator set up for the render test falls back to the PCA test.
+        render_est = base.estimator.replace(mode_check="photometric", ambiguity_test="render")
+        contour = EstimatorPerceiver(render_est, env, mode_check="contour")
+        assert contour.estimator.config.ambiguity_test == "pca"
+        assert EstimatorPerceiver(render_est, env).mode_check == "photometric"
+        with pytest.raises(ValueError, match="mode_check='edges'; allowed"):
+            EstimatorPerceiver(base.estimator, env, mode_check="edges")
+    finally:
+        env.close()

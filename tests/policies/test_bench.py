@@ -30,7 +30,7 @@ REQUIRED = (
     "estimator_train_images_per_s",
     "peak_rss_mb",
 )
-EXTRA = ("estimator_algorithm1_ms_m30",)
+EXTRA = ("estimator_algorithm1_ms_m30", "estimator_algorithm1_photometric_ms_m30")
 
 
 def _fake_parts(monkeypatch: pytest.MonkeyPatch, values: dict[str, float]) -> None:
@@ -77,8 +77,11 @@ def test_perception_figures_are_measured_on_the_shipped_estimators() -> None:
         "meanshift_speedup_vs_sklearn",
         "perception_ms_per_frame",
         "estimator_algorithm1_ms_m30",
+        "estimator_algorithm1_photometric_ms_m30",
     ):
         assert math.isfinite(fig[name]) and fig[name] > 0, name
     assert fig["estimators_trained"] == 1.0  # the shipped checkpoints, not stand-ins
     # A frame is the render plus CNN + Algorithm 1 on it: never cheaper than the CNN alone.
     assert fig["perception_ms_per_frame"] > fig["estimator_ms_m30"]
+    # The photometric check adds an RGB render per verified mode to the contour check's work.
+    assert fig["estimator_algorithm1_photometric_ms_m30"] > fig["estimator_ms_m30"]
