@@ -205,3 +205,25 @@ def test_photometric_mode_check_in_the_env() -> None:
             EstimatorPerceiver(base.estimator, env, mode_check="edges")
     finally:
         env.close()
+
+
+def test_env_mode_check_option() -> None:
+    """``mode_check="photometric"`` reaches the env's perceiver, with the shipped checkpoint's
+    render test: the asymmetric bracket is seen as unambiguous; the default is the paper's
+    contour check with the PCA test."""
+    photometric = GraspEnv(object="asym_bracket", perception="multi", mode_check="photometric")
+    default = GraspEnv(object="asym_bracket", perception="multi")
+    try:
+        obs, _ = photometric.reset(seed=0)
+        p = photometric._perceiver
+        assert isinstance(p, EstimatorPerceiver)
+        assert (p.mode_check, p.estimator.config.ambiguity_test) == ("photometric", "render")
+        assert obs["ambiguity"][0] == 0.0 and photometric._pose_set.equivalent_modes == ()
+        d = default._perceiver
+        assert isinstance(d, EstimatorPerceiver)
+        assert (d.mode_check, d.estimator.config.ambiguity_test) == ("contour", "pca")
+    finally:
+        photometric.close()
+        default.close()
+    with pytest.raises(ValueError, match="mode_check must be one of"):
+        GraspEnv(object="cube", mode_check="shiny")
