@@ -247,7 +247,11 @@ def photometric_check(
         :func:`box_region` of all silhouettes; ``similarity (K, K)``: the agreement of each
         pair of renders over the union of their two silhouettes (1 on the diagonal).
     """
-    obs = _rgb(observed, "observed")
+    obs = np.asarray(observed)
+    if obs.ndim != 3 or obs.shape[2] != 3 or obs.dtype != np.uint8:
+        raise ValueError(
+            f"observed must be a uint8 RGB image (H, W, 3), got {obs.dtype} {obs.shape}"
+        )
     ren = np.asarray(renders)
     m = np.asarray(masks).astype(bool, copy=False)
     if ren.ndim != 4 or ren.shape[1:] != obs.shape or ren.dtype != np.uint8:
@@ -258,16 +262,21 @@ def photometric_check(
     if m.shape != ren.shape[:3]:
         raise ValueError(f"masks must have shape {ren.shape[:3]}, got {m.shape}")
     k = ren.shape[0]
-    region = box_region(m)
-    r = ren.astype(np.float32)
-    n = max(int(np.count_nonzero(region)), 1)
-    diff = np.abs(r[:, region] - obs[region][None]).reshape(k, -1)
-    scores = 1.0 - diff.sum(axis=1) / (255.0 * 3 * n) if region.any() else np.zeros(k)
     sim = np.eye(k)
+    union = m.any(axis=0)
+    rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
+    if rows.size == 0:
+        return np.zeros(k), sim
+    # Everything below happens in the box (box_region): no pixel outside it is ever compared.
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    r = ren[:, box[0], box[1]].astype(np.int16)
+    diff = np.abs(r - obs[box].astype(np.int16)[None])
+    scores = 1.0 - diff.reshape(k, -1).sum(axis=1) / (255.0 * diff[0].size)
+    mc = m[:, box[0], box[1]]
     for i in range(k):
         for j in range(i + 1, k):
-            union = m[i] | m[j]
-            u = int(np.count_nonzero(union))
-            s = 1.0 - np.abs(r[i][union] - r[j][union]).mean() / 255.0 if u else 0.0
-            sim[i, j] = sim[j, i] = s
+            u = mc[i] | mc[j]
+            n = int(np.count_nonzero(u))
+            s_ij = 1.0 - np.abs(r[i][u] - r[j][u]).sum() / (255.0 * 3 * n) if n else 0.0
+            sim[i, j] = sim[j, i] = s_ij
     return scores.astype(np.float64), sim
