@@ -116,27 +116,39 @@ def upper_hemisphere_set(q: ArrayLike) -> FloatArray:
     return _upper(validate_quaternion_set(q))
 
 
+HALF_TURN_RAD = np.deg2rad(150.0)
+"""``equivalence_axis``: relative rotations at least this large count as half turns (flips)."""
+
+
 def equivalence_axis(reference: ArrayLike, equivalents: ArrayLike) -> FloatArray:
     """Unit ambiguity axis ``(3,)`` from poses that give the same image as ``reference``.
 
     ``reference (4,)`` is the chosen pose and ``equivalents (E, 4)`` the poses found to look
-    the same (the render-equivalence test's modes). Each relative rotation
-    ``r_e = q_e * q_ref^-1`` turns the object about some axis; for a continuous symmetry every
-    one of them turns about the same axis ``s`` (in the quaternions' frame), whatever its angle.
-    The result is the dominant eigenvector of ``sum_e a_e a_e^T`` over the *unit* axes
-    ``a_e``: unlike :func:`ambiguity_axis`, a half-turn flip (a cylinder's end-over-end
-    symmetry, about an axis orthogonal to ``s``) then weighs no more than a small turn about
-    ``s``, and flips about different orthogonal axes spread over the plane orthogonal to ``s``
-    instead of outvoting it. Sign fixed so that the largest component is positive; ``(0, 0, 1)``
-    when every equivalent pose equals the reference.
+    the same (the render-equivalence test's modes). Any two of these poses differ by a
+    symmetry of the view, ``q_j = r_ij * q_i``: for a continuous symmetry about an axis ``s``
+    (in the quaternions' frame) ``r_ij`` is a turn about ``s`` or, for an object that may also
+    be turned end over end (a cylinder), a half turn about an axis orthogonal to ``s``; for a
+    two-fold symmetry it is the half turn about ``s`` itself. So the axes of all pairwise
+    ``r_ij`` are collected (two flips about different axes compose to a turn about ``s``);
+    when some of them are turns smaller than :data:`HALF_TURN_RAD` only those are kept,
+    otherwise the half turns are. The result is the dominant eigenvector of ``sum a a^T`` over
+    the kept *unit* axes ``a`` (a small turn weighs as much as a flip), its sign fixed so that
+    the largest component is positive; ``(0, 0, 1)`` when every pose equals the reference.
     """
-    ref = validate_quaternion_set(np.reshape(reference, (1, 4)), "reference")[0]
+    ref = validate_quaternion_set(np.reshape(reference, (1, 4)), "reference")
     eq = validate_quaternion_set(equivalents, "equivalents")
-    v = _qmul(eq, _conj(ref)[None, :])[:, 1:]
+    poses = np.concatenate([ref, eq])
+    i, j = np.triu_indices(len(poses), k=1)
+    rel = _qmul(poses[j], _conj(poses[i]))
+    v = rel[:, 1:]
     norm = np.linalg.norm(v, axis=1)
+    angle = 2.0 * np.arctan2(norm, np.abs(rel[:, 0]))
     keep = norm > 1e-9
     if not keep.any():
         return _DEGENERATE_AXIS.copy()
+    turns = keep & (angle < HALF_TURN_RAD)
+    if turns.any():
+        keep = turns
     a = v[keep] / norm[keep, None]
     _, vecs = np.linalg.eigh(a.T @ a)
     axis = vecs[:, -1]

@@ -421,12 +421,15 @@ def analyze_hypotheses(
             best = int(np.argmax(scores))
             mode_scores = scores.copy()
             if render_test and check.similarity is not None:
-                equivalent = _equivalent_modes(
-                    modes, best, check.similarity, equivalence_threshold, equivalence_min_angle_rad
-                )
+                row = _far_similarity(modes, best, check.similarity, equivalence_min_angle_rad)
+                equivalent = tuple(int(j) for j in np.flatnonzero(row > equivalence_threshold))
                 ambiguous = bool(equivalent)
                 if ambiguous:
                     axis = equivalence_axis(modes[best], modes[list(equivalent)])
+                elif np.isfinite(row.max()):
+                    # No equivalent pose: the axis of the likeliest confusion, the far mode
+                    # that renders most like the best one.
+                    axis = equivalence_axis(modes[best], modes[[int(np.argmax(row))]])
         # The Karcher mean for the spread starts from the chordal mean (the top eigenvector).
         # Multi-modal sets converge slowly and the RMS angle is flat near the mean, so the
         # iterations are capped: the spread only needs to say "large".
@@ -485,15 +488,6 @@ def _far_similarity(
     far = _geodesic(modes[best][None, :], modes) >= min_angle
     far[best] = False
     return np.where(far, row, -np.inf)
-
-
-def _equivalent_modes(
-    modes: FloatArray, best: int, similarity: ArrayLike, threshold: float, min_angle: float
-) -> tuple[int, ...]:
-    """Modes at least ``min_angle`` from ``modes[best]`` whose render agrees with the best
-    mode's above ``threshold`` (the render-equivalence test)."""
-    row = _far_similarity(modes, best, similarity, min_angle)
-    return tuple(int(j) for j in np.flatnonzero(row > threshold))
 
 
 def equivalence_statistic(

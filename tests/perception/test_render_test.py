@@ -97,6 +97,8 @@ def test_render_test_decides_ambiguity_and_axis() -> None:
     np.testing.assert_allclose(np.abs(same.axis), [0.0, 0.0, 1.0], atol=0.05)
     differ = P.analyze_hypotheses(q, d, [64.0, 60.0], K, mode_scorer=_check(0.5), **kw)
     assert not differ.ambiguous and differ.equivalent_modes == ()
+    # Not ambiguous, the axis is still the likeliest confusion's: the other mode differs about z.
+    np.testing.assert_allclose(np.abs(differ.axis), [0.0, 0.0, 1.0], atol=0.05)
     # Bare scores carry no similarity: the PCA flag stays (here: unambiguous).
     bare = P.analyze_hypotheses(
         q, d, [64.0, 60.0], K, mode_scorer=lambda m, t: _check(1.0)(m, t).scores, **kw
@@ -185,6 +187,17 @@ def test_equivalence_axis_of_an_arc_with_flips() -> None:
     flips = [R.quat_multiply(R.axis_angle_to_quat(ortho, math.pi), ref)]
     axis = equivalence_axis(ref, np.stack(turns + flips))
     assert abs(float(axis @ s)) > 0.99
+    # Two flips about different axes orthogonal to s, no turn: the flips' relative rotation is
+    # a turn about s (twice the angle between their axes), which wins over the flips.
+    other = np.cross(s, ortho)
+    tilted = np.cos(0.7) * ortho / np.linalg.norm(ortho) + np.sin(0.7) * other / np.linalg.norm(
+        other
+    )
+    two_flips = [R.quat_multiply(R.axis_angle_to_quat(ax, math.pi), ref) for ax in (ortho, tilted)]
+    assert abs(float(equivalence_axis(ref, np.stack(two_flips)) @ s)) > 0.999
+    # A two-fold symmetry alone: the half turn's own axis.
+    half = R.quat_multiply(R.axis_angle_to_quat(s, math.pi), ref)
+    assert abs(float(equivalence_axis(ref, half[None]) @ s)) > 0.999
     np.testing.assert_array_equal(equivalence_axis(ref, ref[None]), [0.0, 0.0, 1.0])
 
 
