@@ -126,15 +126,31 @@ class Evaluations:
         return result
 
     def _disk_path(self, stem: Path, objects: Sequence[str]) -> Path | None:
-        """Per-view records on disk, keyed by the weights' content and the protocol."""
+        """Per-view records on disk, keyed by the weights' content, the protocol and the code
+        that computes them (perception and envs sources), so that a change to either never
+        reuses stale records."""
         if self.records_dir is None:
             return None
         h = hashlib.sha256(stem.with_suffix(".safetensors").read_bytes())
         h.update(stem.with_suffix(".json").read_bytes())
+        h.update(_code_fingerprint())
         h.update(
             json.dumps([list(objects), self.num_images, self.seed, self.score_threshold]).encode()
         )
         return self.records_dir / f"{stem.name}-{h.hexdigest()[:16]}.json"
+
+
+def _code_fingerprint() -> bytes:
+    """sha256 of the sources of ``ambigrasp.perception`` and ``ambigrasp.envs``."""
+    import ambigrasp.envs
+    import ambigrasp.perception
+
+    h = hashlib.sha256()
+    for pkg in (ambigrasp.perception, ambigrasp.envs):
+        for f in sorted(Path(pkg.__file__).parent.glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.digest()
 
 
 def toy_table(multi: EvaluationResult, single: EvaluationResult | None) -> tuple[dict, str]:

@@ -247,6 +247,11 @@ def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
         assert json.loads((out / f"estimator_{table}.json").read_text())
         assert (out / f"estimator_{table}.md").read_text().startswith("Command: `")
     assert len(list((tmp_path / "records").glob("tiny-*.json"))) == 1  # multi = single: once
+    # Records are keyed by the code too: a change to perception or envs never reuses them.
+    ev = module.Evaluations(1, 0, False, None, tmp_path / "records")
+    key = ev._disk_path(tiny_checkpoint, ["cup"])
+    module._code_fingerprint = lambda: b"other code"
+    assert ev._disk_path(tiny_checkpoint, ["cup"]) != key
 
 
 def test_mode_check_overrides_and_the_photometric_eval(tiny_checkpoint, tmp_path) -> None:
