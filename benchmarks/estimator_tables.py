@@ -270,6 +270,24 @@ def reliability_tables(multi: EvaluationResult) -> tuple[dict, str]:
             for r in bins
         ],
     )
+    agreement = reliability_bins([r for r in every if r.detected], 4, key="mode_score")
+    if agreement:
+        md += (
+            "\nOurs: all detected views binned by the mode check's agreement of the chosen mode "
+            "with the image (`PoseSet.mode_scores[best_mode]`; quartiles, lowest first):\n\n"
+        )
+        md += markdown_table(
+            ["Bin", "Agreement range", "Views", *header[1:]],
+            [
+                [
+                    str(r["bin"]),
+                    f"{r['min']:.3f}-{r['max']:.3f}",
+                    str(r["views"]),
+                    *_pose_cells(r),
+                ]
+                for r in agreement
+            ],
+        )
     md += (
         "\nSTD: RMS angle of the hypotheses to their Karcher mean (`PoseSet.rotation_std_rad`, "
         "in degrees); rotation error symmetry-aware, ADD/ADI at 0.1 diameter.\n"
@@ -277,6 +295,7 @@ def reliability_tables(multi: EvaluationResult) -> tuple[dict, str]:
     doc = {
         "unambiguous_cumulative": cumulative,
         "all_quartile_bins": bins,
+        "all_mode_score_quartile_bins": agreement,
         "paper": [
             dict(zip(["std", "rot", "trans", "vss", "add", "rejects"], r, strict=True))
             for r in PAPER_RELIABILITY

@@ -215,7 +215,7 @@ class ViewRecord:
         rot_err_deg: symmetry-aware rotation error of the robust pose.
         trans_err_mm: translation error of the robust pose.
         gt_ambiguous: ground-truth ambiguity label of the view.
-        pred_ambiguous: the PCA flag (None when missed).
+        pred_ambiguous: the ambiguity flag (None when missed).
         axis_err_deg: predicted vs ground-truth axis (NaN unless ambiguous with a single axis).
         best_hyp_rot_err_deg: symmetry-aware error of the best of the M hypotheses.
         spread_deg: mean over hypotheses of the angle to the nearest equivalent true pose.
@@ -223,6 +223,9 @@ class ViewRecord:
             view's equivalent true rotations under the Bingham mixture over the modes.
         rotation_std_deg: the hypotheses' RMS angle about their Karcher mean (Sec. 4.5).
         num_modes: mean-shift modes of the detection.
+        mode_score: the mode check's score of the chosen mode (its agreement with the image;
+            NaN when missed or unchecked, and in records written before the field).
+        pred_ambiguous: the flag of the estimator's ambiguity test (PCA or render).
     """
 
     object: str
@@ -246,6 +249,7 @@ class ViewRecord:
     log_likelihood: float
     rotation_std_deg: float
     num_modes: int
+    mode_score: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN and inf become None."""
@@ -258,7 +262,7 @@ class ViewRecord:
         for key in ("adi_m", "add_m"):
             values[key] = math.inf if values[key] is None else float(values[key])
         for key, kind in cls.__annotations__.items():
-            if kind == "float" and values[key] is None:
+            if kind == "float" and key in values and values[key] is None:
                 values[key] = float("nan")
         return cls(**values)
 
@@ -353,6 +357,7 @@ def score_view(
         log_likelihood=mixture_log_likelihood(pose_set, eq),
         rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
         num_modes=pose_set.num_modes,
+        mode_score=float(pose_set.mode_scores[pose_set.best_mode]),
     )
 
 
@@ -461,20 +466,27 @@ def reliability_table(
     return rows
 
 
-def reliability_bins(records: Sequence[ViewRecord], bins: int = 4) -> list[dict[str, Any]]:
-    """Views with a detection binned by spread quantiles (``bins`` equal-count bins)."""
-    det = sorted((r for r in records if r.detected), key=lambda r: r.rotation_std_deg)
+def reliability_bins(
+    records: Sequence[ViewRecord], bins: int = 4, key: str = "rotation_std_deg"
+) -> list[dict[str, Any]]:
+    """Views with a detection binned by quantiles of ``key`` (``bins`` equal-count bins, in
+    increasing order): ``"rotation_std_deg"``, the hypotheses' spread (the paper's Fig. 8), or
+    ``"mode_score"``, the mode check's agreement of the chosen mode with the image (views
+    without a finite score are left out). Each row gives the bin's ``min``/``max`` of the key
+    (also as ``std_min_deg``/``std_max_deg`` for the spread)."""
+    if key not in ("rotation_std_deg", "mode_score"):
+        raise ValueError(f"key={key!r}; allowed: 'rotation_std_deg', 'mode_score'")
+    usable = (r for r in records if r.detected and math.isfinite(getattr(r, key)))
+    det = sorted(usable, key=lambda r: getattr(r, key))
     rows = []
     for b, chunk in enumerate(np.array_split(np.arange(len(det)), bins)):
         kept = [det[i] for i in chunk]
         if not kept:
             continue
-        row: dict[str, Any] = {
-            "bin": b + 1,
-            "std_min_deg": kept[0].rotation_std_deg,
-            "std_max_deg": kept[-1].rotation_std_deg,
-            "views": len(kept),
-        }
+        lo, hi = getattr(kept[0], key), getattr(kept[-1], key)
+        row: dict[str, Any] = {"bin": b + 1, "min": lo, "max": hi, "views": len(kept)}
+        if key == "rotation_std_deg":
+            row.update(std_min_deg=lo, std_max_deg=hi)
         row.update(_pose_summary(kept))
         rows.append(row)
     return rows

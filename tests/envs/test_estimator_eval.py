@@ -3,6 +3,7 @@ checkpoint, and CLI errors."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -12,6 +13,7 @@ import pytest
 from ambigrasp.envs.camera import intrinsics_from_fovy
 from ambigrasp.envs.estimator_eval import (
     SINGLE_HYPOTHESIS_CONCENTRATION,
+    ViewRecord,
     aggregate,
     ambiguity_summary,
     mixture_log_likelihood,
@@ -154,6 +156,23 @@ def test_reliability_and_ambiguity_tables() -> None:
     rows = reliability_table(recs, [0.5, math.inf])
     assert rows[-1]["views"] == 4 and rows[-1]["rejects"] == 0.0 and rows[-1]["adi"] == 1.0
     assert len(reliability_bins(recs, 2)) == 2
+    # Binned by the mode check's agreement: sorted by it, views without a score left out.
+    assert math.isnan(recs[0].mode_score)  # no mode check ran
+    scored = [
+        dataclasses.replace(r, mode_score=sc, rot_err_deg=err)
+        for r, sc, err in zip(recs, (0.99, 0.90, 0.95, 0.97), (2.0, 40.0, 10.0, 5.0), strict=True)
+    ]
+    by_score = reliability_bins([*scored, recs[0]], 2, key="mode_score")
+    assert [(b["min"], b["max"], b["views"]) for b in by_score] == [
+        (0.90, 0.95, 2),
+        (0.97, 0.99, 2),
+    ]
+    assert [b["rot_err_deg"] for b in by_score] == [25.0, 3.5]
+    with pytest.raises(ValueError, match="key='score'; allowed"):
+        reliability_bins(recs, 2, key="score")
+    old = scored[0].to_dict()
+    del old["mode_score"]  # records written before the field
+    assert math.isnan(ViewRecord.from_dict(old).mode_score)
     # 30 identical hypotheses: unambiguous by PCA, but the box view is labelled ambiguous.
     summary = ambiguity_summary(recs)
     assert summary["accuracy_ambiguous"] == 0.0 and summary["accuracy_unambiguous"] is None
