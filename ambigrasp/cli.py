@@ -348,7 +348,13 @@ def _cmd_eval_estimator(args: argparse.Namespace) -> int:
         )
         return 2
     result = evaluate_estimator(
-        estimator, args.objects, args.num_images, args.seed, str(stem), progress=not args.quiet
+        estimator,
+        args.objects,
+        args.num_images,
+        args.seed,
+        str(stem),
+        progress=not args.quiet,
+        refine=args.refine,
     )
     payload = result.to_dict(include_views=args.views)
     table = per_object_markdown(payload["per_object"])
@@ -398,6 +404,11 @@ def _add_eval_estimator(sub: argparse._SubParsersAction) -> None:
         choices=("pca", "render"),
         default=None,
         help="override the checkpoint's ambiguity test (render needs the photometric check)",
+    )
+    p.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine each chosen pose by render-and-compare (~90 renders per view)",
     )
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     p.add_argument("--views", action="store_true", help="also write every per-view record")

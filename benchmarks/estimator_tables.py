@@ -98,9 +98,11 @@ class Evaluations:
         progress: bool,
         score_threshold: float | None,
         records_dir: Path | None,
+        refine: bool = False,
     ):
         self.num_images, self.seed, self.progress = num_images, seed, progress
         self.score_threshold = score_threshold
+        self.refine = refine
         self.records_dir = records_dir
         self._cache: dict[tuple[str, tuple[str, ...]], EvaluationResult] = {}
         self.timings_s: dict[str, float] = {}
@@ -117,7 +119,7 @@ class Evaluations:
         else:
             start = time.perf_counter()
             result = evaluate_estimator(
-                est, objects, self.num_images, self.seed, str(stem), self.progress
+                est, objects, self.num_images, self.seed, str(stem), self.progress, self.refine
             )
             self.timings_s[f"{stem.name} ({len(objects)} objects)"] = time.perf_counter() - start
             if disk is not None:
@@ -135,7 +137,9 @@ class Evaluations:
         h.update(stem.with_suffix(".json").read_bytes())
         h.update(_code_fingerprint())
         h.update(
-            json.dumps([list(objects), self.num_images, self.seed, self.score_threshold]).encode()
+            json.dumps(
+                [list(objects), self.num_images, self.seed, self.score_threshold, self.refine]
+            ).encode()
         )
         return self.records_dir / f"{stem.name}-{h.hexdigest()[:16]}.json"
 
@@ -449,6 +453,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="per-view records are stored (and reused) here, outside the repository",
     )
     parser.add_argument("--no-records", action="store_true", help="neither store nor reuse")
+    parser.add_argument(
+        "--refine",
+        action="store_true",
+        help="refine every chosen pose (SH and MH) by render-and-compare",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     import torch
@@ -471,7 +480,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     header = f"Command: `MUJOCO_GL=egl {command}`\n\n"
     records_dir = None if args.no_records else args.records
-    ev = Evaluations(args.num_images, args.seed, not args.quiet, args.score_threshold, records_dir)
+    ev = Evaluations(
+        args.num_images, args.seed, not args.quiet, args.score_threshold, records_dir, args.refine
+    )
     start = time.perf_counter()
     try:
         needs_multi = any(t in tables for t in ("toy", "ambiguity", "reliability", "distribution"))

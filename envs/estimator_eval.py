@@ -53,8 +53,9 @@ from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
 from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backproject
+from ambigrasp.perception.refine import refine_pose
 from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import edge_score, photometric_check
+from ambigrasp.perception.verify import appearance_agreement, edge_score, photometric_check
 
 ADD_THRESHOLD = 0.1  # ADD/ADI success below this fraction of the diameter (Hinterstoisser 2012)
 DETECTION_IOU = 0.5  # a detection is a true positive at IoU >= this (seed paper, Tab. 3)
@@ -573,6 +574,25 @@ class PoseRenderer:
         scores, similarity = photometric_check(image, np.stack(renders), np.stack(masks))
         return ModeCheck(scores, similarity)
 
+    def refine(self, image: np.ndarray, cam: CameraPose, name: str, pose_set: PoseSet) -> PoseSet:
+        """``pose_set`` (camera frame) with its robust pose refined by render-and-compare
+        (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
+        ``image`` with the scene rendered at each candidate pose, over the box around the
+        starting pose's silhouette grown by :data:`REFINE_MARGIN_PX`."""
+        ids = list(self.scene.handles[name].visual_geom_ids.values())
+        self._place(name, pose_set.rotation, pose_set.translation_m, cam)
+        start = np.isin(self.renderer.segmentation(self._data), ids)
+        if not start.any():
+            return pose_set  # the pose is out of view: nothing to compare
+        region = _grown_box(start, REFINE_MARGIN_PX)
+
+        def score(q: np.ndarray, t: np.ndarray) -> float:
+            self._place(name, q, t, cam)
+            return appearance_agreement(image, self.renderer.rgb(self._data), region)
+
+        out = refine_pose(score, pose_set.rotation, pose_set.translation_m)
+        return pose_set.refined(out.rotation, out.translation_m)
+
     def scorer(self, image: np.ndarray, cam: CameraPose, name: str, kind: str) -> ModeScorer:
         """The mode check ``kind`` (``EstimatorConfig.mode_check``) of ``name`` in ``image``."""
         if kind == "photometric":
@@ -580,6 +600,22 @@ class PoseRenderer:
         if kind == "contour":
             return functools.partial(self.edge_scores, image, cam, name)
         raise ValueError(f"mode_check={kind!r}; allowed: {list(MODE_CHECKS)}")
+
+
+REFINE_MARGIN_PX = 8
+"""``PoseRenderer.refine``: pixels added around the starting silhouette's box, so that a
+pose that should move or grow is compared where it goes."""
+
+
+def _grown_box(mask: np.ndarray, margin: int) -> np.ndarray:
+    """Boolean box around ``mask`` grown by ``margin`` pixels (clipped to the image)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    out = np.zeros_like(mask, dtype=bool)
+    out[
+        max(rows[0] - margin, 0) : rows[-1] + margin + 1,
+        max(cols[0] - margin, 0) : cols[-1] + margin + 1,
+    ] = True
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -601,11 +637,13 @@ def iterate_views(
     verify_modes: bool = True,
     split: str = "test",
     scorer_hook: Callable[[ModeScorer], ModeScorer] | None = None,
+    refine: bool = False,
 ) -> Any:
     """Yield an :class:`AnalysedView` for each index of ``split`` (the test split unless told;
     calibration uses ``"val"``) of single-object scenes of ``name`` (renders on the fly;
     deterministic in ``(seed, split, index)``). ``scorer_hook`` wraps each view's mode check
-    (e.g. to record what it returns)."""
+    (e.g. to record what it returns); ``refine`` refines each chosen pose by render-and-compare
+    (:meth:`PoseRenderer.refine`)."""
     if name not in estimator.class_names:
         raise ValueError(
             f"the estimator does not know object {name!r}; its classes: {list(estimator.class_names)}"
@@ -632,6 +670,8 @@ def iterate_views(
                 if scorer_hook is not None:
                     scorer = scorer_hook(scorer)
                 ps = estimator.analyze(d, s["K"], scorer if verify_modes else None)
+                if refine:
+                    ps = view.refine(image, cam, name, ps)
                 j = _single_gt_index(s, class_id)
                 t_gt = backproject(s["centers_px"][j], float(s["depths_m"][j]), s["K"])
                 masks = (
@@ -685,8 +725,10 @@ def evaluate_estimator(
     seed: int,
     checkpoint: str = "",
     progress: bool = True,
+    refine: bool = False,
 ) -> EvaluationResult:
-    """Evaluate ``estimator`` on ``num_images`` single-object test scenes per object."""
+    """Evaluate ``estimator`` on ``num_images`` single-object test scenes per object
+    (``refine``: each chosen pose refined by render-and-compare, see ``iterate_views``)."""
     from tqdm import tqdm
 
     if num_images < 1:
@@ -699,7 +741,7 @@ def evaluate_estimator(
     for name in objects:
         bar.set_postfix_str(name)
         records[name] = []
-        for v in iterate_views(estimator, name, range(num_images), seed):
+        for v in iterate_views(estimator, name, range(num_images), seed, refine=refine):
             records[name].append(v.record)
             bar.update(1)
     bar.close()

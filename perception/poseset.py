@@ -9,6 +9,7 @@ to the frame named by ``frame`` (the OpenCV camera frame, x right, y down, z for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -260,6 +261,23 @@ class PoseSet:
         t[:3, :3] = quat_to_matrix(self.rotation)
         t[:3, 3] = self.translation_m
         return t
+
+    def refined(self, rotation: ArrayLike, translation_m: ArrayLike) -> PoseSet:
+        """The same set with the robust pose replaced (e.g. by :func:`~.refine.refine_pose`):
+        ``rotation``/``translation_m`` and the best mode's rotation and translation, so that
+        ``rotation == modes[best_mode]`` still holds; the hypotheses, the flag, the axis and
+        the spread are kept. Validated like any PoseSet."""
+        q = np.array(_upper(validate_quaternion_set(np.reshape(rotation, (1, 4)))[0]))
+        t = np.array(translation_m, dtype=np.float64)
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise ValueError(f"translation_m must be 3 finite values, got {translation_m!r}")
+        modes = np.array(self.modes)
+        modes[self.best_mode] = q
+        mode_t = np.array(self.mode_translations_m)
+        mode_t[self.best_mode] = t
+        return dataclasses.replace(
+            self, rotation=q, translation_m=t, modes=modes, mode_translations_m=mode_t
+        )
 
     def transformed(self, T_new_frame: ArrayLike, frame: str = "world") -> PoseSet:
         """The same pose set expressed in another frame, e.g. ``T_world_cam`` -> world frame.

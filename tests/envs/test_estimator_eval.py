@@ -318,3 +318,39 @@ def test_render_test_calibration_on_validation_views() -> None:
         calibrate_render_test(load_estimator("assets/checkpoints/single"), 2)
     with pytest.raises(ValueError, match="views_per_object=0; allowed"):
         calibrate_render_test(est, 0)
+
+
+def test_refinement_by_render_and_compare_recovers_a_perturbed_pose() -> None:
+    """A pose 5 deg and 9 mm off the truth: on one view it comes back to < 1 deg and 1 mm; on
+    another the search stops in a local optimum, still 8x closer in translation, never worse."""
+    from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
+    from ambigrasp.envs.estimator_eval import PoseRenderer
+    from ambigrasp.perception.poseset import backproject
+
+    sampler = SceneSampler(
+        DatasetConfig(objects=("asym_bracket",), image_size=128, max_objects=1, ground_truth=True)
+    )
+    try:
+        view = PoseRenderer(sampler)
+        errors = []
+        for index in (5, 3):
+            s = sampler.sample(0, "test", index)
+            cam = sampler.renderer.camera_pose(sampler.scene.data)
+            q_gt = s["quaternions"][0].astype(np.float64)
+            t_gt = backproject(s["centers_px"][0], float(s["depths_m"][0]), s["K"])
+            turn = axis_angle_to_quat(np.array([0.3, 1.0, 0.2]), np.radians(5.0))
+            q0 = quat_multiply(turn, q_gt)
+            t0 = t_gt + np.array([0.003, -0.002, 0.008])
+            ps = analyze_hypotheses(q0[None], [t0[2]], [0.0, 0.0], s["K"]).refined(q0, t0)
+            out = view.refine(s["image"], cam, "asym_bracket", ps)
+            np.testing.assert_array_equal(out.modes[out.best_mode], out.rotation)
+            errors.append(
+                (
+                    1000 * np.linalg.norm(out.translation_m - t_gt),
+                    np.degrees(geodesic_distance(out.rotation, q_gt)),
+                )
+            )
+        assert errors[0][0] < 1.0 and errors[0][1] < 1.0
+        assert errors[1][0] < 8.8 / 8 and errors[1][1] < 5.0
+    finally:
+        sampler.close()
