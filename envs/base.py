@@ -79,6 +79,8 @@ class PerceivedObjectEnv(gym.Env):
             for RL throughput) or ``"photometric"`` (an RGB render per mode compared with the
             image and with each other, and the checkpoint's render-equivalence ambiguity test
             when it has one; ~2x the perception time). Oracle perception ignores it.
+        refine_pose: single/multi: refine the chosen pose by render-and-compare before it is
+            placed on the table (~90 RGB renders, ~0.2 s per perception). Oracle ignores it.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -97,8 +99,11 @@ class PerceivedObjectEnv(gym.Env):
         render_overlay: bool = False,
         support_plane: bool = True,
         mode_check: str = "contour",
+        refine_pose: bool = False,
     ):
         self.object_names = resolve_objects(object)
+        if not isinstance(refine_pose, bool):
+            raise ValueError(f"refine_pose must be True or False, got {refine_pose!r}")
         validate_choice("mode_check", mode_check, ["contour", "photometric"])
         self.mode_check = mode_check
         if not isinstance(support_plane, bool):
@@ -128,7 +133,7 @@ class PerceivedObjectEnv(gym.Env):
             from ambigrasp.envs.estimator_perception import EstimatorPerceiver
 
             self._perceiver = EstimatorPerceiver.from_mode(
-                self.perception, checkpoint, self, mode_check
+                self.perception, checkpoint, self, mode_check, refine_pose
             )
         self._object: str | None = None
         self._rest_height = 0.0

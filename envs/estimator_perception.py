@@ -135,6 +135,8 @@ class EstimatorPerceiver:
             mode) or ``"photometric"`` (an RGB and a segmentation render per mode, compared
             with the camera image and with each other, which the render-equivalence ambiguity
             test reads); default: the estimator config's ``mode_check``.
+        refine: refine the chosen pose by render-and-compare (:meth:`refine_pose`, ~90 RGB
+            renders, ~0.2 s per perception).
         min_score: the env's scene always holds the object to grasp, so when no detection
             reaches the estimator's ``score_threshold`` the most confident one down to this
             score is taken (objects in unusual poses, e.g. a cylinder on its side, score
@@ -150,7 +152,11 @@ class EstimatorPerceiver:
         max_verified_modes: int = 4,
         min_score: float = DEFAULT_MIN_SCORE,
         mode_check: str | None = None,
+        refine: bool = False,
     ):
+        if not isinstance(refine, bool):
+            raise ValueError(f"refine must be True or False, got {refine!r}")
+        self.refine = refine
         mode_check = estimator.config.mode_check if mode_check is None else mode_check
         if mode_check not in MODE_CHECKS:
             raise ValueError(f"mode_check={mode_check!r}; allowed: {list(MODE_CHECKS)}")
@@ -181,7 +187,12 @@ class EstimatorPerceiver:
 
     @classmethod
     def from_mode(
-        cls, mode: str, checkpoint: str | None, env: GraspEnv, mode_check: str | None = None
+        cls,
+        mode: str,
+        checkpoint: str | None,
+        env: GraspEnv,
+        mode_check: str | None = None,
+        refine: bool = False,
     ) -> EstimatorPerceiver:
         from ambigrasp.perception.checkpoint import load_estimator
 
@@ -203,7 +214,7 @@ class EstimatorPerceiver:
             raise ValueError(
                 f"perception='multi' needs an M >= 2 checkpoint; {checkpoint} has M = 1"
             )
-        return cls(est, env, mode_check=mode_check)
+        return cls(est, env, mode_check=mode_check, refine=refine)
 
     def perceive(
         self,
@@ -226,7 +237,10 @@ class EstimatorPerceiver:
         d = max(dets, key=lambda det: det.score)
         name = self.estimator.class_names[d.class_id]
         scorer = self._mode_scorer(image, cam, name) if self.verify_modes else None
-        ps = self.estimator.analyze(d, K, scorer).transformed(cam.T_world_cam)
+        ps = self.estimator.analyze(d, K, scorer)
+        if self.refine and name in self.env.scene.objects:
+            ps = self.refine_pose(image, cam, name, ps)
+        ps = ps.transformed(cam.T_world_cam)
         if support_z is None:
             return ps
         return place_on_support(ps, load_object(name), support_z, cam.t_world_cam)
@@ -269,6 +283,37 @@ class EstimatorPerceiver:
         d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world
         mujoco.mj_kinematics(sc.model, d)
         mujoco.mj_camlight(sc.model, d)
+
+    def refine_pose(
+        self, image: np.ndarray, cam: CameraPose, name: str, pose_set: PoseSet
+    ) -> PoseSet:
+        """The camera-frame ``pose_set`` with its robust pose refined by render-and-compare
+        (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
+        ``image`` with the whole scene rendered at each candidate pose, over the box around
+        the starting silhouette grown by ``REFINE_MARGIN_PX`` (as the evaluation does)."""
+        from ambigrasp.envs.estimator_eval import REFINE_MARGIN_PX, _grown_box
+        from ambigrasp.perception.refine import refine_pose
+        from ambigrasp.perception.verify import appearance_agreement
+
+        self._place_modes(cam, pose_set.rotation[None], pose_set.translation_m[None])
+        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
+        q_world_cam = matrix_to_quat(cam.R_world_cam)
+
+        def place(q: np.ndarray, t: np.ndarray) -> None:
+            self._move(name, _qmul(q_world_cam, q), cam.R_world_cam @ t + cam.t_world_cam)
+
+        place(pose_set.rotation, pose_set.translation_m)
+        start = self.env.renderer.silhouette(self._scratch, geoms)
+        if not start.any():
+            return pose_set
+        region = _grown_box(start, REFINE_MARGIN_PX)
+
+        def score(q: np.ndarray, t: np.ndarray) -> float:
+            place(q, t)
+            return appearance_agreement(image, self.env.renderer.rgb(self._scratch), region)
+
+        out = refine_pose(score, pose_set.rotation, pose_set.translation_m)
+        return pose_set.refined(out.rotation, out.translation_m)
 
     def photometric_scores(
         self,

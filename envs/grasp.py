@@ -199,6 +199,7 @@ class GraspEnv(PerceivedObjectEnv):
             rest whenever this env perceives); False keeps the network's depth.
         mode_check: "contour" (default, the paper's check) or "photometric" (see
             :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
+        refine_pose: refine the chosen pose by render-and-compare (see the base class).
     """
 
     def __init__(
@@ -216,6 +217,7 @@ class GraspEnv(PerceivedObjectEnv):
         render_overlay: bool = False,
         support_plane: bool = True,
         mode_check: str = "contour",
+        refine_pose: bool = False,
     ):
         base = dict(
             object=object,
@@ -229,6 +231,7 @@ class GraspEnv(PerceivedObjectEnv):
             render_overlay=render_overlay,
             support_plane=support_plane,
             mode_check=mode_check,
+            refine_pose=refine_pose,
         )
         self._init_kwargs = dict(base, action_frame=action_frame, max_attempts=max_attempts)
         validate_choice("action_frame", action_frame, ["world", "object"])

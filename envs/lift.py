@@ -164,6 +164,7 @@ class LiftEnv(PerceivedObjectEnv):
             ``perception_interval`` keep the network's depth, as the object may be in the hand).
         mode_check: "contour" (default, the paper's check) or "photometric" (see
             :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
+        refine_pose: refine the chosen pose by render-and-compare (see the base class).
     """
 
     def __init__(
@@ -180,6 +181,7 @@ class LiftEnv(PerceivedObjectEnv):
         render_overlay: bool = False,
         support_plane: bool = True,
         mode_check: str = "contour",
+        refine_pose: bool = False,
     ):
         base = dict(
             object=object,
@@ -193,6 +195,7 @@ class LiftEnv(PerceivedObjectEnv):
             render_overlay=render_overlay,
             support_plane=support_plane,
             mode_check=mode_check,
+            refine_pose=refine_pose,
         )
         self._init_kwargs = dict(base, perception_interval=perception_interval)
         if (

@@ -227,3 +227,28 @@ def test_env_mode_check_option() -> None:
         default.close()
     with pytest.raises(ValueError, match="mode_check must be one of"):
         GraspEnv(object="cube", mode_check="shiny")
+
+
+def test_env_refine_pose_option() -> None:
+    """``refine_pose=True`` refines the chosen pose by render-and-compare: on the box, the
+    median translation error over five scenes drops several-fold (the table-top placement is
+    off so the refined depth is what is measured)."""
+    errors = {}
+    for refine in (False, True):
+        env = GraspEnv(
+            object="box", perception="multi", support_plane=False, refine_pose=refine,
+            mode_check="photometric",
+        )  # fmt: skip
+        try:
+            assert env._perceiver.refine is refine
+            errs = []
+            for seed in range(5):
+                env.reset(seed=seed)
+                t_true, _ = env.scene.object_pose("box")
+                errs.append(float(np.linalg.norm(env._pose_set.translation_m - t_true)))
+            errors[refine] = float(np.median(errs))
+        finally:
+            env.close()
+    assert errors[True] < errors[False] / 3 and errors[True] < 0.002
+    with pytest.raises(ValueError, match="refine_pose must be True or False"):
+        GraspEnv(object="cube", refine_pose="yes")  # type: ignore[arg-type]
