@@ -233,6 +233,24 @@ def _pose_cells(row: Mapping[str, Any]) -> list[str]:
     ]
 
 
+def _bins_markdown(
+    bins: Sequence[Mapping[str, Any]], range_label: str, fmt: str, pose_header: Sequence[str]
+) -> str:
+    """Markdown of ``reliability_bins`` rows: bin, the key's range, views, pose metrics."""
+    return markdown_table(
+        ["Bin", range_label, "Views", *pose_header],
+        [
+            [
+                str(r["bin"]),
+                f"{fmt.format(r['min'])}-{fmt.format(r['max'])}",
+                str(r["views"]),
+                *_pose_cells(r),
+            ]
+            for r in bins
+        ],
+    )
+
+
 def reliability_tables(multi: EvaluationResult) -> tuple[dict, str]:
     """Fig. 8: cumulative spread thresholds on unambiguous views; quartile bins on all."""
     every = [r for recs in multi.records.values() for r in recs]
@@ -262,36 +280,14 @@ def reliability_tables(multi: EvaluationResult) -> tuple[dict, str]:
         ],
     )
     md += "\nAll detected views (ambiguous ones included), spread quartile bins:\n\n"
-    md += markdown_table(
-        ["Bin", "STD range [deg]", "Views", *header[1:]],
-        [
-            [
-                str(r["bin"]),
-                f"{r['std_min_deg']:.1f}-{r['std_max_deg']:.1f}",
-                str(r["views"]),
-                *_pose_cells(r),
-            ]
-            for r in bins
-        ],
-    )
+    md += _bins_markdown(bins, "STD range [deg]", "{:.1f}", header[1:])
     agreement = reliability_bins([r for r in every if r.detected], 4, key="mode_score")
     if agreement:
         md += (
             "\nOurs: all detected views binned by the mode check's agreement of the chosen mode "
             "with the image (`PoseSet.mode_scores[best_mode]`; quartiles, lowest first):\n\n"
         )
-        md += markdown_table(
-            ["Bin", "Agreement range", "Views", *header[1:]],
-            [
-                [
-                    str(r["bin"]),
-                    f"{r['min']:.3f}-{r['max']:.3f}",
-                    str(r["views"]),
-                    *_pose_cells(r),
-                ]
-                for r in agreement
-            ],
-        )
+        md += _bins_markdown(agreement, "Agreement range", "{:.3f}", header[1:])
     md += (
         "\nSTD: RMS angle of the hypotheses to their Karcher mean (`PoseSet.rotation_std_rad`, "
         "in degrees); rotation error symmetry-aware, ADD/ADI at 0.1 diameter.\n"
