@@ -428,6 +428,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         perception=args.perception,
         seed=args.seed,
         json_path=args.json,
+        mode_check=args.mode_check,
     )
 
 
@@ -442,6 +443,13 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="demo_output", help="folder for the PNG/GIF outputs")
+    p.add_argument(
+        "--mode-check",
+        choices=("contour", "photometric"),
+        default="photometric",
+        help="single/multi: the mode check (photometric: the shipped multi's own setting, with "
+        "its render-equivalence ambiguity test; contour: the paper's, the envs' default)",
+    )
     p.add_argument("--json", default=None, help="write the demo summary as JSON here")
     p.set_defaults(func=_cmd_demo)
 

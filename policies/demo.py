@@ -49,16 +49,23 @@ def run_demo(
     perception: str = "auto",
     seed: int = 0,
     json_path: str | None = None,
+    mode_check: str = "photometric",
 ) -> int:
     from ambigrasp.cli import write_json_atomic
 
     if perception == "auto":
         perception = default_perception()
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary: dict[str, Any] = {"perception": perception, "seed": seed, "objects": {}}
-    print(f"ambigrasp demo — perception: {perception}, seed {seed}, pictures in {out_dir}/")
+    summary: dict[str, Any] = {
+        "perception": perception,
+        "mode_check": mode_check,
+        "seed": seed,
+        "objects": {},
+    }
+    check = f", {mode_check} mode check" if perception != "oracle" else ""
+    print(f"ambigrasp demo — perception: {perception}{check}, seed {seed}, pictures in {out_dir}/")
     for i, name in enumerate(objects):
-        env = GraspEnv(object=name, perception=perception, randomize=True)
+        env = GraspEnv(object=name, perception=perception, randomize=True, mode_check=mode_check)
         viewer = SceneRenderer(env.scene.model, "overview", 256, 256)
         try:
             obs, info = env.reset(seed=seed + i)

@@ -1,0 +1,33 @@
+"""`ambigrasp demo` (Quick start line 1) on one object: pictures, summary, mode check."""
+
+from __future__ import annotations
+
+import json
+
+from ambigrasp.cli import main
+
+
+def test_demo_writes_its_pictures_and_summary(tmp_path) -> None:
+    out = tmp_path / "demo"
+    argv = [
+        "demo",
+        "--objects",
+        "asym_bracket",
+        "--out",
+        str(out),
+        "--json",
+        str(tmp_path / "s.json"),
+    ]
+    assert main(argv) == 0
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert doc["perception"] == "multi" and doc["mode_check"] == "photometric"
+    rec = doc["objects"]["asym_bracket"]
+    # The shipped checkpoint's render test sees the asymmetric bracket as what it is.
+    assert rec["detected"] and rec["ambiguous"] is False and rec["gt_ambiguous"] is False
+    assert rec["rot_err_deg"] < 20.0 and rec["success"] is True
+    for suffix in ("hypotheses.png", "camera.png", "bingham.png", "grasp.gif"):
+        assert (out / f"asym_bracket_{suffix}").stat().st_size > 0
+    assert not list(out.glob(".*tmp"))
+    argv[-1] = str(tmp_path / "c.json")
+    assert main([*argv, "--mode-check", "contour"]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["mode_check"] == "contour"
