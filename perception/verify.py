@@ -224,7 +224,7 @@ def box_region(masks: ArrayLike) -> NDArray[np.bool_]:
     m = np.asarray(masks).astype(bool, copy=False)
     if m.ndim != 3:
         raise ValueError(f"masks must be (K, H, W) booleans, got shape {m.shape}")
-    union = m.any(axis=0)
+    union: NDArray[np.bool_] = np.any(m, axis=0)
     out = np.zeros_like(union)
     rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
     if rows.size:
@@ -263,7 +263,7 @@ def photometric_check(
         raise ValueError(f"masks must have shape {ren.shape[:3]}, got {m.shape}")
     k = ren.shape[0]
     sim = np.eye(k)
-    union = m.any(axis=0)
+    union: NDArray[np.bool_] = np.any(m, axis=0)
     rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
     if rows.size == 0:
         return np.zeros(k), sim
