@@ -53,9 +53,14 @@ from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
 from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backproject
-from ambigrasp.perception.refine import refine_pose
+from ambigrasp.perception.refine import REFINE_MARGIN_PX, refine_pose
 from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import appearance_agreement, edge_score, photometric_check
+from ambigrasp.perception.verify import (
+    appearance_agreement,
+    box_region,
+    edge_score,
+    photometric_check,
+)
 
 ADD_THRESHOLD = 0.1  # ADD/ADI success below this fraction of the diameter (Hinterstoisser 2012)
 DETECTION_IOU = 0.5  # a detection is a true positive at IoU >= this (seed paper, Tab. 3)
@@ -578,13 +583,13 @@ class PoseRenderer:
         """``pose_set`` (camera frame) with its robust pose refined by render-and-compare
         (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
         ``image`` with the scene rendered at each candidate pose, over the box around the
-        starting pose's silhouette grown by :data:`REFINE_MARGIN_PX`."""
+        starting pose's silhouette grown by ``perception.refine.REFINE_MARGIN_PX``."""
         ids = list(self.scene.handles[name].visual_geom_ids.values())
         self._place(name, pose_set.rotation, pose_set.translation_m, cam)
         start = np.isin(self.renderer.segmentation(self._data), ids)
         if not start.any():
             return pose_set  # the pose is out of view: nothing to compare
-        region = _grown_box(start, REFINE_MARGIN_PX)
+        region = box_region(start[None], REFINE_MARGIN_PX)
 
         def score(q: np.ndarray, t: np.ndarray) -> float:
             self._place(name, q, t, cam)
@@ -600,22 +605,6 @@ class PoseRenderer:
         if kind == "contour":
             return functools.partial(self.edge_scores, image, cam, name)
         raise ValueError(f"mode_check={kind!r}; allowed: {list(MODE_CHECKS)}")
-
-
-REFINE_MARGIN_PX = 8
-"""``PoseRenderer.refine``: pixels added around the starting silhouette's box, so that a
-pose that should move or grow is compared where it goes."""
-
-
-def _grown_box(mask: np.ndarray, margin: int) -> np.ndarray:
-    """Boolean box around ``mask`` grown by ``margin`` pixels (clipped to the image)."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    out = np.zeros_like(mask, dtype=bool)
-    out[
-        max(rows[0] - margin, 0) : rows[-1] + margin + 1,
-        max(cols[0] - margin, 0) : cols[-1] + margin + 1,
-    ] = True
-    return out
 
 
 @dataclass(frozen=True, eq=False)

@@ -21,8 +21,14 @@ from ambigrasp.envs.objects import ObjectModel, load_object
 from ambigrasp.envs.planner import REST_TILT_TOLERANCE_RAD, rest_tilt_rad
 from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet
+from ambigrasp.perception.refine import REFINE_MARGIN_PX, refine_pose
 from ambigrasp.perception.rotations import _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import ContourVerifier, photometric_check
+from ambigrasp.perception.verify import (
+    ContourVerifier,
+    appearance_agreement,
+    box_region,
+    photometric_check,
+)
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
@@ -266,15 +272,18 @@ class EstimatorPerceiver:
     ) -> tuple[int, np.ndarray, np.ndarray]:
         """Copy the scene into the scratch data; the world poses of the first
         ``max_verified_modes`` modes (``q_w = q_world_cam * q_cam``, ``t_w = R t + c``)."""
+        self._copy_scene()
+        n = min(len(quats_cam), self.max_verified_modes)
+        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
+        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
+        return n, q_world, t_world
+
+    def _copy_scene(self) -> None:
         sc, d = self.env.scene, self._scratch
         mujoco.mj_resetData(sc.model, d)
         d.qpos[:] = sc.data.qpos
         d.mocap_pos[:] = sc.data.mocap_pos
         d.mocap_quat[:] = sc.data.mocap_quat
-        n = min(len(quats_cam), self.max_verified_modes)
-        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
-        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
-        return n, q_world, t_world
 
     def _move(self, name: str, q_world: np.ndarray, t_world: np.ndarray) -> None:
         sc, d = self.env.scene, self._scratch
@@ -291,11 +300,7 @@ class EstimatorPerceiver:
         (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
         ``image`` with the whole scene rendered at each candidate pose, over the box around
         the starting silhouette grown by ``REFINE_MARGIN_PX`` (as the evaluation does)."""
-        from ambigrasp.envs.estimator_eval import REFINE_MARGIN_PX, _grown_box
-        from ambigrasp.perception.refine import refine_pose
-        from ambigrasp.perception.verify import appearance_agreement
-
-        self._place_modes(cam, pose_set.rotation[None], pose_set.translation_m[None])
+        self._copy_scene()
         geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
         q_world_cam = matrix_to_quat(cam.R_world_cam)
 
@@ -306,7 +311,7 @@ class EstimatorPerceiver:
         start = self.env.renderer.silhouette(self._scratch, geoms)
         if not start.any():
             return pose_set
-        region = _grown_box(start, REFINE_MARGIN_PX)
+        region = box_region(start[None], REFINE_MARGIN_PX)
 
         def score(q: np.ndarray, t: np.ndarray) -> float:
             place(q, t)

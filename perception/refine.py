@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 
 from .rotations import FloatArray, _qmul, _upper, quat_exp, validate_quaternions
 
-__all__ = ["DEFAULT_SCHEDULE", "RefinedPose", "pattern_search", "refine_pose"]
+__all__ = ["DEFAULT_SCHEDULE", "REFINE_MARGIN_PX", "RefinedPose", "pattern_search", "refine_pose"]
 
 DEFAULT_SCHEDULE: tuple[tuple[float, float, float, float], ...] = (
     (0.004, 0.004, 0.012, math.radians(4.0)),
@@ -37,6 +37,12 @@ DEFAULT_SCHEDULE: tuple[tuple[float, float, float, float], ...] = (
 """Steps per stage: (x, y, z) translation in metres (z, along the optical axis, is the least
 well seen) and one rotation step in radians for all three axes. ~90 score evaluations on
 median for the shipped estimator's test views."""
+
+
+REFINE_MARGIN_PX = 8
+"""Pixels added around the starting silhouette's box to make the region the renders are
+compared on (``verify.box_region``), so that a pose that should move or grow is compared
+where it goes."""
 
 
 class RefinedPose(NamedTuple):

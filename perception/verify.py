@@ -218,17 +218,23 @@ def appearance_agreement(a: ArrayLike, b: ArrayLike, region: ArrayLike) -> float
     return float(1.0 - np.abs(x[m] - y[m]).mean() / 255.0)
 
 
-def box_region(masks: ArrayLike) -> NDArray[np.bool_]:
-    """Boolean ``(H, W)`` box around the union of ``masks (K, H, W)`` (all False if empty):
-    the shared region of the photometric mode check."""
+def box_region(masks: ArrayLike, margin: int = 0) -> NDArray[np.bool_]:
+    """Boolean ``(H, W)`` box around the union of ``masks (K, H, W)``, grown by ``margin``
+    pixels on every side and clipped to the image (all False if the union is empty): the
+    shared region of the photometric mode check (``margin=0``) and of the refinement."""
     m = np.asarray(masks).astype(bool, copy=False)
     if m.ndim != 3:
         raise ValueError(f"masks must be (K, H, W) booleans, got shape {m.shape}")
+    if not isinstance(margin, int) or margin < 0:
+        raise ValueError(f"margin={margin!r}; allowed: an int >= 0 (pixels)")
     union: NDArray[np.bool_] = np.any(m, axis=0)
     out = np.zeros_like(union)
     rows, cols = np.flatnonzero(union.any(axis=1)), np.flatnonzero(union.any(axis=0))
     if rows.size:
-        out[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1] = True
+        out[
+            max(rows[0] - margin, 0) : rows[-1] + margin + 1,
+            max(cols[0] - margin, 0) : cols[-1] + margin + 1,
+        ] = True
     return out
 
 

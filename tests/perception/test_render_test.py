@@ -46,6 +46,10 @@ def test_box_region_spans_the_union() -> None:
     box = box_region(np.stack([m1, m2]))
     assert box[10:18, 2:28].all() and box.sum() == 8 * 26
     assert not box_region(np.zeros((2, 32, 32), bool)).any()
+    grown = box_region(m1[None], 3)  # rows 10-17, cols 2-9 -> 7-20, 0-12 (clipped at 0)
+    assert grown[7:21, 0:13].all() and grown.sum() == 14 * 13
+    with pytest.raises(ValueError, match="margin=-1; allowed"):
+        box_region(m1[None], -1)
     with pytest.raises(ValueError, match=r"\(K, H, W\)"):
         box_region(m1)
 
