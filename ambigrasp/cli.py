@@ -250,6 +250,73 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_train_estimator)
 
 
+# ----------------------------------------------------------- train-pose-stage
+def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    from ambigrasp.envs.estimator_eval import resolve_checkpoint
+    from ambigrasp.perception.checkpoint import export_with_pose_stage
+    from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig, train_pose_stage
+
+    values = {
+        name: getattr(args, name)
+        for name in PoseStageTrainConfig.__dataclass_fields__
+        if getattr(args, name) is not None
+    }
+    cfg = PoseStageTrainConfig(**values)
+    net, last = train_pose_stage(
+        args.data, args.val, args.out, cfg, log=(lambda _m: None) if args.quiet else print
+    )
+    result: dict[str, Any] = {"out": args.out, "train_config": cfg.__dict__, **last}
+    if args.export:
+        command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
+        paths = export_with_pose_stage(
+            resolve_checkpoint(args.detector),
+            net,
+            args.export,
+            metrics={"pose_stage_val": last["val"], "pose_stage_train_config": cfg.__dict__},
+            command=command,
+        )
+        result["exported"] = [str(p) for p in paths]
+    overall = last["val"]["overall"]
+    print(json.dumps({"step": last["step"], "overall": overall}, indent=2))
+    if args.json:
+        write_json_atomic(args.json, result)
+    return 0
+
+
+def _add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
+    from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig
+
+    p = sub.add_parser(
+        "train-pose-stage",
+        help="train the object-centric crop pose stage (M hypotheses per class) and export it "
+        "with a detector",
+    )
+    p.add_argument("--data", required=True, help="training shards (render-dataset)")
+    p.add_argument("--val", required=True, help="validation shards with ground truth")
+    p.add_argument("--out", default="runs/pose_stage", help="run folder (metrics, checkpoints)")
+    p.add_argument(
+        "--detector",
+        default="multi",
+        help="estimator whose detector (boxes, classes, projected centres) the export keeps",
+    )
+    p.add_argument("--export", default=None, help="write detector + pose stage to this stem")
+    helps = PoseStageTrainConfig.field_help()
+    for name, f in PoseStageTrainConfig.__dataclass_fields__.items():
+        p.add_argument(
+            "--" + name.replace("_", "-"),
+            dest=name,
+            type=type(f.default),
+            default=None,
+            help=f"{helps.get(name, '')} (default: {f.default})",
+        )
+    p.add_argument("--json", default=None)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=_cmd_train_pose_stage)
+
+
 # -------------------------------------------------------- calibrate-estimator
 def _cmd_calibrate_estimator(args: argparse.Namespace) -> int:
     import shlex
@@ -287,10 +354,11 @@ def _add_calibrate_estimator(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--ambiguity-test",
-        choices=("pca", "render"),
+        choices=("pca", "render", "both"),
         default="pca",
         help="pca: the paper's test (contour mode check); render: the photometric mode check "
-        "and the render-equivalence test, its threshold calibrated on validation views",
+        "and the render-equivalence test, its threshold calibrated on validation views; both: "
+        "calibrate both, keep pca (and the contour check) as the default",
     )
     p.add_argument(
         "--views",
@@ -610,6 +678,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_demo,
     _add_render_dataset,
     _add_train_estimator,
+    _add_train_pose_stage,
     _add_calibrate_estimator,
     _add_eval_estimator,
     _add_eval_policy,

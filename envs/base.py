@@ -74,11 +74,13 @@ class PerceivedObjectEnv(gym.Env):
             poses on the table top (``estimator_perception.place_on_support``: the depth
             along the camera ray comes from the table and the estimated rotation, not from
             the network); False keeps the network's depth. Oracle perception ignores it.
-        mode_check: how single/multi perception picks the best mode: ``"contour"`` (the
-            paper's silhouette check, one cheap segmentation render per mode; the default,
-            for RL throughput) or ``"photometric"`` (an RGB render per mode compared with the
-            image and with each other, and the checkpoint's render-equivalence ambiguity test
-            when it has one; ~2x the perception time). Oracle perception ignores it.
+        mode_check: how single/multi perception picks the best mode: None (default) takes
+            the checkpoint's own calibrated mode check and ambiguity test (the shipped ones:
+            the paper's contour check and PCA test); ``"contour"`` (the paper's silhouette
+            check, one cheap segmentation render per mode, with the PCA test) or
+            ``"photometric"`` (an RGB render per mode compared with the image and with each
+            other, and the checkpoint's render-equivalence ambiguity test when it has one;
+            ~2x the perception time) override it. Oracle perception ignores it.
         refine_pose: single/multi: refine the chosen pose by render-and-compare before it is
             placed on the table (~90 RGB renders, ~0.2 s per perception). Oracle ignores it.
     """
@@ -98,13 +100,13 @@ class PerceivedObjectEnv(gym.Env):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
-        mode_check: str = "contour",
+        mode_check: str | None = None,
         refine_pose: bool = False,
     ):
         self.object_names = resolve_objects(object)
         if not isinstance(refine_pose, bool):
             raise ValueError(f"refine_pose must be True or False, got {refine_pose!r}")
-        validate_choice("mode_check", mode_check, ["contour", "photometric"])
+        validate_choice("mode_check", mode_check, [None, "contour", "photometric"])
         self.mode_check = mode_check
         if not isinstance(support_plane, bool):
             raise ValueError(f"support_plane must be True or False, got {support_plane!r}")

@@ -48,7 +48,9 @@ from ambigrasp.envs.camera import CameraPose
 from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
 from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
+from ambigrasp.perception.ambiguity import singular_values
 from ambigrasp.perception.bingham import Z_FLOOR, Bingham, fit_bingham, normalization_constant
+from ambigrasp.perception.collapse import VALID_TOLERANCE_DEG, collapse_stats
 from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, recall_at, vss
 from ambigrasp.perception.model import MODE_CHECKS
@@ -232,6 +234,10 @@ class ViewRecord:
         mode_score: the mode check's score of the chosen mode (its agreement with the image;
             NaN when missed or unchecked, and in records written before the field).
         pred_ambiguous: the flag of the estimator's ambiguity test (PCA or render).
+        valid_fraction: share of the M hypotheses within 15 deg of an equivalent true pose
+            (``perception.collapse``; the paper's collapse claim: ~1 on unambiguous views).
+        covered_fraction: share of the equivalent true poses with a hypothesis within 15 deg.
+        sigma2: normalised second singular value of the hypotheses (the PCA test's statistic).
     """
 
     object: str
@@ -256,6 +262,9 @@ class ViewRecord:
     rotation_std_deg: float
     num_modes: int
     mode_score: float = math.nan
+    valid_fraction: float = math.nan
+    covered_fraction: float = math.nan
+    sigma2: float = math.nan
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: NaN and inf become None."""
@@ -364,6 +373,9 @@ def score_view(
         rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
         num_modes=pose_set.num_modes,
         mode_score=float(pose_set.mode_scores[pose_set.best_mode]),
+        valid_fraction=float(np.mean(np.degrees(hyp) <= VALID_TOLERANCE_DEG)),
+        covered_fraction=collapse_stats(pose_set.hypotheses, eq).covered_fraction,
+        sigma2=float(singular_values(pose_set.hypotheses)[1]) if len(hyp) > 1 else 0.0,
     )
 
 
@@ -421,7 +433,42 @@ def aggregate(records: Sequence[ViewRecord]) -> dict[str, Any]:
         "detection_recall": recall,
         "gt_ambiguous_fraction": float(np.mean([r.gt_ambiguous for r in records])),
         "log_likelihood_median": stat(np.median, "log_likelihood"),
+        "valid_fraction": stat(np.median, "valid_fraction"),
+        "covered_fraction": stat(np.median, "covered_fraction"),
+        "sigma2_median": stat(np.median, "sigma2"),
+        "spread_deg_median": stat(np.median, "spread_deg"),
+        "collapse": collapse_summary(records),
     }
+
+
+def collapse_summary(records: Sequence[ViewRecord]) -> dict[str, Any]:
+    """Issue 15's collapse measures, medians over detected views per ground-truth ambiguity
+    class (``"ambiguous"``, ``"unambiguous"``, ``"all"``): ``valid_fraction``,
+    ``covered_fraction``, ``spread_deg`` (per view the mean angle of the hypotheses to the
+    nearest equivalent true pose), ``rotation_std_deg`` and ``sigma2_median``."""
+    det = [r for r in records if r.detected and math.isfinite(r.valid_fraction)]
+    out: dict[str, Any] = {}
+    for name, keep in (
+        ("all", lambda r: True),
+        ("ambiguous", lambda r: r.gt_ambiguous),
+        ("unambiguous", lambda r: not r.gt_ambiguous),
+    ):
+        sel = [r for r in det if keep(r)]
+        if not sel:
+            continue
+
+        def med(key: str, sel: list[ViewRecord] = sel) -> float:
+            return float(np.median([getattr(r, key) for r in sel]))
+
+        out[name] = {
+            "views": len(sel),
+            "valid_fraction": med("valid_fraction"),
+            "covered_fraction": med("covered_fraction"),
+            "spread_deg": med("spread_deg"),
+            "rotation_std_deg": med("rotation_std_deg"),
+            "sigma2_median": med("sigma2"),
+        }
+    return out
 
 
 def ambiguity_summary(records: Sequence[ViewRecord]) -> dict[str, Any]:
@@ -649,7 +696,7 @@ def iterate_views(
             s = sampler.sample(seed, split, int(i))
             image = s["image"]
             cam = sampler.renderer.camera_pose(sampler.scene.data)
-            dets = estimator.detect(image)[0]
+            dets = estimator.detect(image, s["K"])[0]
             own = [d for d in dets if d.class_id == class_id]
             ps, masks = None, None
             if own:
@@ -693,6 +740,7 @@ class EvaluationResult:
             "seed": self.seed,
             "split": "test",
             "per_object": self.per_object(),
+            "collapse": collapse_summary([r for rs in self.records.values() for r in rs]),
         }
         if include_views:
             doc["views"] = {n: [r.to_dict() for r in rs] for n, rs in self.records.items()}

@@ -175,9 +175,12 @@ class EstimatorPerceiver:
             estimator.replace(score_threshold=min_score) if min_score < threshold else estimator
         )
         if mode_check != estimator.config.mode_check:
-            changes: dict[str, Any] = {"mode_check": mode_check}
-            if mode_check == "contour":
-                changes["ambiguity_test"] = "pca"  # the render test needs the renders
+            # An explicit override brings its own test: the render test needs the photometric
+            # check's renders, and the contour check goes with the paper's PCA test.
+            changes: dict[str, Any] = {
+                "mode_check": mode_check,
+                "ambiguity_test": "render" if mode_check == "photometric" else "pca",
+            }
             estimator = estimator.replace(**changes)
             self._detector = self._detector.replace(**changes)
         self.mode_check = mode_check
@@ -237,7 +240,7 @@ class EstimatorPerceiver:
         With ``support_z`` (the table top's height, for an object known to rest on it) the
         positions are placed on that plane (:func:`place_on_support`).
         """
-        dets = self._detector.detect(image)[0]
+        dets = self._detector.detect(image, K)[0]
         if not dets:
             return None
         d = max(dets, key=lambda det: det.score)

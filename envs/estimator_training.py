@@ -76,7 +76,7 @@ def ambiguity_statistics(
             raise ValueError(
                 "validation data lacks ground-truth ambiguity labels (render val/test splits)"
             )
-        dets = estimator.detect(s["image"])[0]
+        dets = estimator.detect(s["image"], s["K"])[0]
         for j in range(len(s["classes"])):
             same = [d for d in dets if d.class_id == int(s["classes"][j])]
             if not same:
@@ -221,22 +221,27 @@ def calibrate_checkpoint(
     """Re-run :func:`calibrate` on an exported estimator and rewrite it in place (atomically;
     the same weights, the new config). With ``ambiguity_test="render"`` the render test is
     then calibrated on ``views_per_object`` validation views per object
-    (:func:`calibrate_render_test`); the PCA threshold stays calibrated as well. ``command``
-    is recorded as ``calibration_command``."""
+    (:func:`calibrate_render_test`); the PCA threshold stays calibrated as well. ``"both"``
+    calibrates both and keeps the paper's contour check and PCA test as the default.
+    ``command`` is recorded as ``calibration_command``."""
     if not isinstance(limit, int) or limit < 1:
         raise ValueError(f"limit must be an int >= 1 (validation images), got {limit!r}")
-    if ambiguity_test not in ("pca", "render"):
-        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: 'pca', 'render'")
+    if ambiguity_test not in ("pca", "render", "both"):
+        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: 'pca', 'render', 'both'")
     est = load_estimator(stem)
     calibrated, figures = calibrate(est, data, limit)
-    if ambiguity_test == "render":
+    if ambiguity_test in ("render", "both"):
         pca_only = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
         from ambigrasp.perception.inference import Estimator
 
         calibrated, render_figures = calibrate_render_test(
-            Estimator(est.model, pca_only), views_per_object
+            Estimator(est.model, pca_only, pose_stage=est.pose_stage), views_per_object
         )
         figures = {**figures, **render_figures}
+        if ambiguity_test == "both":
+            # Both thresholds calibrated; the paper's contour check and PCA test stay the
+            # checkpoint's default, the render test one override away (mode_check=photometric).
+            calibrated = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
     else:
         calibrated = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
     meta = Path(stem).with_suffix(".json")
@@ -244,7 +249,10 @@ def calibrate_checkpoint(
     metrics = {**doc.get("metrics", {}), **figures}
     if command is not None:
         metrics["calibration_command"] = command
-    save_estimator(est, calibrated, Path(stem), metrics=metrics, command=doc.get("command"))
+    kept = {k: doc[k] for k in ("detector_command", "detector_metrics") if k in doc}
+    save_estimator(
+        est, calibrated, Path(stem), metrics=metrics, command=doc.get("command"), extra=kept
+    )
     return figures
 
 

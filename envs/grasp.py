@@ -197,7 +197,8 @@ class GraspEnv(PerceivedObjectEnv):
             the true pose (white) on the rendered frames.
         support_plane: place single/multi pose estimates on the table top (the object is at
             rest whenever this env perceives); False keeps the network's depth.
-        mode_check: "contour" (default, the paper's check) or "photometric" (see
+        mode_check: None (default: the checkpoint's own calibrated mode check and
+            ambiguity test), "contour" (the paper's check) or "photometric" (see
             :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
         refine_pose: refine the chosen pose by render-and-compare (see the base class).
     """
@@ -216,7 +217,7 @@ class GraspEnv(PerceivedObjectEnv):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
-        mode_check: str = "contour",
+        mode_check: str | None = None,
         refine_pose: bool = False,
     ):
         base = dict(

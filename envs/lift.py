@@ -162,7 +162,8 @@ class LiftEnv(PerceivedObjectEnv):
         support_plane: place single/multi pose estimates on the table top when perceiving at
             reset (the object is at rest then; the periodic perceptions of
             ``perception_interval`` keep the network's depth, as the object may be in the hand).
-        mode_check: "contour" (default, the paper's check) or "photometric" (see
+        mode_check: None (default: the checkpoint's own calibrated mode check and
+            ambiguity test), "contour" (the paper's check) or "photometric" (see
             :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
         refine_pose: refine the chosen pose by render-and-compare (see the base class).
     """
@@ -180,7 +181,7 @@ class LiftEnv(PerceivedObjectEnv):
         render_mode: str | None = None,
         render_overlay: bool = False,
         support_plane: bool = True,
-        mode_check: str = "contour",
+        mode_check: str | None = None,
         refine_pose: bool = False,
     ):
         base = dict(

@@ -31,9 +31,12 @@ from torch import nn
 
 from .inference import Estimator
 from .model import EstimatorConfig, MultiHypothesisSSD
+from .pose_stage import CropPoseNet, PoseStageConfig
 
 __all__ = [
     "ESTIMATOR_FORMAT_VERSION",
+    "POSE_STAGE_PREFIX",
+    "export_with_pose_stage",
     "latest_training_state",
     "load_estimator",
     "load_training_state",
@@ -43,6 +46,9 @@ __all__ = [
 ]
 
 ESTIMATOR_FORMAT_VERSION = 1
+POSE_STAGE_PREFIX = "pose_stage."
+"""Tensor-name prefix of the crop pose stage's weights in an estimator's safetensors (its
+config is the JSON's ``pose_stage`` entry); without them the SSD's own pose branch is used."""
 _MAX_HEADER_BYTES = 100 * 1024 * 1024
 
 
@@ -124,29 +130,40 @@ def save_estimator(
     path: str | os.PathLike[str],
     metrics: Mapping[str, Any] | None = None,
     command: str | None = None,
+    extra: Mapping[str, Any] | None = None,
 ) -> tuple[Path, Path]:
     """Export weights and config as ``<stem>.safetensors`` + ``<stem>.json``.
 
     Args:
-        estimator_or_model: an :class:`~.inference.Estimator`, the model, or a DDP wrapper.
+        estimator_or_model: an :class:`~.inference.Estimator` (its crop pose stage, if any,
+            is saved too), the model, or a DDP wrapper.
         est_cfg: the config the model was built with.
         path: the stem, or either file name.
         metrics: JSON-serialisable metrics to record (e.g. the training log's last validation).
         command: the command that produced the model (default: this process's ``sys.argv``).
+        extra: further JSON entries to keep (e.g. ``detector_command`` of an estimator with a
+            pose stage, see :func:`export_with_pose_stage`).
 
     Returns:
         The two paths written. Each is written atomically; the weights go first, so a JSON on
         disk always describes complete weights.
     """
     model = estimator_or_model
+    pose_stage = None
     if isinstance(model, Estimator):
+        pose_stage = model.pose_stage
         model = model.model
     model = getattr(model, "module", model)
     stem = _stem(path)
     stem.parent.mkdir(parents=True, exist_ok=True)
     weights, meta = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
-    _atomic_save_tensors(weights, model.state_dict())
-    doc = {
+    tensors = dict(model.state_dict())
+    doc: dict[str, Any] = dict(extra) if extra is not None else {}
+    if pose_stage is not None:
+        tensors.update({POSE_STAGE_PREFIX + k: v for k, v in pose_stage.state_dict().items()})
+        doc["pose_stage"] = pose_stage.config.to_dict()
+    _atomic_save_tensors(weights, tensors)
+    doc |= {
         "format_version": ESTIMATOR_FORMAT_VERSION,
         "config": est_cfg.to_dict(),
         "class_names": list(est_cfg.class_names),
@@ -187,8 +204,67 @@ def load_estimator(path: str | os.PathLike[str]) -> Estimator:
         raise ValueError(f"{meta} holds an invalid estimator config: {exc}") from exc
     tensors = read_safetensors(weights)
     model = MultiHypothesisSSD(cfg)
-    _load_state_checked(model, tensors, weights)
-    return Estimator(model, cfg)
+    pose_tensors = {
+        k[len(POSE_STAGE_PREFIX) :]: v
+        for k, v in tensors.items()
+        if k.startswith(POSE_STAGE_PREFIX)
+    }
+    ssd_tensors = {k: v for k, v in tensors.items() if not k.startswith(POSE_STAGE_PREFIX)}
+    _load_state_checked(model, ssd_tensors, weights)
+    pose_stage = None
+    if "pose_stage" in doc:
+        try:
+            ps_cfg = PoseStageConfig.from_dict(doc["pose_stage"])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{meta} holds an invalid pose_stage config: {exc}") from exc
+        if ps_cfg.num_classes != cfg.num_classes:
+            raise ValueError(
+                f"{meta}: pose_stage has {ps_cfg.num_classes} classes, the detector "
+                f"{cfg.num_classes}; allowed: equal"
+            )
+        pose_stage = CropPoseNet(ps_cfg)
+        _load_state_checked(pose_stage, pose_tensors, weights)
+    elif pose_tensors:
+        raise ValueError(f"{weights} holds pose_stage tensors but {meta} has no pose_stage config")
+    return Estimator(model, cfg, pose_stage=pose_stage)
+
+
+def export_with_pose_stage(
+    detector: str | os.PathLike[str],
+    pose_stage: CropPoseNet,
+    path: str | os.PathLike[str],
+    metrics: Mapping[str, Any] | None = None,
+    command: str | None = None,
+) -> tuple[Path, Path]:
+    """Write an estimator made of ``detector``'s SSD (its detection outputs and config, any
+    pose stage it had dropped) and ``pose_stage`` as ``<stem>.safetensors`` + ``<stem>.json``.
+
+    The detector's training command and metrics are kept under ``detector_command`` and
+    ``detector_metrics``; ``command`` and ``metrics`` describe the pose stage's training.
+    Each file is written atomically, the weights first.
+    """
+    src = _stem(detector)
+    src_meta = src.with_suffix(".json")
+    doc = json.loads(src_meta.read_text())
+    tensors = {
+        k: v
+        for k, v in read_safetensors(src.with_suffix(".safetensors")).items()
+        if not k.startswith(POSE_STAGE_PREFIX)
+    }
+    for k, v in pose_stage.state_dict().items():
+        tensors[POSE_STAGE_PREFIX + k] = v
+    out = _stem(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    weights, meta = out.with_suffix(".safetensors"), out.with_suffix(".json")
+    if "detector_command" not in doc:
+        doc["detector_command"] = doc.get("command")
+        doc["detector_metrics"] = doc.get("metrics", {})
+    doc["pose_stage"] = pose_stage.config.to_dict()
+    doc["command"] = command if command is not None else shlex.join(sys.argv)
+    doc["metrics"] = dict(metrics) if metrics is not None else {}
+    _atomic_save_tensors(weights, tensors)
+    _atomic_write(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    return weights, meta
 
 
 def _load_state_checked(model: nn.Module, tensors: Mapping[str, torch.Tensor], where: Path) -> None:

@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from .anchors import batched_nms, decode_boxes, decode_centers
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
+from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, to_camera
 
 __all__ = ["INFERENCE_FIELDS", "Candidates", "Estimator", "RawDetection", "select_candidates"]
 
@@ -127,9 +128,19 @@ class Estimator:
     (``torch.set_num_threads``).
     """
 
-    def __init__(self, model: MultiHypothesisSSD, config: EstimatorConfig | None = None) -> None:
+    def __init__(
+        self,
+        model: MultiHypothesisSSD,
+        config: EstimatorConfig | None = None,
+        pose_stage: CropPoseNet | None = None,
+    ) -> None:
         """Wrap ``model``; ``config`` may differ from the model's in the inference settings
-        (:data:`INFERENCE_FIELDS`: thresholds, NMS, top-k, pose-set analysis) only."""
+        (:data:`INFERENCE_FIELDS`: thresholds, NMS, top-k, pose-set analysis) only.
+
+        With ``pose_stage`` (:mod:`.pose_stage`) the M hypotheses of every detection come from
+        the crop pose stage (crop around the detected box, the detected class's slots,
+        allocentric rotation turned into the camera frame along the ray through the predicted
+        object origin); the SSD's own pose branch is then not run."""
         self.config = config if config is not None else model.config
         differ = [
             f
@@ -142,6 +153,12 @@ class Estimator:
                 f"differences in {sorted(INFERENCE_FIELDS)} only"
             )
         self.model = model.eval()
+        self.pose_stage = pose_stage.eval() if pose_stage is not None else None
+        if pose_stage is not None and pose_stage.config.num_classes != self.config.num_classes:
+            raise ValueError(
+                f"pose_stage has {pose_stage.config.num_classes} classes, the detector "
+                f"{self.config.num_classes}; allowed: equal"
+            )
         self._depth_anchor_m = model.depth_anchor_m()
 
     def replace(self, **changes: Any) -> Estimator:
@@ -150,11 +167,15 @@ class Estimator:
         bad = sorted(set(changes) - INFERENCE_FIELDS)
         if bad:
             raise ValueError(f"cannot replace {bad}; allowed: {sorted(INFERENCE_FIELDS)}")
-        return Estimator(self.model, dataclasses.replace(self.config, **changes))
+        return Estimator(
+            self.model, dataclasses.replace(self.config, **changes), pose_stage=self.pose_stage
+        )
 
     @property
     def num_hypotheses(self) -> int:
-        """M, hypotheses per detection."""
+        """M, hypotheses per detection (the pose stage's when there is one)."""
+        if self.pose_stage is not None:
+            return self.pose_stage.config.num_hypotheses
         return self.config.num_hypotheses
 
     @property
@@ -186,11 +207,13 @@ class Estimator:
         with torch.inference_mode():
             return self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch))))
 
-    def detect(self, images: np.ndarray) -> list[list[RawDetection]]:
+    def detect(self, images: np.ndarray, K: np.ndarray | None = None) -> list[list[RawDetection]]:
         """Detections with their M pose hypotheses.
 
         Args:
             images: ``(H, W, 3)`` or ``(B, H, W, 3)`` uint8 RGB, ``H = W = image_size``.
+            K: ``(3, 3)`` or ``(B, 3, 3)`` OpenCV intrinsics; required with a pose stage (its
+                rotations are relative to the viewing ray and its depth prior uses ``fx``).
 
         Returns:
             Per image (one list even for a single image), detections by decreasing score.
@@ -209,12 +232,49 @@ class Estimator:
             cand = select_candidates(
                 d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], model.anchors, cfg
             )
-            # Only the kept anchors need their 5 M pose outputs (see MultiHypothesisSSD.pose_at).
-            quats, depth_enc = model.pose_at(feats, cand.image_index, cand.anchor_index)
-            depths = self._depth_anchor_m[cand.anchor_index][:, None] * torch.exp(
-                depth_enc * cfg.depth_variance
-            )
+            if self.pose_stage is not None:
+                quats, depths = self._pose_stage_hypotheses(x, cand, self._intrinsics(K, len(x)))
+            else:
+                # Only the kept anchors need their 5 M pose outputs (MultiHypothesisSSD.pose_at).
+                quats, depth_enc = model.pose_at(feats, cand.image_index, cand.anchor_index)
+                depths = self._depth_anchor_m[cand.anchor_index][:, None] * torch.exp(
+                    depth_enc * cfg.depth_variance
+                )
         return _to_detections(cand, quats, depths, batch.shape[0])
+
+    @staticmethod
+    def _intrinsics(K: np.ndarray | None, b: int) -> torch.Tensor:
+        if K is None:
+            raise ValueError(
+                "this estimator has a crop pose stage, whose rotations are relative to the "
+                "viewing ray: detect() needs K; allowed: a (3, 3) or (B, 3, 3) intrinsics array"
+            )
+        k = np.asarray(K, dtype=np.float64)
+        if k.shape == (3, 3):
+            k = np.broadcast_to(k, (b, 3, 3))
+        if k.shape != (b, 3, 3) or not np.all(np.isfinite(k)):
+            raise ValueError(
+                f"K has shape {np.shape(K)}; allowed: finite (3, 3) or ({b}, 3, 3) for {b} images"
+            )
+        return torch.from_numpy(np.array(k))
+
+    def _pose_stage_hypotheses(
+        self, x: torch.Tensor, cand: Candidates, K: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Camera-frame ``(K, M, 4)`` hypotheses and ``(K, M)`` depths (m) of the candidates
+        from the crop pose stage."""
+        stage = self.pose_stage
+        assert stage is not None
+        pc = stage.config
+        crops, side = crop_boxes(x, cand.image_index, cand.box_xyxy, pc.crop_size, pc.context)
+        if crops.shape[0] == 0:
+            m = pc.num_hypotheses
+            return x.new_zeros(0, m, 4), x.new_zeros(0, m)
+        q_allo, d_enc = stage(crops, cand.class_id)
+        k = K[cand.image_index]
+        quats = to_camera(k, cand.center_px, q_allo)
+        prior = box_depth_prior_m(k[:, 0, 0].to(x.dtype), side, pc.size_reference_m)
+        return quats, prior[:, None] * torch.exp(d_enc * pc.depth_variance)
 
     def analyze(
         self,
@@ -282,7 +342,7 @@ class Estimator:
                     f"per image ({b})"
                 )
         results: list[list[Any]] = []
-        for i, dets in enumerate(self.detect(batch)):
+        for i, dets in enumerate(self.detect(batch, k)):
             results.append([self.analyze(d, k[i], scorers[i]) for d in dets])
         return results
 

@@ -150,7 +150,7 @@ def bench_perception(quick: bool) -> dict[str, float]:
     trained = {}
     for kind, key in (("single", "estimator_ms_m1"), ("multi", "estimator_ms_m30")):
         est, trained[kind] = _estimator(kind)
-        out[key] = median_ms(lambda est=est: est.detect(image), reps)
+        out[key] = median_ms(lambda est=est: est.detect(image, env.renderer.K), reps)
     analysis = run_analysis_benchmark(quick=quick)
     out["analysis_ms_m30"] = analysis["analysis_ms_m30"]
     out["meanshift_speedup_vs_sklearn"] = analysis["meanshift_speedup_vs_sklearn"]

@@ -1,0 +1,449 @@
+"""Training of the crop pose stage (:mod:`.pose_stage`) with the paper's loss.
+
+Per labelled object of the rendered shards: a crop around its (jittered) ground-truth box, the
+allocentric rotation target, the encoded depth; M hypotheses of the object's class; per
+hypothesis ``L_j = angle_j + lam * smoothL1(depth_j)`` (Eq. 9-10); the relaxed meta-loss
+(Eq. 7) over the hypotheses that survive hypotheses dropout (p = 0.5, as the paper).
+
+The one schedule change against the paper's supplement: epsilon starts at 0.5 (not 0.05) and
+decays linearly to 0.01. A strong early pull of every hypothesis toward the target is what makes
+them collapse on unambiguous views (issue 15's experiments: 0.05 -> 0.01 left about half of
+the bracket's hypotheses astray, 0.5 -> 0.01 collapsed them and kept a 2-fold part split);
+late in training the small epsilon lets the winners separate where the image cannot tell
+the poses apart.
+
+Crops follow a detector's boxes at inference, so training boxes are jittered (centre and side
+by up to ``box_jitter`` of the side). Runs checkpoint every ``checkpoint_interval`` steps
+(``checkpoint.save_training_state``: safetensors + JSON, atomic) and resume from the latest.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .checkpoint import latest_training_state, load_training_state, save_training_state
+from .collapse import collapse_stats, summarize_collapse
+from .data import ShardDataset
+from .loss import hypothesis_dropout_mask, meta_loss, rotation_angle
+from .pose_stage import (
+    CropPoseNet,
+    PoseStageConfig,
+    allocentric_targets,
+    box_depth_prior_m,
+    crop_boxes,
+    to_camera,
+)
+
+__all__ = ["CropSet", "PoseStageTrainConfig", "evaluate_pose_stage", "train_pose_stage"]
+
+
+@dataclass(frozen=True)
+class PoseStageTrainConfig:
+    """Settings of one pose-stage training run (field docstrings are the CLI's ``--help``)."""
+
+    num_hypotheses: int = 30
+    """M, hypotheses per detection (1 = the single-hypothesis baseline)."""
+    steps: int = 12000
+    """Optimizer steps."""
+    batch_size: int = 64
+    """Object crops per step."""
+    lr: float = 1e-3
+    """Adam learning rate, 2% linear warm-up then cosine decay to 5% of it."""
+    epsilon_start: float = 0.5
+    """Relaxed-WTA weight of the losing hypotheses (Eq. 7) at the first step."""
+    epsilon_end: float = 0.01
+    """... and at the last step, linearly in between (paper: 0.01)."""
+    dropout_p: float = 0.5
+    """Hypotheses dropout probability (paper: 0.5)."""
+    lam: float = 3.0
+    """Depth weight of Eq. 10 (paper: 3)."""
+    box_jitter: float = 0.08
+    """Crop centre and side jitter, a fraction of the box side (detector boxes are not exact)."""
+    checkpoint_interval: int = 500
+    """Steps between training checkpoints (and at the end)."""
+    eval_interval: int = 2000
+    """Steps between validations on the validation crops (and at the end)."""
+    log_interval: int = 100
+    """Steps between training-metric lines in ``metrics.jsonl``."""
+    val_objects: int = 600
+    """Validation objects used (the first ones of the validation set)."""
+    seed: int = 0
+    """Seed of initialisation, sampling, augmentation and dropout."""
+    threads: int = 1
+    """torch intra-op threads."""
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[str, bool, str]] = [
+            ("num_hypotheses", 1 <= self.num_hypotheses <= 256, "[1, 256]"),
+            ("steps", self.steps >= 1, ">= 1"),
+            ("batch_size", self.batch_size >= 1, ">= 1"),
+            ("lr", 0.0 < self.lr < 1.0, "(0, 1)"),
+            ("epsilon_start", 0.0 <= self.epsilon_start <= 0.5, "[0, 0.5]"),
+            ("epsilon_end", 0.0 <= self.epsilon_end <= 0.5, "[0, 0.5]"),
+            ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
+            ("lam", self.lam >= 0.0, ">= 0"),
+            ("box_jitter", 0.0 <= self.box_jitter <= 0.5, "[0, 0.5]"),
+            ("checkpoint_interval", self.checkpoint_interval >= 1, ">= 1"),
+            ("eval_interval", self.eval_interval >= 1, ">= 1"),
+            ("log_interval", self.log_interval >= 1, ">= 1"),
+            ("val_objects", self.val_objects >= 1, ">= 1"),
+            ("threads", self.threads >= 1, ">= 1"),
+        ]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
+
+    @classmethod
+    def field_help(cls) -> dict[str, str]:
+        """Field name -> its docstring (for ``--help``)."""
+        import ast
+        import inspect
+
+        tree = ast.parse(inspect.getsource(cls))
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        out: dict[str, str] = {}
+        for node, nxt in itertools.pairwise(body):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+            ):
+                out[node.target.id] = " ".join(str(nxt.value.value).split())
+        return out
+
+
+class CropSet:
+    """Every labelled object of a shard directory, held in memory for crop training.
+
+    ``images`` ``(S, H, W, 3)`` uint8 and ``K`` ``(S, 3, 3)`` per image; per object ``image``
+    (its image's index), ``classes``, ``boxes`` (xyxy px), ``centers_px``, ``quaternions``
+    (camera frame), ``depths_m``; with ground truth also ``ambiguous`` and the equivalent poses
+    (``equivalent`` rows ``[eq_offsets[i], eq_offsets[i + 1])`` for object i).
+    """
+
+    def __init__(self, directory: str | Path, max_objects: int | None = None) -> None:
+        data = ShardDataset(directory)
+        self.class_names = list(data.class_names)
+        images, ks = [], []
+        per: dict[str, list[Any]] = {
+            k: [] for k in ("image", "classes", "boxes", "centers_px", "quaternions", "depths_m")
+        }
+        amb: list[bool] = []
+        eq: list[np.ndarray] = []
+        has_gt = True
+        count = 0
+        for i in range(len(data)):
+            s = data[i]
+            n = len(s["classes"])
+            if n == 0:
+                continue
+            images.append(s["image"])
+            ks.append(s["K"])
+            img = len(images) - 1
+            per["image"].append(np.full(n, img, np.int64))
+            for key in ("classes", "boxes", "centers_px", "quaternions", "depths_m"):
+                per[key].append(np.asarray(s[key]))
+            if "ambiguous" in s and "equivalent_quaternions" in s:
+                off = s["equivalent_offsets"]
+                amb.extend(bool(a) for a in s["ambiguous"])
+                for j in range(n):
+                    e = s["equivalent_quaternions"][off[j] : off[j + 1]]
+                    eq.append(np.concatenate([s["quaternions"][j : j + 1], e]).astype(np.float32))
+            else:
+                has_gt = False
+            count += n
+            if max_objects is not None and count >= max_objects:
+                break
+        if not images:
+            raise ValueError(f"{directory} holds no labelled object; allowed: shards with objects")
+        self.images = np.stack(images)
+        self.K = np.stack(ks).astype(np.float64)
+        for key, parts in per.items():
+            setattr(self, key, np.concatenate(parts))
+        self.has_ground_truth = has_gt and bool(eq)
+        if self.has_ground_truth:
+            self.ambiguous = np.asarray(amb, dtype=bool)
+            self.equivalent = np.concatenate(eq)
+            self.eq_offsets = np.concatenate([[0], np.cumsum([len(e) for e in eq])])
+        if max_objects is not None:
+            self.truncate(max_objects)
+
+    image: np.ndarray
+    classes: np.ndarray
+    boxes: np.ndarray
+    centers_px: np.ndarray
+    quaternions: np.ndarray
+    depths_m: np.ndarray
+
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` objects."""
+        for key in ("image", "classes", "boxes", "centers_px", "quaternions", "depths_m"):
+            setattr(self, key, getattr(self, key)[:n])
+        if self.has_ground_truth:
+            self.ambiguous = self.ambiguous[:n]
+            self.eq_offsets = self.eq_offsets[: n + 1]
+
+    def __len__(self) -> int:
+        return int(self.classes.shape[0])
+
+    def equivalents(self, i: int) -> np.ndarray:
+        """``(E, 4)`` the ground truth of object ``i`` and its equivalent poses, camera frame."""
+        return self.equivalent[self.eq_offsets[i] : self.eq_offsets[i + 1]]
+
+
+def _photometric(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Batched colour jitter (brightness, contrast, per-channel gain), occasional blur and
+    noise on ``(N, 3, S, S)`` crops in [-1, 1] (as ``data.augment_image``, on crops)."""
+    n = x.shape[0]
+
+    def u(*shape: int, lo: float, hi: float) -> torch.Tensor:
+        return lo + (hi - lo) * torch.rand(*shape, generator=gen)
+
+    x = (x + 1.0) * u(n, 1, 1, 1, lo=0.75, hi=1.25) - 1.0
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = (x - mean) * u(n, 1, 1, 1, lo=0.75, hi=1.25) + mean
+    x = x * u(n, 3, 1, 1, lo=0.92, hi=1.08)
+    blur = torch.rand(n, generator=gen) < 0.3
+    if blur.any():
+        k = torch.tensor([0.25, 0.5, 0.25])
+        k2 = (k[:, None] * k[None, :]).expand(3, 1, 3, 3)
+        x[blur] = F.conv2d(F.pad(x[blur], (1, 1, 1, 1), mode="replicate"), k2, groups=3)
+    x = x + torch.randn(x.shape, generator=gen) * u(n, 1, 1, 1, lo=0.0, hi=0.05)
+    return x.clamp(-1.0, 1.0)
+
+
+def _inputs(
+    crops: CropSet,
+    index: np.ndarray,
+    cfg: PoseStageConfig,
+    jitter: float,
+    gen: torch.Generator | None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Crops, classes, allocentric targets and encoded depths of objects ``index``."""
+    img_idx = crops.image[index]
+    uniq, inv = np.unique(img_idx, return_inverse=True)
+    images = torch.from_numpy(crops.images[uniq]).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+    boxes = torch.from_numpy(crops.boxes[index].astype(np.float32))
+    if jitter > 0.0 and gen is not None:
+        side = torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+        shift = (torch.rand(len(index), 2, generator=gen) * 2 - 1) * jitter * side[:, None]
+        scale = 1.0 + (torch.rand(len(index), generator=gen) * 2 - 1) * jitter
+        c = 0.5 * (boxes[:, :2] + boxes[:, 2:]) + shift
+        half = 0.5 * (boxes[:, 2:] - boxes[:, :2]) * scale[:, None]
+        boxes = torch.cat([c - half, c + half], dim=1)
+    x, side_px = crop_boxes(
+        images, torch.from_numpy(inv.astype(np.int64)), boxes, cfg.crop_size, cfg.context
+    )
+    K = torch.from_numpy(crops.K[img_idx])
+    centers = torch.from_numpy(crops.centers_px[index].astype(np.float32))
+    q = torch.from_numpy(crops.quaternions[index].astype(np.float32))
+    q_allo = allocentric_targets(K, centers, q).float()
+    prior = box_depth_prior_m(K[:, 0, 0].float(), side_px, cfg.size_reference_m)
+    depth = torch.from_numpy(crops.depths_m[index].astype(np.float32))
+    d_enc = torch.log(depth / prior) / cfg.depth_variance
+    cls = torch.from_numpy(crops.classes[index].astype(np.int64))
+    return x, cls, q_allo, d_enc
+
+
+def predict_crops(
+    net: CropPoseNet, crops: CropSet, index: np.ndarray, batch: int = 256
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame ``(N, M, 4)`` hypotheses and ``(N, M)`` depths (m) of objects ``index``
+    from crops around their ground-truth boxes (no jitter)."""
+    cfg = net.config
+    qs, ds = [], []
+    net.eval()
+    with torch.inference_mode():
+        for start in range(0, len(index), batch):
+            idx = index[start : start + batch]
+            x, cls, _, _ = _inputs(crops, idx, cfg, 0.0, None)
+            q_allo, d_enc = net(x, cls)
+            K = torch.from_numpy(crops.K[crops.image[idx]])
+            centers = torch.from_numpy(crops.centers_px[idx].astype(np.float32))
+            qs.append(to_camera(K, centers, q_allo).numpy())
+            boxes = crops.boxes[idx]
+            side = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+            prior = crops.K[crops.image[idx], 0, 0] * cfg.size_reference_m / np.maximum(side, 1)
+            ds.append(prior[:, None] * np.exp(d_enc.numpy() * cfg.depth_variance))
+    return np.concatenate(qs), np.concatenate(ds)
+
+
+def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
+    """Collapse measures (:mod:`.collapse`) and depth error on ground-truth crops of ``val``,
+    per ambiguity class and per object (medians)."""
+    if not val.has_ground_truth:
+        raise ValueError("the validation set lacks ambiguity ground truth; render it as val/test")
+    index = np.arange(len(val))
+    q, d = predict_crops(net, val, index)
+    stats = [collapse_stats(q[i], val.equivalents(i)) for i in index]
+    out: dict[str, Any] = {"overall": summarize_collapse(stats, val.ambiguous)}
+    rel_depth = np.abs(np.median(d, axis=1) - val.depths_m) / val.depths_m
+    out["depth_rel_err_median"] = float(np.median(rel_depth))
+    out["objects"] = {}
+    for c, name in enumerate(val.class_names):
+        sel = val.classes == c
+        if sel.any():
+            out["objects"][name] = summarize_collapse(
+                [s for s, k in zip(stats, sel, strict=True) if k], val.ambiguous[sel]
+            )
+    return out
+
+
+def _lr_at(cfg: PoseStageTrainConfig, step: int) -> float:
+    warm = max(1, int(0.02 * cfg.steps))
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    u = (step - warm) / max(1, cfg.steps - warm)
+    return cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * u)))
+
+
+def train_pose_stage(
+    train_dir: str | Path,
+    val_dir: str | Path,
+    out_dir: str | Path,
+    cfg: PoseStageTrainConfig,
+    arch: PoseStageConfig | None = None,
+    log: Callable[[str], None] = print,
+    stop_after: int | None = None,
+) -> tuple[CropPoseNet, dict[str, Any]]:
+    """Train (or resume) a pose stage; writes ``out_dir/metrics.jsonl`` and checkpoints.
+
+    ``stop_after`` ends this call after that many steps (checkpointed), as an interruption
+    would; calling again resumes.
+
+    Returns:
+        The trained network and the last validation record.
+    """
+    torch.set_num_threads(cfg.threads)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    train = CropSet(train_dir)
+    val = CropSet(val_dir, max_objects=cfg.val_objects)
+    if train.class_names != val.class_names:
+        raise ValueError(
+            f"train classes {train.class_names} differ from val classes {val.class_names}"
+        )
+    arch = arch or PoseStageConfig(
+        num_classes=len(train.class_names), num_hypotheses=cfg.num_hypotheses
+    )
+    if arch.num_hypotheses != cfg.num_hypotheses:
+        raise ValueError(
+            f"arch.num_hypotheses={arch.num_hypotheses} differs from cfg.num_hypotheses="
+            f"{cfg.num_hypotheses}; allowed: equal"
+        )
+    torch.manual_seed(cfg.seed)
+    net = CropPoseNet(arch)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    metrics_path = out / "metrics.jsonl"
+    start = 0
+    state_dir = latest_training_state(out)
+    if state_dir is not None:
+        doc = load_training_state(state_dir, net, opt)
+        start = int(doc["step"])
+        gen.set_state(torch.tensor(doc["generator"], dtype=torch.uint8))
+        rng.bit_generator.state = doc["numpy_rng"]
+        if metrics_path.exists():
+            kept = [
+                ln
+                for ln in metrics_path.read_text().splitlines()
+                if ln.strip() and json.loads(ln).get("step", 0) <= start
+            ]
+            metrics_path.write_text("".join(k + "\n" for k in kept))
+        log(f"resumed from {state_dir} at step {start}")
+
+    def write(record: Mapping[str, Any]) -> None:
+        with metrics_path.open("a") as fh:
+            fh.write(json.dumps(dict(record), sort_keys=True) + "\n")
+
+    def checkpoint(step: int) -> None:
+        save_training_state(
+            out,
+            step,
+            net,
+            opt,
+            {
+                "train_config": asdict(cfg),
+                "pose_stage": arch.to_dict(),
+                "class_names": train.class_names,
+                "generator": gen.get_state().tolist(),
+                "numpy_rng": rng.bit_generator.state,
+            },
+        )
+
+    last_val: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    seen = 0
+    stop = cfg.steps if stop_after is None else min(cfg.steps, start + stop_after)
+    for step in range(start, stop):
+        net.train()
+        for g in opt.param_groups:
+            g["lr"] = _lr_at(cfg, step)
+        index = rng.integers(0, len(train), cfg.batch_size)
+        x, cls, q_t, d_t = _inputs(train, index, arch, cfg.box_jitter, gen)
+        x = _photometric(x, gen)
+        q, d = net(x, cls)
+        m = cfg.num_hypotheses
+        angles = rotation_angle(q, q_t[:, None, :])
+        depth_err = F.smooth_l1_loss(d, d_t[:, None].expand(-1, m), reduction="none", beta=1.0)
+        per_hyp = angles + cfg.lam * depth_err
+        if cfg.dropout_p > 0.0 and m > 1:
+            active = hypothesis_dropout_mask(len(index), m, cfg.dropout_p, gen)
+        else:
+            active = torch.ones(len(index), m, dtype=torch.bool)
+        eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
+        loss = meta_loss(per_hyp, active, eps).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        seen += len(index)
+        done = step + 1
+        if done % cfg.log_interval == 0:
+            best = angles.detach().min(dim=1).values
+            write(
+                {
+                    "step": done,
+                    "loss": float(loss.detach()),
+                    "epsilon": eps,
+                    "lr": _lr_at(cfg, step),
+                    "best_angle_deg_median": float(torch.rad2deg(best).median()),
+                    "crops_per_s": seen / (time.perf_counter() - t0),
+                }
+            )
+        if done % cfg.checkpoint_interval == 0 or done in (cfg.steps, stop):
+            checkpoint(done)
+        if done % cfg.eval_interval == 0 or done == cfg.steps:
+            last_val = {"step": done, "val": evaluate_pose_stage(net, val)}
+            write(last_val)
+            ov = last_val["val"]["overall"]
+            log(
+                f"step {done}: "
+                + "; ".join(
+                    f"{k} valid {v['valid_fraction']:.2f} spread {v['spread_deg']:.1f} deg "
+                    f"sigma2 {v['sigma2_median']:.3f}"
+                    for k, v in ov.items()
+                    if k != "all"
+                )
+            )
+    if not last_val:
+        last_val = {"step": stop, "val": evaluate_pose_stage(net, val)}
+    net.eval()
+    return net, last_val
+
+
+def config_fields() -> list[str]:
+    """Names of :class:`PoseStageTrainConfig`'s fields, in order."""
+    return [f.name for f in fields(PoseStageTrainConfig)]

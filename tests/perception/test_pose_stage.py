@@ -1,0 +1,226 @@
+"""The crop pose stage: geometry (viewing ray, allocentric frame, crops), the network, the
+estimator and checkpoint integration, its training (resume) and the collapse measures."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from toy import TOY_CLASSES, toy_config, toy_sample
+
+from ambigrasp.perception.checkpoint import (
+    export_with_pose_stage,
+    load_estimator,
+    save_estimator,
+)
+from ambigrasp.perception.collapse import collapse_stats, summarize_collapse
+from ambigrasp.perception.data import write_shard
+from ambigrasp.perception.inference import Estimator
+from ambigrasp.perception.model import MultiHypothesisSSD
+from ambigrasp.perception.pose_stage import (
+    CropPoseNet,
+    PoseStageConfig,
+    allocentric_targets,
+    crop_boxes,
+    ray_quaternions,
+    to_camera,
+)
+from ambigrasp.perception.rotations import axis_angle_to_quat, quat_to_matrix
+from ambigrasp.perception.train_pose_stage import (
+    PoseStageTrainConfig,
+    train_pose_stage,
+)
+
+
+def _K(f: float = 100.0, c: float = 64.0) -> torch.Tensor:
+    return torch.tensor([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def test_ray_quaternion_turns_the_optical_axis_onto_the_ray() -> None:
+    rng = np.random.default_rng(0)
+    K = _K(110.0, 60.0)
+    centers = torch.from_numpy(rng.uniform(-20, 140, size=(12, 2)))
+    q = ray_quaternions(K, centers).numpy()
+    for qi, c in zip(q, centers.numpy(), strict=True):
+        ray = np.linalg.solve(K.numpy(), [c[0], c[1], 1.0])
+        ray /= np.linalg.norm(ray)
+        np.testing.assert_allclose(quat_to_matrix(qi) @ [0.0, 0.0, 1.0], ray, atol=1e-9)
+        # The shortest such rotation: no turn about the optical axis.
+        assert abs(qi[3]) < 1e-12
+    centre = ray_quaternions(K, torch.tensor([[60.0, 60.0]], dtype=torch.float64))
+    np.testing.assert_allclose(centre.numpy(), [[1.0, 0.0, 0.0, 0.0]], atol=1e-12)
+
+
+def test_allocentric_round_trip_and_invariance() -> None:
+    torch.manual_seed(0)
+    K = _K()
+    q = torch.nn.functional.normalize(torch.randn(8, 4, dtype=torch.float64), dim=-1)
+    c = torch.rand(8, 2, dtype=torch.float64) * 128
+    back = to_camera(K, c, allocentric_targets(K, c, q)[:, None])[:, 0]
+    np.testing.assert_allclose(back.numpy(), q.numpy(), atol=1e-12)
+    # An object turned with its viewing ray (the same look from the ray) keeps its
+    # allocentric rotation: q_cam = q_ray q_allo for any ray.
+    q_allo = q[:1].expand(8, 4)
+    q_cam = to_camera(K, c, q_allo[:, None])[:, 0]
+    np.testing.assert_allclose(allocentric_targets(K, c, q_cam).numpy(), q_allo.numpy(), atol=1e-12)
+
+
+def test_crop_boxes_cuts_and_resamples_the_box() -> None:
+    img = torch.full((1, 3, 64, 64), -1.0)
+    img[0, :, 10:30, 20:30] = 1.0  # a 10 x 20 px bright box
+    crops, side = crop_boxes(
+        img, torch.tensor([0]), torch.tensor([[20.0, 10.0, 30.0, 30.0]]), 32, 1.0
+    )
+    assert crops.shape == (1, 3, 32, 32) and float(side[0]) == 20.0
+    # Square crop of side 20 centred on the box: the middle half of the columns is bright.
+    np.testing.assert_allclose(crops[0, 0, 1:-1, 9:23].numpy(), 1.0, atol=1e-5)
+    np.testing.assert_allclose(crops[0, 0, :, :7].numpy(), -1.0, atol=1e-5)
+    # Outside the image the crop is zero (padding), not a copy of the border.
+    out, _ = crop_boxes(
+        img, torch.tensor([0]), torch.tensor([[-40.0, -40.0, -20.0, -20.0]]), 16, 1.0
+    )
+    assert float(out.abs().max()) == 0.0
+    empty, sides = crop_boxes(img, torch.zeros(0, dtype=torch.long), torch.zeros(0, 4), 16, 1.0)
+    assert empty.shape == (0, 3, 16, 16) and sides.shape == (0,)
+
+
+def test_config_validation_and_round_trip() -> None:
+    cfg = PoseStageConfig(num_classes=3, num_hypotheses=5, crop_size=32)
+    assert PoseStageConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match=r"crop_size=30.*multiple of 16"):
+        PoseStageConfig(num_classes=1, crop_size=30)
+    with pytest.raises(ValueError, match=r"num_hypotheses=0"):
+        PoseStageConfig(num_classes=1, num_hypotheses=0)
+    with pytest.raises(ValueError, match=r"unknown PoseStageConfig keys \['bogus'\]"):
+        PoseStageConfig.from_dict({"num_classes": 1, "bogus": 2})
+    with pytest.raises(ValueError, match=r"epsilon_start=0.7; allowed: \[0, 0.5\]"):
+        PoseStageTrainConfig(epsilon_start=0.7)
+
+
+def test_network_picks_the_class_slots() -> None:
+    torch.manual_seed(0)
+    net = CropPoseNet(PoseStageConfig(num_classes=3, num_hypotheses=4, crop_size=32)).eval()
+    x = torch.randn(2, 3, 32, 32)
+    with torch.no_grad():
+        q0, d0 = net(x, torch.tensor([0, 0]))
+        q2, _ = net(x, torch.tensor([2, 0]))
+        full = net.predictor(net.mlp(net.features(x))).view(2, 3, 4, 5)
+    assert q0.shape == (2, 4, 4) and d0.shape == (2, 4)
+    np.testing.assert_allclose(q0.norm(dim=-1).numpy(), 1.0, atol=1e-6)
+    np.testing.assert_allclose(
+        q2[0].numpy(), torch.nn.functional.normalize(full[0, 2, :, :4], dim=-1).numpy(), atol=1e-6
+    )
+    np.testing.assert_allclose(q2[1].numpy(), q0[1].numpy(), atol=1e-6)
+    assert not np.allclose(q2[0].numpy(), q0[0].numpy())
+
+
+def _estimator_with_stage(m: int = 3) -> Estimator:
+    torch.manual_seed(0)
+    model = MultiHypothesisSSD(toy_config(2, score_threshold=0.0, max_detections=3))
+    stage = CropPoseNet(
+        PoseStageConfig(num_classes=len(TOY_CLASSES), num_hypotheses=m, crop_size=32)
+    )
+    return Estimator(model.eval(), pose_stage=stage.eval())
+
+
+def test_estimator_uses_the_pose_stage_and_checkpoints_keep_it(tmp_path: Path) -> None:
+    est = _estimator_with_stage(3)
+    sample = toy_sample(np.random.default_rng(1))
+    assert est.num_hypotheses == 3
+    with pytest.raises(ValueError, match="needs K"):
+        est.detect(sample["image"])
+    dets = est.detect(sample["image"], sample["K"])[0]
+    assert dets and all(d.quaternions.shape == (3, 4) and d.depths_m.shape == (3,) for d in dets)
+    assert all(np.all(d.depths_m > 0) for d in dets)
+    save_estimator(est, est.config, tmp_path / "a", command="test")
+    back = load_estimator(tmp_path / "a")
+    assert back.pose_stage is not None and back.num_hypotheses == 3
+    again = back.detect(sample["image"], sample["K"])[0]
+    for a, b in zip(dets, again, strict=True):
+        np.testing.assert_allclose(a.quaternions, b.quaternions, atol=1e-6)
+        np.testing.assert_allclose(a.depths_m, b.depths_m, rtol=1e-6)
+    # Export onto another detector file: the detector's command is kept, the stage replaced.
+    other = _estimator_with_stage(5).pose_stage
+    assert other is not None
+    export_with_pose_stage(tmp_path / "a", other, tmp_path / "b", {"x": 1}, "ambigrasp train")
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert doc["detector_command"] == "test" and doc["command"] == "ambigrasp train"
+    assert doc["pose_stage"]["num_hypotheses"] == 5
+    assert load_estimator(tmp_path / "b").num_hypotheses == 5
+    # Thresholds can still be replaced without losing the stage.
+    assert est.replace(score_threshold=0.3).pose_stage is est.pose_stage
+
+
+def test_collapse_stats_known_sets() -> None:
+    gt = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), 0.3)
+    flipped = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), 0.3 + math.pi)
+    collapsed = np.tile(gt, (10, 1))
+    s = collapse_stats(collapsed, gt[None])
+    assert s.valid_fraction == 1.0 and s.covered_fraction == 1.0
+    assert s.spread_deg < 1e-3 and s.sigma2 < 1e-6
+    # Split over a 2-fold symmetry: all valid, both poses covered, a large sigma_2.
+    split = np.concatenate([np.tile(gt, (5, 1)), np.tile(-flipped, (5, 1))])
+    s2 = collapse_stats(split, np.stack([gt, flipped]))
+    assert s2.valid_fraction == 1.0 and s2.covered_fraction == 1.0 and s2.sigma2 > 0.4
+    # ... but against the unambiguous label only half are valid and half the set is covered.
+    s3 = collapse_stats(split, gt[None])
+    assert s3.valid_fraction == 0.5
+    summary = summarize_collapse([s, s2, s3], [False, True, False])
+    assert summary["unambiguous"]["views"] == 2 and summary["ambiguous"]["valid_fraction"] == 1.0
+    with pytest.raises(ValueError, match="one label per view"):
+        summarize_collapse([s], [True, False])
+
+
+def _toy_shards(directory: Path, n: int, seed: int) -> None:
+    directory.mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    samples = [toy_sample(rng, num_objects=2) for _ in range(n)]
+    write_shard(directory / "s_0000.npz", samples, {"class_names": list(TOY_CLASSES), "seed": seed})
+
+
+def test_training_resumes_where_it_stopped(tmp_path: Path) -> None:
+    _toy_shards(tmp_path / "train", 24, 0)
+    _toy_shards(tmp_path / "val", 8, 1)
+    arch = PoseStageConfig(
+        num_classes=2, num_hypotheses=4, crop_size=32, widths=(8, 8, 16, 16), hidden=32
+    )
+    kw = dict(num_hypotheses=4, batch_size=8, log_interval=5, eval_interval=100, val_objects=8)
+    full, last = train_pose_stage(
+        tmp_path / "train",
+        tmp_path / "val",
+        tmp_path / "full",
+        PoseStageTrainConfig(steps=12, checkpoint_interval=100, **kw),
+        arch,
+        log=lambda _m: None,
+    )
+    train_pose_stage(
+        tmp_path / "train",
+        tmp_path / "val",
+        tmp_path / "part",
+        PoseStageTrainConfig(steps=12, checkpoint_interval=100, **kw),
+        arch,
+        log=lambda _m: None,
+        stop_after=6,
+    )
+    resumed, _ = train_pose_stage(
+        tmp_path / "train",
+        tmp_path / "val",
+        tmp_path / "part",
+        PoseStageTrainConfig(steps=12, checkpoint_interval=100, **kw),
+        arch,
+        log=lambda _m: None,
+    )
+    for (name, a), b in zip(full.state_dict().items(), resumed.state_dict().values(), strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-4, atol=1e-5, err_msg=name)
+    overall = last["val"]["overall"]
+    assert set(overall) == {"all", "ambiguous", "unambiguous"}
+    assert 0.0 <= overall["all"]["valid_fraction"] <= 1.0
+    steps = [
+        json.loads(x)["step"]
+        for x in (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
+    ]
+    assert steps == sorted(steps) and steps.count(10) == 1 and steps[-1] == 12
