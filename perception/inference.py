@@ -12,8 +12,9 @@ y down, z forward), in either hemisphere (``analyze_hypotheses`` maps them to w 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -24,7 +25,15 @@ from .anchors import batched_nms, decode_boxes, decode_centers
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, to_camera
 
-__all__ = ["INFERENCE_FIELDS", "Candidates", "Estimator", "RawDetection", "select_candidates"]
+__all__ = [
+    "INFERENCE_FIELDS",
+    "PERCEPTION_THREADS",
+    "Candidates",
+    "Estimator",
+    "RawDetection",
+    "fixed_threads",
+    "select_candidates",
+]
 
 INFERENCE_FIELDS = frozenset(
     {
@@ -120,13 +129,41 @@ def select_candidates(
     return Candidates(*fields)
 
 
+PERCEPTION_THREADS = 1
+"""Intra-op threads of the estimator's forward pass. torch's CPU kernels (oneDNN) split
+reductions by thread count, and on some CPUs (Intel Xeon here) 1 and 2 threads give different
+last bits, which a mode check near a tie turns into a different episode. Fixing the count makes
+perception bit-identical whatever ``torch.set_num_threads`` the caller uses; one thread is also
+what the RL loops run with (the CNN at batch 1 gains little from a second core)."""
+
+
+@contextlib.contextmanager
+def fixed_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``torch.set_num_threads(n)`` and restore the caller's count
+    (``None``: leave it alone)."""
+    if n is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    if before != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if before != n:
+            torch.set_num_threads(before)
+
+
 class Estimator:
     """The trained network with its config: batched detection and pose-set perception.
 
     Build it with :func:`~.checkpoint.load_estimator` or directly from a model. It runs in
-    eval mode under ``torch.inference_mode``; the caller chooses the thread count
-    (``torch.set_num_threads``).
+    eval mode under ``torch.inference_mode``, on :data:`PERCEPTION_THREADS` intra-op threads
+    (``num_threads``; None = the caller's ``torch.set_num_threads``), so that its outputs do
+    not depend on the caller's thread count.
     """
+
+    num_threads: int | None = PERCEPTION_THREADS
 
     def __init__(
         self,
@@ -204,7 +241,7 @@ class Estimator:
     def forward(self, images: np.ndarray) -> ModelOutput:
         """Dense network outputs of ``(B, H, W, 3)`` uint8 images (no decoding)."""
         batch, _ = self._check_images(images)
-        with torch.inference_mode():
+        with torch.inference_mode(), fixed_threads(self.num_threads):
             return self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch))))
 
     def detect(self, images: np.ndarray, K: np.ndarray | None = None) -> list[list[RawDetection]]:
@@ -220,7 +257,7 @@ class Estimator:
         """
         batch, _ = self._check_images(images)
         model, cfg = self.model, self.config
-        with torch.inference_mode():
+        with torch.inference_mode(), fixed_threads(self.num_threads):
             x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)))
             feats = model.head_features(x)
             det = [
