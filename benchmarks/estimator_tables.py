@@ -16,6 +16,9 @@ exact command):
   checkpoints given with ``--checkpoints``;
 * ``distribution``: per object log-likelihood of the equivalent true rotations under the
   Bingham mixture over the modes, and the spread (Implicit-PDF's SYMSOL metrics);
+* ``collapse``: issue 15's collapse measures per object and ground-truth ambiguity class
+  (share of hypotheses within 15 deg of an equivalent true pose, covered share of the
+  equivalent poses, spread, sigma_2), MH beside SH;
 * ``eval_<name>``: the full ``eval-estimator`` table of each evaluated checkpoint.
 
 Usage::
@@ -46,6 +49,7 @@ from ambigrasp.envs.estimator_eval import (
     EvaluationResult,
     aggregate,
     ambiguity_summary,
+    collapse_summary,
     evaluate_estimator,
     format_value,
     load_for_evaluation,
@@ -57,7 +61,7 @@ from ambigrasp.envs.estimator_eval import (
     write_text_atomic,
 )
 
-TABLES = ("toy", "ambiguity", "reliability", "ablation", "distribution")
+TABLES = ("toy", "ambiguity", "reliability", "ablation", "distribution", "collapse")
 TOY_OBJECTS = ("cup", "cube")
 
 # Seed paper numbers (fractions), Tab. 1: synthetic toy dataset, SH (M = 1) vs MH (M = 30).
@@ -107,12 +111,17 @@ class Evaluations:
         self._cache: dict[tuple[str, tuple[str, ...]], EvaluationResult] = {}
         self.timings_s: dict[str, float] = {}
 
-    def get(self, spec: str, objects: Sequence[str]) -> EvaluationResult:
-        est, stem = load_for_evaluation(spec, self.score_threshold)
-        key = (str(stem.resolve()), tuple(objects))
+    def get(
+        self, spec: str, objects: Sequence[str], mode_check: str | None = None
+    ) -> EvaluationResult:
+        """Records of ``spec`` on ``objects``; ``mode_check="photometric"`` evaluates it with
+        the photometric check and the render-equivalence test instead of its own."""
+        ambiguity_test = "render" if mode_check == "photometric" else None
+        est, stem = load_for_evaluation(spec, self.score_threshold, mode_check, ambiguity_test)
+        key = (str(stem.resolve()), tuple(objects), mode_check)
         if key in self._cache:
             return self._cache[key]
-        disk = self._disk_path(stem, objects)
+        disk = self._disk_path(stem, objects, mode_check)
         if disk is not None and disk.is_file():
             result = EvaluationResult.from_dict(json.loads(disk.read_text()))
             print(f"reusing the per-view records in {disk}")
@@ -127,7 +136,9 @@ class Evaluations:
         self._cache[key] = result
         return result
 
-    def _disk_path(self, stem: Path, objects: Sequence[str]) -> Path | None:
+    def _disk_path(
+        self, stem: Path, objects: Sequence[str], mode_check: str | None = None
+    ) -> Path | None:
         """Per-view records on disk, keyed by the weights' content, the protocol and the code
         that computes them (perception and envs sources), so that a change to either never
         reuses stale records."""
@@ -138,7 +149,14 @@ class Evaluations:
         h.update(_code_fingerprint())
         h.update(
             json.dumps(
-                [list(objects), self.num_images, self.seed, self.score_threshold, self.refine]
+                [
+                    list(objects),
+                    self.num_images,
+                    self.seed,
+                    self.score_threshold,
+                    self.refine,
+                    mode_check,
+                ]
             ).encode()
         )
         return self.records_dir / f"{stem.name}-{h.hexdigest()[:16]}.json"
@@ -185,12 +203,21 @@ def toy_table(multi: EvaluationResult, single: EvaluationResult | None) -> tuple
     return doc, md
 
 
-def ambiguity_table(multi: EvaluationResult) -> tuple[dict, str]:
-    """Per-object ambiguity detection accuracy and axis error, plus the pooled split."""
+def ambiguity_table(
+    multi: EvaluationResult, render: EvaluationResult | None = None
+) -> tuple[dict, str]:
+    """Per-object ambiguity detection accuracy and axis error, plus the pooled split; with
+    ``render`` (the same checkpoint evaluated with the photometric check and the
+    render-equivalence test) its accuracies beside the PCA test's."""
     per = {name: ambiguity_summary(recs) for name, recs in multi.records.items()}
     pooled = ambiguity_summary([r for recs in multi.records.values() for r in recs])
-    rows = [
-        [
+    per_r: dict[str, Any] = {}
+    if render is not None:
+        per_r = {name: ambiguity_summary(recs) for name, recs in render.records.items()}
+        per_r["all"] = ambiguity_summary([r for recs in render.records.values() for r in recs])
+    rows = []
+    for name, s in {**per, "all": pooled}.items():
+        row = [
             name,
             str(s["views"]),
             format_value(s["ambiguous_views"] / s["views"] if s["views"] else None, "pct"),
@@ -200,8 +227,14 @@ def ambiguity_table(multi: EvaluationResult) -> tuple[dict, str]:
             format_value(s["axis_err_deg"], "f1"),
             str(s["axis_views"]),
         ]
-        for name, s in {**per, "all": pooled}.items()
-    ]
+        if render is not None:
+            r = per_r.get(name, {})
+            row += [
+                format_value(r.get("accuracy_unambiguous"), "pct"),
+                format_value(r.get("accuracy_ambiguous"), "pct"),
+                format_value(r.get("axis_err_deg"), "f1"),
+            ]
+        rows.append(row)
     header = [
         "Object",
         "Views",
@@ -212,7 +245,10 @@ def ambiguity_table(multi: EvaluationResult) -> tuple[dict, str]:
         "Axis err. [deg]",
         "Axis views",
     ]
-    md = markdown_table(header, rows)
+    if render is not None:
+        header += ["Render test: unamb. [%]", "Render test: amb. [%]", "Render test: axis [deg]"]
+    md = "The checkpoint's own test (" + _test_name(multi) + "):\n\n"
+    md += markdown_table(header, rows)
     md += (
         f"\nPaper (LineMOD/T-LESS): > {100 * PAPER_AMBIGUITY['accuracy_unambiguous']:.0f}% on "
         f"unambiguous views, {100 * PAPER_AMBIGUITY['accuracy_ambiguous']:.0f}% on ambiguous ones, "
@@ -220,7 +256,86 @@ def ambiguity_table(multi: EvaluationResult) -> tuple[dict, str]:
         ">= 95%, <= 10 deg. Views with a detection; the axis error runs over ground-truth "
         "ambiguous views with a single axis (cube and box have several: no axis).\n"
     )
-    return {"per_object": per, "all": pooled, "paper": PAPER_AMBIGUITY}, md
+    doc = {"per_object": per, "all": pooled, "paper": PAPER_AMBIGUITY}
+    if render is not None:
+        doc["render_test"] = per_r
+    return doc, md
+
+
+def _test_name(res: EvaluationResult) -> str:
+    return (
+        str(res.settings.get("ambiguity_test", "?"))
+        + " test, "
+        + str(res.settings.get("mode_check", "?"))
+        + " mode check"
+    )
+
+
+# Issue 15's targets (medians over views).
+COLLAPSE_TARGETS = {
+    "unambiguous_valid": 0.90,
+    "unambiguous_spread_deg": 10.0,
+    "ambiguous_valid": 0.80,
+}
+
+
+def collapse_table(multi: EvaluationResult, single: EvaluationResult | None) -> tuple[dict, str]:
+    """Per object and ground-truth ambiguity class: does the pose set collapse where the view
+    is unambiguous and cover the equivalent poses where it is not (medians over views)."""
+    doc: dict[str, Any] = {}
+    rows = []
+    pools = {**multi.records, "all": [r for rs in multi.records.values() for r in rs]}
+    for name, recs in pools.items():
+        mh = collapse_summary(recs)
+        sh = None
+        if single is not None:
+            srecs = (
+                [r for rs in single.records.values() for r in rs]
+                if name == "all"
+                else single.records.get(name, [])
+            )
+            sh = collapse_summary(srecs) if srecs else None
+        doc[name] = {"multi": mh, "single": sh}
+        for cls in ("unambiguous", "ambiguous"):
+            if cls not in mh:
+                continue
+            c = mh[cls]
+            rows.append(
+                [
+                    name,
+                    cls,
+                    str(c["views"]),
+                    format_value(c["valid_fraction"], "pct"),
+                    format_value(c["covered_fraction"], "pct"),
+                    format_value(c["spread_deg"], "f1"),
+                    format_value(c["rotation_std_deg"], "f1"),
+                    format_value(c["sigma2_median"], "f2"),
+                    format_value(sh[cls]["valid_fraction"] if sh and cls in sh else None, "pct"),
+                ]
+            )
+    header = [
+        "Object",
+        "GT class",
+        "Views",
+        "MH valid [%]",
+        "MH covered [%]",
+        "MH spread [deg]",
+        "MH STD [deg]",
+        "MH sigma_2",
+        "SH valid [%]",
+    ]
+    md = markdown_table(header, rows)
+    md += (
+        "\nMedians over detected views. Valid: share of the M hypotheses within 15 deg of a pose "
+        "equivalent to the ground truth; covered: share of the equivalent poses with a hypothesis "
+        "within 15 deg (finite symmetry sets; continuous ones are sampled every few degrees, so "
+        "it stays small there); spread: mean angle of a hypothesis to the nearest equivalent "
+        "pose; STD: RMS angle about the Karcher mean; sigma_2: the PCA test's statistic "
+        "(~0.51 for a uniform spread over SO(3)). Issue 15 targets: unambiguous views valid >= "
+        "90% with spread <= 10 deg; ambiguous views valid >= 80%. Paper: the distribution "
+        "collapses to a single outcome when the view identifies one pose (Sec. 3.4).\n"
+    )
+    return {"objects": doc, "targets": COLLAPSE_TARGETS}, md
 
 
 def _pose_cells(row: Mapping[str, Any]) -> list[str]:
@@ -454,6 +569,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="refine every chosen pose (SH and MH) by render-and-compare",
     )
+    parser.add_argument(
+        "--no-render-test",
+        action="store_true",
+        help="skip the second evaluation of --multi with the photometric check and the render "
+        "test (its accuracies beside the PCA test's in the ambiguity table)",
+    )
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
     import torch
@@ -481,7 +602,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     start = time.perf_counter()
     try:
-        needs_multi = any(t in tables for t in ("toy", "ambiguity", "reliability", "distribution"))
+        needs_multi = any(
+            t in tables for t in ("toy", "ambiguity", "reliability", "distribution", "collapse")
+        )
         multi = ev.get(args.multi, objects) if needs_multi else None
         single = ev.get(args.single, objects) if args.single and needs_multi else None
     except (OSError, ValueError) as exc:
@@ -502,7 +625,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 parser.error(f"--tables toy needs --objects to include {list(TOY_OBJECTS)}")
             _write(args.out, "toy", *toy_table(multi, single), header)
         if "ambiguity" in tables:
-            _write(args.out, "ambiguity", *ambiguity_table(multi), header)
+            render = None
+            if not args.no_render_test and multi.settings.get("ambiguity_test") != "render":
+                render = ev.get(args.multi, objects, mode_check="photometric")
+            _write(args.out, "ambiguity", *ambiguity_table(multi, render), header)
+        if "collapse" in tables:
+            _write(args.out, "collapse", *collapse_table(multi, single), header)
         if "reliability" in tables:
             _write(args.out, "reliability", *reliability_tables(multi), header)
         if "distribution" in tables:

@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ambigrasp.envs.ground_truth import ViewGroundTruth, view_ground_truth
+from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD, ViewGroundTruth, view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.perception_modes import oracle_pose_set, validate_mode
 from ambigrasp.envs.rendering import SceneRenderer
@@ -39,6 +39,13 @@ def validate_choice(name: str, value: Any, allowed: Sequence[Any]) -> None:
     """Raise a ValueError naming ``value`` and listing ``allowed`` unless it is one of them."""
     if value not in allowed:
         raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
+
+
+def _pad_rows(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a`` (E, k) padded with zero rows to (rows, k); E <= rows."""
+    out = np.zeros((rows, *a.shape[1:]), dtype=a.dtype)
+    out[: len(a)] = a
+    return out
 
 
 def resolve_objects(obj: str | Sequence[str]) -> tuple[str, ...]:
@@ -128,6 +135,11 @@ class PerceivedObjectEnv(gym.Env):
         # so one policy can serve envs with different object sets.
         self.class_names = OBJECT_NAMES
         self.scene = Scene([load_object(n) for n in self.object_names])
+        self._max_equivalents = max(
+            len(o.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD, shape=shape))
+            for o in self.scene.objects.values()
+            for shape in (False, True)
+        )
         self.renderer = SceneRenderer(self.scene.model, "perception", image_size, image_size)
         self._viewer: SceneRenderer | None = None
         self._perceiver = None
@@ -263,7 +275,11 @@ class PerceivedObjectEnv(gym.Env):
         if self._truth is not None:
             info.update(
                 gt_ambiguous=self._truth.ambiguous,
-                gt_equivalent_quats=self._truth.equivalent_quats,
+                # One shape in every episode (vector envs stack infos): padded with zeros to
+                # the env's largest symmetry set, the valid rows flagged by the mask.
+                gt_equivalent_quats=_pad_rows(self._truth.equivalent_quats, self._max_equivalents),
+                gt_equivalent_mask=np.arange(self._max_equivalents)
+                < len(self._truth.equivalent_quats),
                 # NaN would break equality checks of infos: undefined axes are zeros + a flag.
                 gt_axis=np.nan_to_num(self._truth.axis),
                 gt_axis_defined=bool(np.all(np.isfinite(self._truth.axis))),

@@ -37,7 +37,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -728,6 +728,8 @@ class EvaluationResult:
     num_hypotheses: int
     seed: int
     records: dict[str, list[ViewRecord]]
+    settings: dict[str, Any] = field(default_factory=dict)
+    """The Algorithm 1 settings the records were made with (:func:`evaluation_settings`)."""
 
     def per_object(self) -> dict[str, dict[str, Any]]:
         return {name: aggregate(recs) for name, recs in self.records.items()}
@@ -739,6 +741,7 @@ class EvaluationResult:
             "num_hypotheses": self.num_hypotheses,
             "seed": self.seed,
             "split": "test",
+            "settings": self.settings,
             "per_object": self.per_object(),
             "collapse": collapse_summary([r for rs in self.records.values() for r in rs]),
         }
@@ -752,7 +755,13 @@ class EvaluationResult:
         if "views" not in doc:
             raise ValueError("the document has no 'views' (write it with include_views=True)")
         records = {n: [ViewRecord.from_dict(r) for r in rs] for n, rs in doc["views"].items()}
-        return cls(str(doc["checkpoint"]), int(doc["num_hypotheses"]), int(doc["seed"]), records)
+        return cls(
+            str(doc["checkpoint"]),
+            int(doc["num_hypotheses"]),
+            int(doc["seed"]),
+            records,
+            dict(doc.get("settings", {})),
+        )
 
 
 def evaluate_estimator(
@@ -782,7 +791,26 @@ def evaluate_estimator(
             records[name].append(v.record)
             bar.update(1)
     bar.close()
-    return EvaluationResult(checkpoint, estimator.num_hypotheses, seed, records)
+    return EvaluationResult(
+        checkpoint, estimator.num_hypotheses, seed, records, evaluation_settings(estimator, refine)
+    )
+
+
+def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str, Any]:
+    """The settings an evaluation ran with, recorded in its JSON: the pose source, the mode
+    check, the ambiguity test and its threshold, and the detection rule."""
+    cfg = estimator.config
+    return {
+        "pose_source": "crop pose stage" if estimator.pose_stage is not None else "SSD pose branch",
+        "num_hypotheses": estimator.num_hypotheses,
+        "mode_check": cfg.mode_check,
+        "ambiguity_test": cfg.ambiguity_test,
+        "ambiguity_threshold": cfg.ambiguity_threshold,
+        "equivalence_threshold": cfg.equivalence_threshold,
+        "cluster_unambiguous": cfg.cluster_unambiguous,
+        "detection": f"top-scoring detection of the true class at score >= {cfg.score_threshold}",
+        "refine": refine,
+    }
 
 
 # ----------------------------------------------------------------------------- reporting

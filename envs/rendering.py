@@ -7,6 +7,7 @@ rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the s
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterable
 
 import mujoco
@@ -16,6 +17,10 @@ from ambigrasp.envs._gl import RenderSetupError, setup_error
 from ambigrasp.envs.camera import CameraPose, intrinsics_from_fovy
 
 __all__ = ["RenderSetupError", "SceneRenderer"]
+
+
+_GL_PID: int | None = None
+"""The process that created this module's first GL context (None: none yet)."""
 
 
 class SceneRenderer:
@@ -32,10 +37,11 @@ class SceneRenderer:
             raise ValueError(f"image size must be within 16..1024 px, got {width}x{height}")
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
-        try:
-            self._renderer = mujoco.Renderer(model, height=height, width=width)
-        except Exception as exc:  # MuJoCo raises several types depending on the backend
-            raise setup_error(exc) from exc
+        # The GL context is created on first use, in the process that renders: a context
+        # created before a fork (Gymnasium's AsyncVectorEnv builds a dummy env in the parent
+        # with the default "fork" start method) makes EGL hang in the children.
+        self._gl: mujoco.Renderer | None = None
+        self._gl_pid = 0
         self.model = model
         self.camera = camera
         self.camera_id = model.camera(camera).id
@@ -57,6 +63,29 @@ class SceneRenderer:
     def _check(self) -> None:
         if self._closed:
             raise RuntimeError("SceneRenderer was closed")
+
+    @property
+    def _renderer(self) -> mujoco.Renderer:
+        global _GL_PID
+        if self._gl is None or self._gl_pid != os.getpid():
+            # A context inherited through a fork is not usable here; it is left alone (its
+            # owner is the parent) and this process makes its own -- unless the parent had
+            # initialised EGL, which then hangs in the child: say so instead of hanging.
+            if _GL_PID not in (None, os.getpid()) and os.environ.get("MUJOCO_GL") == "egl":
+                raise RuntimeError(
+                    f"this process (pid {os.getpid()}) was forked from pid {_GL_PID} after that "
+                    "process had rendered with EGL, and EGL cannot be initialised again after a "
+                    "fork (it would hang). Start vector envs with the 'forkserver' or 'spawn' "
+                    "method (gym.make_vec(..., vector_kwargs={'context': 'forkserver'}); SB3's "
+                    "SubprocVecEnv uses forkserver), or render nothing before forking"
+                )
+            try:
+                self._gl = mujoco.Renderer(self.model, height=self.height, width=self.width)
+            except Exception as exc:  # MuJoCo raises several types depending on the backend
+                raise setup_error(exc) from exc
+            self._gl_pid = os.getpid()
+            _GL_PID = self._gl_pid
+        return self._gl
 
     def rgb(self, data: mujoco.MjData) -> np.ndarray:
         """RGB image, uint8 (H, W, 3)."""
@@ -166,7 +195,9 @@ class SceneRenderer:
 
     def close(self) -> None:
         if not self._closed:
-            self._renderer.close()
+            if self._gl is not None and self._gl_pid == os.getpid():
+                self._gl.close()
+            self._gl = None
             self._closed = True
 
     def __del__(self) -> None:

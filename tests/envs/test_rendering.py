@@ -15,7 +15,7 @@ from ambigrasp.envs.grasp import GraspEnv
 @pytest.mark.parametrize("backend", ["bogus", "osmesa"])
 def test_missing_gl_backend_gives_the_setup_error(backend):
     env = {**os.environ, "MUJOCO_GL": backend}
-    code = "import ambigrasp\nfrom ambigrasp.envs.grasp import GraspEnv\nGraspEnv(object='cube')"
+    code = "import ambigrasp\nfrom ambigrasp.envs.grasp import GraspEnv\nGraspEnv(object='cube').reset(seed=0)"
     r = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd="/", timeout=120
     )
