@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from ambigrasp.cli import parse_objects, write_json_atomic
+from ambigrasp.cli import parse_objects
 from ambigrasp.envs.dataset import default_cache_dir
 from ambigrasp.envs.estimator_eval import (
     EvaluationResult,
@@ -60,6 +60,7 @@ from ambigrasp.envs.estimator_eval import (
     write_figures,
     write_text_atomic,
 )
+from ambigrasp.fileio import write_json_atomic
 
 TABLES = ("toy", "ambiguity", "reliability", "ablation", "distribution", "collapse")
 TOY_OBJECTS = ("cup", "cube")

@@ -202,7 +202,7 @@ def main() -> int:
     result["perception"] = args.perception
     print(json.dumps(result, indent=2))
     if args.json:
-        from ambigrasp.cli import write_json_atomic
+        from ambigrasp.fileio import write_json_atomic
 
         write_json_atomic(Path(args.json), result)
     return 0

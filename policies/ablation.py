@@ -363,7 +363,7 @@ def run_ablation(
 def _write_json(
     path: Path, cfg: AblationConfig, rows: list[dict[str, Any]], seconds: float, complete: bool
 ) -> dict[str, Any]:
-    from ambigrasp.cli import write_json_atomic
+    from ambigrasp.fileio import write_json_atomic
 
     order = {
         "object": list(cfg.objects),

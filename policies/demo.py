@@ -51,7 +51,7 @@ def run_demo(
     json_path: str | None = None,
     mode_check: str = "photometric",
 ) -> int:
-    from ambigrasp.cli import write_json_atomic
+    from ambigrasp.fileio import write_json_atomic
 
     if perception == "auto":
         perception = default_perception()

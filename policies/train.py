@@ -390,7 +390,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     """Train (or resume) one policy, save it, and evaluate it per object."""
     import torch
 
-    from ambigrasp.cli import write_json_atomic
+    from ambigrasp.fileio import write_json_atomic
 
     torch.set_num_threads(cfg.threads)
     run_dir = cfg.run_dir
