@@ -491,9 +491,10 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--mode-check",
         choices=("contour", "photometric"),
-        default="photometric",
-        help="single/multi: the mode check (photometric: the shipped multi's own setting, with "
-        "its render-equivalence ambiguity test; contour: the paper's, the envs' default)",
+        default=None,
+        help="single/multi: the mode check (default: the checkpoint's own calibrated one, for "
+        "the shipped checkpoints the paper's contour check with the PCA test; photometric: "
+        "renders compared with the image, with the render-equivalence ambiguity test)",
     )
     p.add_argument("--json", default=None, help="write the demo summary as JSON here")
     p.set_defaults(func=_cmd_demo)

@@ -227,6 +227,7 @@ def ambiguity_table(
             format_value(s["accuracy_ambiguous"], "pct"),
             format_value(s["axis_err_deg"], "f1"),
             str(s["axis_views"]),
+            format_value(s["sigma2_roc_auc"], "f2"),
         ]
         if render is not None:
             r = per_r.get(name, {})
@@ -245,6 +246,7 @@ def ambiguity_table(
         "Acc. ambiguous views [%]",
         "Axis err. [deg]",
         "Axis views",
+        "sigma_2 ROC AUC",
     ]
     if render is not None:
         header += ["Render test: unamb. [%]", "Render test: amb. [%]", "Render test: axis [deg]"]

@@ -494,7 +494,20 @@ def ambiguity_summary(records: Sequence[ViewRecord]) -> dict[str, Any]:
         ),
         "axis_err_deg": float(np.mean(axes)) if axes else None,
         "axis_views": len(axes),
+        "sigma2_roc_auc": sigma2_roc_auc(det),
     }
+
+
+def sigma2_roc_auc(records: Sequence[ViewRecord]) -> float | None:
+    """How well the hypotheses' sigma_2 alone separates ground-truth ambiguous from
+    unambiguous views (ROC AUC; 0.5 = chance), over records that hold both labels."""
+    pairs = [(r.sigma2, r.gt_ambiguous) for r in records if math.isfinite(r.sigma2)]
+    labels = [lab for _, lab in pairs]
+    if not pairs or all(labels) or not any(labels):
+        return None
+    from sklearn.metrics import roc_auc_score
+
+    return float(roc_auc_score(labels, [s for s, _ in pairs]))
 
 
 def reliability_table(

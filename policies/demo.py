@@ -49,12 +49,17 @@ def run_demo(
     perception: str = "auto",
     seed: int = 0,
     json_path: str | None = None,
-    mode_check: str = "photometric",
+    mode_check: str | None = None,
 ) -> int:
     from ambigrasp.fileio import write_json_atomic
 
     if perception == "auto":
         perception = default_perception()
+    if mode_check is None and perception != "oracle":
+        from ambigrasp.envs.estimator_eval import load_for_evaluation
+
+        # The checkpoint's own calibrated mode check (and with it its ambiguity test).
+        mode_check = load_for_evaluation(perception)[0].config.mode_check
     out_dir.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {
         "perception": perception,

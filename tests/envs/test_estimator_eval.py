@@ -94,6 +94,11 @@ def test_perfect_detection_scores_perfectly() -> None:
     assert agg["best_hyp_rot_err_deg"] == pytest.approx(0.0, abs=1e-3)
     assert agg["spread_deg"] == pytest.approx(0.0, abs=1e-3)
     assert agg["ambiguity_accuracy"] == 1.0 and agg["axis_err_deg"] is None
+    # Collapsed on the truth: every hypothesis valid, sigma_2 zero.
+    assert agg["valid_fraction"] == 1.0 and agg["covered_fraction"] == 1.0
+    assert agg["sigma2_median"] == pytest.approx(0.0, abs=1e-6)
+    assert set(agg["collapse"]) == {"all", "unambiguous"}
+    assert agg["collapse"]["unambiguous"]["views"] == 1
 
 
 def test_box_turned_half_way_is_right_up_to_symmetry() -> None:
@@ -103,6 +108,8 @@ def test_box_turned_half_way_is_right_up_to_symmetry() -> None:
         for S in load_object("box").symmetries
     )
     agg = aggregate([_record("box", quat_multiply(_Q_GT, flip))])
+    assert agg["valid_fraction"] == 1.0  # valid up to the symmetry
+    assert 0.0 < agg["covered_fraction"] < 1.0  # one of the box's equivalent poses
     assert agg["adi"] == 1.0
     assert agg["add"] == 0.0  # the model points moved: ADD is not symmetry-aware
     assert agg["rot_err_deg"] == pytest.approx(0.0, abs=1e-3)
@@ -262,10 +269,21 @@ def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
     argv += ["--checkpoints", str(tiny_checkpoint), "--objects", "cup,cube", "--num-images", "1"]
     argv += ["--out", str(out), "--records", str(tmp_path / "records")]
     assert module.main(argv) == 0
-    for table in ("toy", "ambiguity", "reliability", "ablation", "distribution", "eval_multi"):
+    for table in (
+        "toy",
+        "ambiguity",
+        "reliability",
+        "ablation",
+        "distribution",
+        "collapse",
+        "eval_multi",
+    ):
         assert json.loads((out / f"estimator_{table}.json").read_text())
         assert (out / f"estimator_{table}.md").read_text().startswith("Command: `")
-    assert len(list((tmp_path / "records").glob("tiny-*.json"))) == 1  # multi = single: once
+    # multi = single: evaluated once, plus once with the photometric check and render test.
+    assert len(list((tmp_path / "records").glob("tiny-*.json"))) == 2
+    amb = json.loads((out / "estimator_ambiguity.json").read_text())
+    assert "render_test" in amb and "sigma2_roc_auc" in amb["all"]
     # Records are keyed by the code too: a change to perception or envs never reuses them.
     ev = module.Evaluations(1, 0, False, None, tmp_path / "records")
     key = ev._disk_path(tiny_checkpoint, ["cup"])

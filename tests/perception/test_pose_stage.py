@@ -224,3 +224,26 @@ def test_training_resumes_where_it_stopped(tmp_path: Path) -> None:
         for x in (tmp_path / "part" / "metrics.jsonl").read_text().splitlines()
     ]
     assert steps == sorted(steps) and steps.count(10) == 1 and steps[-1] == 12
+
+
+def test_calibration_keeps_the_pose_stage(tmp_path: Path) -> None:
+    from ambigrasp.envs.estimator_training import calibrate_checkpoint
+    from ambigrasp.perception.data import ShardDataset
+
+    est = _estimator_with_stage(4)
+    save_estimator(est, est.config, tmp_path / "a", command="detector cmd")
+    stage = est.pose_stage
+    assert stage is not None
+    export_with_pose_stage(tmp_path / "a", stage, tmp_path / "b", {"m": 1}, "stage cmd")
+    _toy_shards(tmp_path / "val", 6, 3)
+    calibrate_checkpoint(tmp_path / "b", ShardDataset(tmp_path / "val"), 6, command="calib")
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert doc["pose_stage"]["num_hypotheses"] == 4
+    assert doc["detector_command"] == "detector cmd" and doc["command"] == "stage cmd"
+    assert doc["metrics"]["calibration_command"] == "calib"
+    back = load_estimator(tmp_path / "b")
+    assert back.pose_stage is not None and back.config.ambiguity_test == "pca"
+    for a, b in zip(
+        stage.state_dict().values(), back.pose_stage.state_dict().values(), strict=True
+    ):
+        np.testing.assert_array_equal(a.numpy(), b.numpy())

@@ -20,14 +20,15 @@ def test_demo_writes_its_pictures_and_summary(tmp_path) -> None:
     ]
     assert main(argv) == 0
     doc = json.loads((tmp_path / "s.json").read_text())
-    assert doc["perception"] == "multi" and doc["mode_check"] == "photometric"
+    # The shipped checkpoint's own analysis: the paper's contour check and PCA test.
+    assert doc["perception"] == "multi" and doc["mode_check"] == "contour"
     rec = doc["objects"]["asym_bracket"]
-    # The shipped checkpoint's render test sees the asymmetric bracket as what it is.
+    # Its hypotheses collapse on the asymmetric bracket: the PCA test sees it as unambiguous.
     assert rec["detected"] and rec["ambiguous"] is False and rec["gt_ambiguous"] is False
     assert rec["rot_err_deg"] < 20.0 and rec["success"] is True
     for suffix in ("hypotheses.png", "camera.png", "bingham.png", "grasp.gif"):
         assert (out / f"asym_bracket_{suffix}").stat().st_size > 0
     assert not list(out.glob(".*tmp"))
     argv[-1] = str(tmp_path / "c.json")
-    assert main([*argv, "--mode-check", "contour"]) == 0
-    assert json.loads((tmp_path / "c.json").read_text())["mode_check"] == "contour"
+    assert main([*argv, "--mode-check", "photometric"]) == 0
+    assert json.loads((tmp_path / "c.json").read_text())["mode_check"] == "photometric"
