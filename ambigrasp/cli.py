@@ -287,7 +287,7 @@ def _add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
             dest=name,
             type=type(f.default),
             default=None,
-            help=f"{helps.get(name, '')} (default: {f.default})",
+            help=f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%"),
         )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")

@@ -80,6 +80,10 @@ class PoseStageTrainConfig:
     """Validation objects used (the first ones of the validation set)."""
     seed: int = 0
     """Seed of initialisation, sampling, augmentation and dropout."""
+    init_from: str = ""
+    """An exported estimator (stem) whose pose stage starts the run (a second stage of
+    training; same architecture); empty = random initialisation. A resumed run continues from
+    its own checkpoint instead."""
     threads: int = 1
     """torch intra-op threads."""
 
@@ -345,6 +349,17 @@ def train_pose_stage(
         )
     torch.manual_seed(cfg.seed)
     net = CropPoseNet(arch)
+    if cfg.init_from:
+        from .checkpoint import load_estimator
+
+        source = load_estimator(cfg.init_from).pose_stage
+        if source is None or source.config != arch:
+            raise ValueError(
+                f"init_from={cfg.init_from!r} has "
+                + ("no pose stage" if source is None else f"pose stage {source.config}")
+                + f"; allowed: an export whose pose stage is {arch}"
+            )
+        net.load_state_dict(source.state_dict())
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
