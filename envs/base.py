@@ -16,7 +16,7 @@ World frame: origin at the centre of the table top, z up, metres. Quaternions w-
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -24,7 +24,7 @@ import numpy as np
 
 from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD, ViewGroundTruth, view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
-from ambigrasp.envs.perception_modes import oracle_pose_set, validate_mode
+from ambigrasp.envs.perception_modes import PerceptionConfig, PerceptionMode, oracle_pose_set
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
 from ambigrasp.perception.poseset import PoseSet
@@ -67,7 +67,12 @@ class PerceivedObjectEnv(gym.Env):
 
     Args:
         object: object name, list of names, or "random" (every object in the library).
-        perception: "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
+        perception: every perception setting as one
+            :class:`~ambigrasp.envs.perception_modes.PerceptionConfig`, a dict of its fields
+            (``{"mode": "multi", "mode_check": "photometric"}``), or just the mode:
+            "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
+        checkpoint, support_plane, mode_check, refine_pose: shorthands for the fields of
+            the same names (None = not given: the config's value).
         checkpoint: estimator checkpoint path for single/multi (default: the shipped one).
         image_size: side of the square perception image in pixels (64..256).
         reward_type: "sparse" or "dense" (the subclass defines both).
@@ -98,7 +103,7 @@ class PerceivedObjectEnv(gym.Env):
     def __init__(
         self,
         object: str | Sequence[str] = "random",
-        perception: str = "oracle",
+        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
         checkpoint: str | None = None,
         image_size: int = 128,
         reward_type: str = "sparse",
@@ -106,19 +111,21 @@ class PerceivedObjectEnv(gym.Env):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
-        support_plane: bool = True,
+        support_plane: bool | None = None,
         mode_check: str | None = None,
-        refine_pose: bool = False,
+        refine_pose: bool | None = None,
     ):
         self.object_names = resolve_objects(object)
-        if not isinstance(refine_pose, bool):
-            raise ValueError(f"refine_pose must be True or False, got {refine_pose!r}")
-        validate_choice("mode_check", mode_check, [None, "contour", "photometric"])
-        self.mode_check = mode_check
-        if not isinstance(support_plane, bool):
-            raise ValueError(f"support_plane must be True or False, got {support_plane!r}")
-        self.support_plane = support_plane
-        self.perception = validate_mode(perception)
+        cfg = PerceptionConfig.from_value(perception).with_shorthands(
+            checkpoint=checkpoint,
+            support_plane=support_plane,
+            mode_check=mode_check,
+            refine_pose=refine_pose,
+        )
+        self.perception_config = cfg
+        self.perception: PerceptionMode = cfg.mode
+        self.mode_check = cfg.mode_check
+        self.support_plane = cfg.support_plane
         validate_choice("reward_type", reward_type, ["sparse", "dense"])
         validate_choice("render_mode", render_mode, [None, *self.metadata["render_modes"]])
         if not isinstance(image_size, int) or not 64 <= image_size <= 256:
@@ -146,9 +153,7 @@ class PerceivedObjectEnv(gym.Env):
         if self.perception != "oracle":
             from ambigrasp.envs.estimator_perception import EstimatorPerceiver
 
-            self._perceiver = EstimatorPerceiver.from_mode(
-                self.perception, checkpoint, self, mode_check, refine_pose
-            )
+            self._perceiver = EstimatorPerceiver.from_config(cfg, self)
         self._object: str | None = None
         self._rest_height = 0.0
         self._pose_set: PoseSet | None = None

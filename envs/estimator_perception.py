@@ -32,6 +32,7 @@ from ambigrasp.perception.verify import (
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.envs.perception_modes import PerceptionConfig
 
 DEFAULT_MIN_SCORE = 0.1
 """Lowest detection confidence the env's perception accepts for its single target."""
@@ -193,6 +194,19 @@ class EstimatorPerceiver:
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
+        if estimator.config.image_size != env.image_size:
+            raise ValueError(
+                f"image_size={env.image_size} differs from the estimator's input size "
+                f"{estimator.config.image_size} px; allowed: image_size="
+                f"{estimator.config.image_size} with this checkpoint"
+            )
+
+    @classmethod
+    def from_config(cls, config: PerceptionConfig, env: GraspEnv) -> EstimatorPerceiver:
+        """The perceiver of an env's :class:`~.perception_modes.PerceptionConfig`."""
+        return cls.from_mode(
+            config.mode, config.checkpoint, env, config.mode_check, config.refine_pose
+        )
 
     @classmethod
     def from_mode(

@@ -42,7 +42,7 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -54,6 +54,7 @@ from ambigrasp.envs.base import SETTLE_S, PerceivedObjectEnv, validate_choice
 from ambigrasp.envs.base import WORKSPACE_HALF_EXTENT_M as WORKSPACE_HALF_EXTENT_M
 from ambigrasp.envs.base import resolve_objects as resolve_objects
 from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import Grasp, wrap_half_turn
 from ambigrasp.perception.rotations import quat_to_matrix
 
@@ -206,7 +207,7 @@ class GraspEnv(PerceivedObjectEnv):
     def __init__(
         self,
         object: str | Sequence[str] = "random",
-        perception: str = "oracle",
+        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
         checkpoint: str | None = None,
         image_size: int = 128,
         action_frame: str = "world",
@@ -216,9 +217,9 @@ class GraspEnv(PerceivedObjectEnv):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
-        support_plane: bool = True,
+        support_plane: bool | None = None,
         mode_check: str | None = None,
-        refine_pose: bool = False,
+        refine_pose: bool | None = None,
     ):
         base = dict(
             object=object,

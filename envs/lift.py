@@ -53,7 +53,7 @@ Reward (:meth:`LiftEnv.compute_reward`, vectorised over leading batch dims, for 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import mujoco
@@ -63,6 +63,7 @@ from gymnasium import spaces
 from ambigrasp.envs.base import PerceivedObjectEnv
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
 from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
 from ambigrasp.perception.rotations import quat_to_matrix
@@ -171,7 +172,7 @@ class LiftEnv(PerceivedObjectEnv):
     def __init__(
         self,
         object: str | Sequence[str] = "random",
-        perception: str = "oracle",
+        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
         checkpoint: str | None = None,
         image_size: int = 128,
         reward_type: str = "sparse",
@@ -180,9 +181,9 @@ class LiftEnv(PerceivedObjectEnv):
         ground_truth: bool = True,
         render_mode: str | None = None,
         render_overlay: bool = False,
-        support_plane: bool = True,
+        support_plane: bool | None = None,
         mode_check: str | None = None,
-        refine_pose: bool = False,
+        refine_pose: bool | None = None,
     ):
         base = dict(
             object=object,

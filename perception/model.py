@@ -32,7 +32,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any, NamedTuple, cast
+from typing import Any, Literal, NamedTuple, cast, get_args
 
 import torch
 import torch.nn.functional as F
@@ -44,6 +44,7 @@ __all__ = [
     "DEFAULT_POSE_HIDDEN",
     "MODE_CHECKS",
     "EstimatorConfig",
+    "ModeCheckName",
     "ModelOutput",
     "MultiHypothesisSSD",
     "preprocess",
@@ -53,7 +54,9 @@ DEFAULT_POSE_HIDDEN: tuple[int, ...] = (256, 256)
 """The pose branch of new trainings and of the shipped checkpoints (``EstimatorConfig``'s own
 default stays ``()``, the linear head, so that JSONs written before the field load as such)."""
 
-MODE_CHECKS: tuple[str, ...] = ("contour", "photometric")
+ModeCheckName = Literal["contour", "photometric"]
+"""How Algorithm 1's best mode is chosen against the image (``EstimatorConfig.mode_check``)."""
+MODE_CHECKS: tuple[str, ...] = get_args(ModeCheckName)
 """Allowed ``EstimatorConfig.mode_check`` values."""
 
 _CONFIG_VERSION = 1
