@@ -48,7 +48,8 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
 
         def policy_for_env(env: gym.Env) -> Callable:
             cls = scripted[args.policy]
-            return cls(env.unwrapped.class_names, action_frame=args.action_frame).predict
+            names = env.unwrapped.class_names  # type: ignore[attr-defined]
+            return cls(names, action_frame=args.action_frame).predict
 
     def make_env(name: str) -> gym.Env:
         kwargs: dict[str, Any] = {"object": name, "perception": args.perception}

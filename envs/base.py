@@ -97,7 +97,12 @@ class PerceivedObjectEnv(gym.Env):
             placed on the table (~90 RGB renders, ~0.2 s per perception). Oracle ignores it.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    # Gymnasium declares ``metadata`` as an instance variable; ours is the class's, as in
+    # every Gymnasium env.
+    metadata: ClassVar[dict[str, Any]] = {  # type: ignore[misc]
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+    }
     _init_kwargs: dict[str, Any]
 
     def __init__(
@@ -188,7 +193,9 @@ class PerceivedObjectEnv(gym.Env):
             raise ValueError(f"action must have shape {self.action_space.shape}, got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        return np.clip(a, self.action_space.low, self.action_space.high)
+        space = self.action_space
+        assert isinstance(space, gym.spaces.Box)
+        return np.clip(a, space.low, space.high)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -217,7 +224,8 @@ class PerceivedObjectEnv(gym.Env):
         return {"kwargs": self._init_kwargs, "rng_state": self.np_random.bit_generator.state}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__init__(**state["kwargs"])
+        # Pickling re-runs the constructor with the env's own kwargs (the subclass's).
+        type(self).__init__(self, **state["kwargs"])
         self.np_random.bit_generator.state = state["rng_state"]
 
     # --------------------------------------------------------- scene setup

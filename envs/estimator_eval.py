@@ -202,7 +202,7 @@ def axis_error_deg(axis_pred: np.ndarray, axis_gt: np.ndarray) -> float:
     """Sign-invariant angle between two axes, degrees in [0, 90]."""
     a = np.asarray(axis_pred, dtype=np.float64)
     b = np.asarray(axis_gt, dtype=np.float64)
-    c = abs(float(a @ b)) / (np.linalg.norm(a) * np.linalg.norm(b))
+    c = abs(float(a @ b)) / float(np.linalg.norm(a) * np.linalg.norm(b))
     return math.degrees(math.acos(min(1.0, c)))
 
 
@@ -969,7 +969,7 @@ def write_figures(
     written: list[Path] = []
     for name in objects:
         found = [v for v in iterate_views(estimator, name, range(search), seed) if v.pose_set]
-        firsts = {}
+        firsts: dict[bool, AnalysedView] = {}
         for v in found:
             firsts.setdefault(v.record.gt_ambiguous, v)
         chosen = list(firsts.values())[:views_per_object]

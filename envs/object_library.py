@@ -51,7 +51,7 @@ _FRICTION = (1.0, 0.005, 0.0001)  # MuJoCo [slide, torsional, rolling]
 # Primitive construction
 
 
-def box_mesh(lo: Sequence[float], hi: Sequence[float]) -> Mesh:
+def box_mesh(lo: Sequence[float] | np.ndarray, hi: Sequence[float] | np.ndarray) -> Mesh:
     """Axis-aligned box between corners ``lo`` and ``hi`` (metres)."""
     lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
     corners = np.array([[(i >> 0) & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], float)
@@ -611,10 +611,11 @@ def stable_poses(
         final[k] += prob[j]
 
     groups: list[list[int]] = []
-    for j in np.flatnonzero(final > 0):
+    for j in np.flatnonzero(final > 0).tolist():
         f = facets[j]
         for grp in groups if axis is not None else []:
             g = facets[grp[0]]
+            assert axis is not None
             a_dir, a_pt = axis
             same_tilt = abs(np.dot(f.normal, a_dir) - np.dot(g.normal, a_dir)) < 1e-6
             same_dist = abs(
@@ -678,7 +679,7 @@ def _to_json(obj: object, indent: int = 0) -> str:
     if isinstance(obj, int | np.integer):
         return str(int(obj))
     if isinstance(obj, float | np.floating):
-        return _fmt(obj)
+        return _fmt(float(obj))
     if isinstance(obj, str):
         return '"' + obj.replace("\\", "\\\\").replace('"', '\\"') + '"'
     raise TypeError(f"cannot serialise {type(obj).__name__}")

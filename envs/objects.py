@@ -198,7 +198,7 @@ def load_object(name: str) -> ObjectModel:
             discretise_symmetries(shape_d, shape_axes, shape_offsets, step)
         ),
         stable_poses=_matrices([p["T"] for p in meta["stable_poses"]]),
-        stable_pose_probs=_readonly([p["probability"] for p in meta["stable_poses"]]),
+        stable_pose_probs=_readonly(np.array([p["probability"] for p in meta["stable_poses"]])),
         continuous_axes=axes,
         shape_continuous_axes=shape_axes,
         continuous_offsets=offsets,

@@ -28,7 +28,7 @@ def draw_pose_set(
     """
     h, w = image.shape[:2]
     canvas = Image.fromarray(np.asarray(image, dtype=np.uint8)).resize(
-        (w * scale, h * scale), Image.NEAREST
+        (w * scale, h * scale), Image.Resampling.NEAREST
     )
     draw = ImageDraw.Draw(canvas)
 

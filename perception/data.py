@@ -109,9 +109,9 @@ def validate_sample(sample: Mapping[str, Any], image_size: int | None = None) ->
         if key not in sample:
             raise ValueError(f"sample lacks {key!r}; required keys: {sorted(_REQUIRED)}")
         arr = np.asarray(sample[key])
-        want = (n,) if trail == 0 else (n, trail)
-        if arr.shape != want:
-            raise ValueError(f"sample[{key!r}] has shape {arr.shape}; allowed: {want}")
+        shape: tuple[int, ...] = (n,) if not trail else (n, trail)
+        if arr.shape != shape:
+            raise ValueError(f"sample[{key!r}] has shape {arr.shape}; allowed: {shape}")
     classes = np.asarray(sample["classes"])
     if n and not np.issubdtype(classes.dtype, np.integer):
         raise ValueError(f"sample['classes'] has dtype {classes.dtype}; allowed: integers")
@@ -185,7 +185,7 @@ def write_shard(
         "format_version": FORMAT_VERSION,
     }
     arrays["meta_json"] = np.array(json.dumps(shard_meta, sort_keys=True))
-    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))
+    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
     _update_meta(path.parent, path.name, shard_meta)
 
 
@@ -197,7 +197,7 @@ def _flatten(samples: Sequence[Sample], num_classes: int, where: str) -> dict[st
         "object_offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
     }
     for key, (dtype, trail) in _REQUIRED.items():
-        shape = (0,) if trail == 0 else (0, trail)
+        shape: tuple[int, ...] = (0,) if not trail else (0, trail)
         parts = [np.asarray(s[key], dtype=dtype).reshape((-1, *shape[1:])) for s in samples]
         out[key] = np.concatenate(parts) if parts else np.zeros(shape, dtype)
     if out["classes"].size and (out["classes"].min() < 0 or out["classes"].max() >= num_classes):

@@ -299,6 +299,9 @@ class MultiHypothesisSSD(nn.Module):
     Input: ``(B, 3, H, W)`` from :func:`preprocess`. Output: :class:`ModelOutput`.
     """
 
+    anchors: torch.Tensor
+    """(A, 4) cxcywh anchors, pixels (a non-persistent buffer)."""
+
     def __init__(self, config: EstimatorConfig) -> None:
         super().__init__()
         self.config = config
@@ -347,10 +350,12 @@ class MultiHypothesisSSD(nn.Module):
         # positives (as RetinaNet); the pose predictors start small and near-random.
         prior = math.log(0.99 * self.config.num_classes / 0.01)
         for pred, a in zip(self.det_predictors, self.config.anchors_per_cell, strict=True):
+            assert isinstance(pred, nn.Conv2d) and pred.bias is not None
             nn.init.normal_(pred.weight, std=0.01)
             bias = pred.bias.detach().view(a, self.num_det)
             bias[:, 0] = prior
         for pred in self.pose_predictors:
+            assert isinstance(pred, nn.Conv2d) and pred.bias is not None
             nn.init.normal_(pred.weight, std=0.01)
             nn.init.normal_(pred.bias, std=1.0)
 
@@ -454,6 +459,7 @@ class MultiHypothesisSSD(nn.Module):
             local = anchor_index[sel] - start
             cell, shape = local // a, local % a
             vec = self._pose_vectors(lv, f.flatten(2)[image_index[sel], :, cell])  # (k_l, in)
+            assert isinstance(pp, nn.Conv2d) and pp.bias is not None
             weight = pp.weight.view(a, self.num_pose, -1)[shape]  # (k_l, 5M, in)
             bias = pp.bias.view(a, self.num_pose)[shape]
             level_out = torch.bmm(weight, vec[:, :, None])[..., 0] + bias

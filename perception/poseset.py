@@ -97,7 +97,7 @@ def backproject(center_px: ArrayLike, depth_m: ArrayLike, K: ArrayLike) -> Float
 
 
 def _frozen(value: ArrayLike, shape: tuple[int | None, ...], name: str, dtype: type) -> NDArray:
-    arr = np.array(value, dtype=dtype, copy=True)
+    arr: NDArray = np.array(value, dtype=dtype, copy=True)
     ok = arr.ndim == len(shape) and all(
         s is None or a == s for a, s in zip(arr.shape, shape, strict=True)
     )
@@ -465,7 +465,7 @@ def analyze_hypotheses(
     spread = _geodesic(mean[None, :], q)
     box = np.zeros(4) if box_xyxy is None else np.array(box_xyxy, dtype=np.float64)
     if box.shape != (4,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box_xyxy must be 4 finite pixel coordinates, got {box_xyxy}")
+        raise ValueError(f"box_xyxy must be 4 finite pixel coordinates, got {box_xyxy!r}")
     return PoseSet._trusted(
         hypotheses=q,
         depths_m=d.copy(),

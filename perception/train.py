@@ -507,7 +507,7 @@ def train(
         batch_size=None,
         sampler=range(start, train_cfg.steps),
         num_workers=train_cfg.num_workers,
-        collate_fn=_identity,
+        collate_fn=_identity,  # type: ignore[arg-type]  # batch_size=None: one Batch per item
     )
     info = {"train_config": train_cfg.to_dict(), "est_config": est_cfg.to_dict()}
 

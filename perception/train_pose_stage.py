@@ -291,7 +291,7 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
         raise ValueError("the validation set lacks ambiguity ground truth; render it as val/test")
     index = np.arange(len(val))
     q, d = predict_crops(net, val, index)
-    stats = [collapse_stats(q[i], val.equivalents(i)) for i in index]
+    stats = [collapse_stats(q[i], val.equivalents(int(i))) for i in index]
     out: dict[str, Any] = {"overall": summarize_collapse(stats, val.ambiguous)}
     rel_depth = np.abs(np.median(d, axis=1) - val.depths_m) / val.depths_m
     out["depth_rel_err_median"] = float(np.median(rel_depth))

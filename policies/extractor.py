@@ -132,7 +132,7 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         super().__init__(observation_space, features_dim)
         other_in = _POSE_FEATURES + sum(
-            int(observation_space.spaces[k].shape[0]) for k in OTHER_KEYS if k != "pose"
+            int(_shape(observation_space.spaces[k])[0]) for k in OTHER_KEYS if k != "pose"
         )
         self.hypothesis_net = _mlp([_POSE_FEATURES, set_hidden, set_hidden])
         self.mode_net = _mlp([_POSE_FEATURES + 2, set_hidden, set_hidden])  # + weight, score
@@ -168,3 +168,10 @@ def default_policy_kwargs(observation_space: gym.spaces.Space) -> dict:
     if all(k in spaces_ for k in (*SET_KEYS, *OTHER_KEYS)):
         return {"features_extractor_class": HypothesisSetExtractor}
     return {}
+
+
+def _shape(space: gym.spaces.Space) -> tuple[int, ...]:
+    """A Box's shape (every key this extractor reads is a Box)."""
+    if space.shape is None:
+        raise ValueError(f"observation space {space} has no shape; allowed: a Box")
+    return tuple(int(x) for x in space.shape)

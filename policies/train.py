@@ -256,6 +256,8 @@ def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict
     }
     entry = gym.spec(cfg.env).entry_point
     ctor = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    if ctor is None:
+        raise ValueError(f"env {cfg.env!r} has no entry point; allowed: a registered id")
     params = inspect.signature(ctor).parameters
     takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
     defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,3 +20,16 @@ RUFF = shutil.which("ruff") or str(Path(__file__).resolve().parents[1] / ".venv"
 def test_ruff(args):
     r = subprocess.run([RUFF, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_mypy_reports_no_error():
+    """mypy (configured in pyproject.toml) on the package's four folders."""
+    pytest.importorskip("mypy", reason="mypy is not installed (pip install -e '.[dev]')")
+    r = subprocess.run(
+        [sys.executable, "-m", "mypy", "ambigrasp", "envs", "perception", "policies"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stdout[-5000:] + r.stderr[-2000:]
