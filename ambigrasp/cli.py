@@ -379,8 +379,8 @@ def _cmd_eval_estimator(args: argparse.Namespace) -> int:
         evaluate_estimator,
         load_for_evaluation,
         per_object_markdown,
-        write_text_atomic,
     )
+    from ambigrasp.fileio import write_text_atomic
 
     torch.set_num_threads(args.threads)
     try:

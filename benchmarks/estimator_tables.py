@@ -58,9 +58,8 @@ from ambigrasp.envs.estimator_eval import (
     reliability_bins,
     reliability_table,
     write_figures,
-    write_text_atomic,
 )
-from ambigrasp.fileio import write_json_atomic
+from ambigrasp.fileio import write_json_atomic, write_text_atomic
 
 TABLES = ("toy", "ambiguity", "reliability", "ablation", "distribution", "collapse")
 TOY_OBJECTS = ("cup", "cube")

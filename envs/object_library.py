@@ -24,7 +24,6 @@ import argparse
 import io
 import itertools
 import math
-import os
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -36,6 +35,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from ambigrasp.envs.objects import OBJECT_NAMES, assets_dir
+from ambigrasp.fileio import write_bytes_atomic
 
 Mesh = tuple[np.ndarray, np.ndarray]
 """(vertices (V,3) float64 metres, faces (F,3) int64, counter-clockwise seen from outside)."""
@@ -693,20 +693,6 @@ def _obj_text(mesh: Mesh, title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 # ----------------------------------------------------------------------------------------------
 # Build
 
@@ -820,7 +806,7 @@ def generate(out_dir: Path) -> None:
     for name, files in build_all().items():
         folder = out_dir / name
         for fname, data in files.items():
-            _write_atomic(folder / fname, data)
+            write_bytes_atomic(folder / fname, data)
         for stale in folder.iterdir():
             if stale.is_file() and stale.name not in files:
                 stale.unlink()

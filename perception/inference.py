@@ -362,13 +362,7 @@ class Estimator:
         """
         batch, _ = self._check_images(images)
         b = batch.shape[0]
-        k = np.asarray(K, dtype=np.float64)
-        if k.shape == (3, 3):
-            k = np.broadcast_to(k, (b, 3, 3))
-        if k.shape != (b, 3, 3) or not np.all(np.isfinite(k)):
-            raise ValueError(
-                f"K has shape {np.shape(K)}; allowed: finite (3, 3) or ({b}, 3, 3) for {b} images"
-            )
+        k = self._intrinsics(K, b).numpy()
         if mode_scorer is None or callable(mode_scorer):
             scorers: Sequence[Callable[..., Any] | None] = [mode_scorer] * b
         else:

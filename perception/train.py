@@ -297,14 +297,19 @@ def _init_weights(model: MultiHypothesisSSD, est_cfg: EstimatorConfig, source: s
     model.load_state_dict(donor.model.state_dict())
 
 
+def cosine_lr(lr: float, step: int, steps: int) -> float:
+    """A 2% linear warm-up to ``lr``, then cosine decay to 5% of it at ``steps``."""
+    warm = max(1, int(0.02 * steps))
+    if step < warm:
+        return lr * (step + 1) / warm
+    t = (step - warm) / max(1, steps - warm)
+    return lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
 def _lr_at(cfg: TrainConfig, step: int) -> float:
     if cfg.lr_schedule == "constant":
         return cfg.lr
-    warm = max(1, int(0.02 * cfg.steps))
-    if step < warm:
-        return cfg.lr * (step + 1) / warm
-    t = (step - warm) / max(1, cfg.steps - warm)
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+    return cosine_lr(cfg.lr, step, cfg.steps)
 
 
 def evaluate(

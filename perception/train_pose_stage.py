@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
@@ -44,6 +43,7 @@ from .pose_stage import (
     crop_boxes,
     to_camera,
 )
+from .train import cosine_lr
 
 __all__ = ["CropSet", "PoseStageTrainConfig", "evaluate_pose_stage", "train_pose_stage"]
 
@@ -306,11 +306,7 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
 
 
 def _lr_at(cfg: PoseStageTrainConfig, step: int) -> float:
-    warm = max(1, int(0.02 * cfg.steps))
-    if step < warm:
-        return cfg.lr * (step + 1) / warm
-    u = (step - warm) / max(1, cfg.steps - warm)
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * u)))
+    return cosine_lr(cfg.lr, step, cfg.steps)
 
 
 def train_pose_stage(

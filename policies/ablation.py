@@ -22,8 +22,6 @@ Wilson intervals). ``--resume`` keeps the rows already in ``--json`` and runs th
 from __future__ import annotations
 
 import dataclasses
-import os
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -35,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ambigrasp.envs.objects import OBJECT_NAMES
+from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
 from ambigrasp.policies.evaluate import run_episode, wilson_interval
 
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
@@ -390,23 +389,6 @@ def _write_json(
 
 
 # ----------------------------------------------------------------- reports
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    write_bytes_atomic(path, text.encode("utf-8"))
-
-
 def _cell(s: int, n: int) -> str:
     lo, hi = wilson_interval(s, n)
     return f"{100 * s / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
