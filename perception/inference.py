@@ -309,7 +309,7 @@ class Estimator:
             return x.new_zeros(0, m, 4), x.new_zeros(0, m)
         q_allo, d_enc = stage(crops, cand.class_id)
         k = K[cand.image_index]
-        quats = to_camera(k, cand.center_px, q_allo)
+        quats = to_camera(k, cand.center_px, q_allo, pc.allocentric)
         prior = box_depth_prior_m(k[:, 0, 0].to(x.dtype), side, pc.size_reference_m)
         return quats, prior[:, None] * torch.exp(d_enc * pc.depth_variance)
 

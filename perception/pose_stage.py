@@ -73,6 +73,9 @@ class PoseStageConfig:
     """Width of the two fully connected layers before the predictor."""
     size_reference_m: float = 0.1
     """Nominal object extent of the depth prior (see the module docstring)."""
+    allocentric: bool = True
+    """Rotations relative to the viewing ray (perspective renders, the default); False keeps
+    camera-frame targets, for images drawn without perspective (the unit tests' toys)."""
     depth_variance: float = 0.2
     """Variance of the encoded log-depth."""
 
@@ -98,6 +101,8 @@ class PoseStageConfig:
                 raise ValueError(f"{name}={v!r}; allowed: an integer in [4, 4096]")
         if not 1e-3 <= self.size_reference_m <= 10.0:
             raise ValueError(f"size_reference_m={self.size_reference_m!r}; allowed: [1e-3, 10]")
+        if not isinstance(self.allocentric, bool):
+            raise ValueError(f"allocentric={self.allocentric!r}; allowed: True or False")
         if not 1e-3 <= self.depth_variance <= 10.0:
             raise ValueError(f"depth_variance={self.depth_variance!r}; allowed: [1e-3, 10]")
 
@@ -275,15 +280,23 @@ def box_depth_prior_m(
 
 
 def allocentric_targets(
-    K: torch.Tensor, center_px: torch.Tensor, quaternions: torch.Tensor
+    K: torch.Tensor, center_px: torch.Tensor, quaternions: torch.Tensor, allocentric: bool = True
 ) -> torch.Tensor:
-    """Camera-frame ``(N, 4)`` rotations -> allocentric ones, ``q_ray^-1 q_cam``."""
+    """Camera-frame ``(N, 4)`` rotations -> allocentric ones, ``q_ray^-1 q_cam`` (unchanged
+    with ``allocentric=False``)."""
+    if not allocentric:
+        return quaternions
     q_ray = ray_quaternions(K, center_px).to(quaternions.dtype)
     conj = q_ray * q_ray.new_tensor([1.0, -1.0, -1.0, -1.0])
     return quat_multiply_t(conj, quaternions)
 
 
-def to_camera(K: torch.Tensor, center_px: torch.Tensor, q_allo: torch.Tensor) -> torch.Tensor:
-    """Allocentric ``(N, M, 4)`` hypotheses -> camera-frame ones, ``q_ray q_allo``."""
+def to_camera(
+    K: torch.Tensor, center_px: torch.Tensor, q_allo: torch.Tensor, allocentric: bool = True
+) -> torch.Tensor:
+    """Allocentric ``(N, M, 4)`` hypotheses -> camera-frame ones, ``q_ray q_allo``
+    (unchanged with ``allocentric=False``)."""
+    if not allocentric:
+        return q_allo
     q_ray = ray_quaternions(K, center_px).to(q_allo.dtype)
     return quat_multiply_t(q_ray[:, None, :], q_allo)

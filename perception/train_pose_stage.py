@@ -19,6 +19,7 @@ by up to ``box_jitter`` of the side). Runs checkpoint every ``checkpoint_interva
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import time
@@ -34,7 +35,7 @@ import torch.nn.functional as F
 from .checkpoint import latest_training_state, load_training_state, save_training_state
 from .collapse import collapse_stats, summarize_collapse
 from .data import ShardDataset
-from .loss import hypothesis_dropout_mask, meta_loss, rotation_angle
+from .loss import WTASchedule, hypothesis_dropout_mask, meta_loss, rotation_angle
 from .pose_stage import (
     CropPoseNet,
     PoseStageConfig,
@@ -60,6 +61,15 @@ class PoseStageTrainConfig:
     """Object crops per step."""
     lr: float = 1e-3
     """Adam learning rate, 2% linear warm-up then cosine decay to 5% of it."""
+    wta: WTASchedule = "relaxed"
+    """Meta-loss: ``"relaxed"`` WTA (Eq. 7, the paper) or ``"annealed"`` (EWTA, Makansi et
+    al. 2019: the top-k hypotheses all win, k halving from M to 1 over the first half)."""
+    all_win_until: float = 0.0
+    """``"annealed"``: fraction of training in which every hypothesis wins (each then learns
+    the pose as a single one would, subtle cues included) before k starts to fall."""
+    single_win_from: float = 0.5
+    """``"annealed"``: fraction of training from which one hypothesis wins (k falls
+    geometrically from M to 1 between ``all_win_until`` and this)."""
     epsilon_start: float = 0.5
     """Relaxed-WTA weight of the losing hypotheses (Eq. 7) at the first step."""
     epsilon_end: float = 0.01
@@ -81,9 +91,12 @@ class PoseStageTrainConfig:
     seed: int = 0
     """Seed of initialisation, sampling, augmentation and dropout."""
     init_from: str = ""
-    """An exported estimator (stem) whose pose stage starts the run (a second stage of
-    training; same architecture); empty = random initialisation. A resumed run continues from
-    its own checkpoint instead."""
+    """An exported estimator (stem) whose pose stage starts the run: the same architecture, or
+    the same with M = 1, whose one hypothesis then starts all M (plus ``init_noise``); empty =
+    random initialisation. A resumed run continues from its own checkpoint instead."""
+    init_noise: float = 0.05
+    """Std of the noise added to the copied predictor bias when an M = 1 stage starts M
+    hypotheses (breaks their tie)."""
     threads: int = 1
     """torch intra-op threads."""
 
@@ -97,12 +110,20 @@ class PoseStageTrainConfig:
             ("epsilon_end", 0.0 <= self.epsilon_end <= 0.5, "[0, 0.5]"),
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
             ("lam", self.lam >= 0.0, ">= 0"),
+            ("wta", self.wta in ("relaxed", "annealed"), "'relaxed' or 'annealed'"),
+            ("all_win_until", 0.0 <= self.all_win_until < 1.0, "[0, 1)"),
+            (
+                "single_win_from",
+                self.all_win_until <= self.single_win_from <= 1.0,
+                "[all_win_until, 1]",
+            ),
             ("box_jitter", 0.0 <= self.box_jitter <= 0.5, "[0, 0.5]"),
             ("checkpoint_interval", self.checkpoint_interval >= 1, ">= 1"),
             ("eval_interval", self.eval_interval >= 1, ">= 1"),
             ("log_interval", self.log_interval >= 1, ">= 1"),
             ("val_objects", self.val_objects >= 1, ">= 1"),
             ("threads", self.threads >= 1, ">= 1"),
+            ("init_noise", 0.0 <= self.init_noise <= 1.0, "[0, 1]"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -253,7 +274,7 @@ def _inputs(
     K = torch.from_numpy(crops.K[img_idx])
     centers = torch.from_numpy(crops.centers_px[index].astype(np.float32))
     q = torch.from_numpy(crops.quaternions[index].astype(np.float32))
-    q_allo = allocentric_targets(K, centers, q).float()
+    q_allo = allocentric_targets(K, centers, q, cfg.allocentric).float()
     prior = box_depth_prior_m(K[:, 0, 0].float(), side_px, cfg.size_reference_m)
     depth = torch.from_numpy(crops.depths_m[index].astype(np.float32))
     d_enc = torch.log(depth / prior) / cfg.depth_variance
@@ -276,7 +297,7 @@ def predict_crops(
             q_allo, d_enc = net(x, cls)
             K = torch.from_numpy(crops.K[crops.image[idx]])
             centers = torch.from_numpy(crops.centers_px[idx].astype(np.float32))
-            qs.append(to_camera(K, centers, q_allo).numpy())
+            qs.append(to_camera(K, centers, q_allo, cfg.allocentric).numpy())
             boxes = crops.boxes[idx]
             side = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
             prior = crops.K[crops.image[idx], 0, 0] * cfg.size_reference_m / np.maximum(side, 1)
@@ -303,6 +324,35 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
                 [s for s, k in zip(stats, sel, strict=True) if k], val.ambiguous[sel]
             )
     return out
+
+
+def _widened(
+    state: Mapping[str, torch.Tensor], arch: PoseStageConfig, noise: float, seed: int
+) -> dict[str, torch.Tensor]:
+    """An M = 1 pose stage's weights for M hypotheses: every slot a copy of the one slot
+    (so each starts as the single-hypothesis regression), the biases jittered by ``noise``."""
+    out = dict(state)
+    c, m = arch.num_classes, arch.num_hypotheses
+    w = state["predictor.weight"].view(c, 1, 5, -1).expand(c, m, 5, -1)
+    b = state["predictor.bias"].view(c, 1, 5).expand(c, m, 5).clone()
+    gen = torch.Generator().manual_seed(seed)
+    b[..., :4] += noise * torch.randn(c, m, 4, generator=gen)
+    out["predictor.weight"] = w.reshape(c * m * 5, -1).clone()
+    out["predictor.bias"] = b.reshape(-1)
+    return out
+
+
+def _top_k(cfg: PoseStageTrainConfig, step: int, m: int) -> int:
+    """Winners per target: 1 for the relaxed WTA; for the annealed one M until
+    ``all_win_until``, then geometrically down to 1 at ``single_win_from``."""
+    if cfg.wta == "relaxed":
+        return 1
+    p = step / cfg.steps
+    a, b = cfg.all_win_until, cfg.single_win_from
+    if p <= a:
+        return m
+    u = min(1.0, (p - a) / max(b - a, 1e-9))
+    return max(1, round(m ** (1.0 - u)))
 
 
 def _lr_at(cfg: PoseStageTrainConfig, step: int) -> float:
@@ -349,13 +399,17 @@ def train_pose_stage(
         from .checkpoint import load_estimator
 
         source = load_estimator(cfg.init_from).pose_stage
-        if source is None or source.config != arch:
+        widen = source is not None and source.config == dataclasses.replace(arch, num_hypotheses=1)
+        if source is None or (source.config != arch and not widen):
             raise ValueError(
                 f"init_from={cfg.init_from!r} has "
                 + ("no pose stage" if source is None else f"pose stage {source.config}")
-                + f"; allowed: an export whose pose stage is {arch}"
+                + f"; allowed: an export whose pose stage is {arch}, or the same with M = 1"
             )
-        net.load_state_dict(source.state_dict())
+        state = source.state_dict()
+        if widen:
+            state = _widened(state, arch, cfg.init_noise, cfg.seed)
+        net.load_state_dict(state)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -416,7 +470,8 @@ def train_pose_stage(
         else:
             active = torch.ones(len(index), m, dtype=torch.bool)
         eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
-        loss = meta_loss(per_hyp, active, eps).mean()
+        top_k = _top_k(cfg, step, m)
+        loss = meta_loss(per_hyp, active, eps, cfg.wta, top_k).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

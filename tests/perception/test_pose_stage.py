@@ -3,6 +3,8 @@ estimator and checkpoint integration, its training (resume) and the collapse mea
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import json
 import math
 from pathlib import Path
@@ -247,3 +249,95 @@ def test_calibration_keeps_the_pose_stage(tmp_path: Path) -> None:
         stage.state_dict().values(), back.pose_stage.state_dict().values(), strict=True
     ):
         np.testing.assert_array_equal(a.numpy(), b.numpy())
+
+
+def test_annealed_winners_schedule_and_widening_from_one_hypothesis(tmp_path: Path) -> None:
+    from ambigrasp.perception.train_pose_stage import _top_k
+
+    cfg = PoseStageTrainConfig(steps=100, wta="annealed", all_win_until=0.2, single_win_from=0.6)
+    ks = [_top_k(cfg, step, 16) for step in range(100)]
+    assert ks[0] == ks[20] == 16 and ks[60] == ks[99] == 1
+    assert all(a >= b for a, b in itertools.pairwise(ks)) and 4 in ks
+    assert _top_k(PoseStageTrainConfig(), 0, 30) == 1  # relaxed WTA: one winner
+    with pytest.raises(ValueError, match="single_win_from"):
+        PoseStageTrainConfig(all_win_until=0.7, single_win_from=0.5)
+    # An M = 1 stage starts every one of M slots: the same hypothesis, jittered by the noise.
+    one = _estimator_with_stage(1)
+    save_estimator(one, one.config, tmp_path / "m1", command="m1")
+    _toy_shards(tmp_path / "train", 8, 0)
+    _toy_shards(tmp_path / "val", 4, 1)
+    arch = PoseStageConfig(num_classes=2, num_hypotheses=5, crop_size=32)
+    cfg5 = PoseStageTrainConfig(
+        num_hypotheses=5,
+        steps=1,
+        lr=1e-9,
+        init_from=str(tmp_path / "m1"),
+        init_noise=0.0,
+        val_objects=4,
+        eval_interval=1,
+    )
+    net, _ = train_pose_stage(
+        tmp_path / "train", tmp_path / "val", tmp_path / "run", cfg5, arch, log=lambda _m: None
+    )
+    x = torch.randn(3, 3, 32, 32)
+    assert one.pose_stage is not None
+    with torch.no_grad():
+        q1, _ = one.pose_stage(x, torch.tensor([0, 1, 1]))
+        q5, _ = net.eval()(x, torch.tensor([0, 1, 1]))
+    np.testing.assert_allclose(q5.numpy(), q1.expand(-1, 5, -1).numpy(), atol=1e-3)
+    with pytest.raises(ValueError, match="or the same with M = 1"):
+        bad = dataclasses.replace(arch, hidden=64)
+        train_pose_stage(
+            tmp_path / "train", tmp_path / "val", tmp_path / "bad", cfg5, bad, log=lambda _m: None
+        )
+
+
+@pytest.mark.slow
+def test_hypotheses_collapse_on_unambiguous_toys_and_spread_on_symmetric_ones(
+    tmp_path: Path,
+) -> None:
+    """The paper's central claim on the toy squares, with the shipped protocol (an M = 1
+    stage, then M hypotheses started from it with annealed winners): the marked square
+    (unambiguous; its mark is a small cue on a 4-fold shape) gets its hypotheses on the one
+    valid pose; the plain square (4-fold) spreads them over its equivalent poses."""
+    from ambigrasp.perception.model import MultiHypothesisSSD
+    from ambigrasp.perception.train_pose_stage import CropSet, evaluate_pose_stage
+
+    _toy_shards(tmp_path / "train", 600, 0)
+    _toy_shards(tmp_path / "val", 60, 1)
+    # The toys are drawn without perspective: their look fixes the camera-frame rotation.
+    base = dict(num_classes=2, crop_size=32, widths=(16, 24, 32, 48), hidden=128, allocentric=False)
+    common = dict(batch_size=32, eval_interval=10**6, val_objects=120)
+    one, _ = train_pose_stage(
+        tmp_path / "train",
+        tmp_path / "val",
+        tmp_path / "m1",
+        PoseStageTrainConfig(num_hypotheses=1, steps=1500, **common),
+        PoseStageConfig(num_hypotheses=1, **base),
+        log=lambda _m: None,
+    )
+    det = MultiHypothesisSSD(toy_config(2))
+    save_estimator(Estimator(det.eval(), pose_stage=one), det.config, tmp_path / "m1x")
+    cfg = PoseStageTrainConfig(
+        num_hypotheses=8,
+        steps=1000,
+        lr=5e-4,
+        wta="annealed",
+        single_win_from=0.6,
+        init_from=str(tmp_path / "m1x"),
+        **common,
+    )
+    net, _ = train_pose_stage(
+        tmp_path / "train",
+        tmp_path / "val",
+        tmp_path / "m8",
+        cfg,
+        PoseStageConfig(num_hypotheses=8, **base),
+        log=lambda _m: None,
+    )
+    res = evaluate_pose_stage(net, CropSet(tmp_path / "val", max_objects=120))
+    marked, square = res["objects"]["marked"], res["objects"]["square"]
+    assert marked["unambiguous"]["valid_fraction"] >= 0.9
+    assert marked["unambiguous"]["sigma2_median"] <= 0.15
+    assert square["ambiguous"]["valid_fraction"] >= 0.5
+    assert square["ambiguous"]["sigma2_median"] >= 0.5  # spread over the equivalent poses
