@@ -48,7 +48,26 @@ __all__ = [
 ESTIMATOR_FORMAT_VERSION = 1
 POSE_STAGE_PREFIX = "pose_stage."
 """Tensor-name prefix of the crop pose stage's weights in an estimator's safetensors (its
-config is the JSON's ``pose_stage`` entry); without them the SSD's own pose branch is used."""
+config is the JSON's ``pose_stage`` entry); without them the SSD's own pose branch is used.
+
+With a pose stage the file holds neither the SSD's pose branch (unused: the stage makes every
+hypothesis; it loads as zeros, so the dense ``Estimator.forward`` quaternions are zero, never a
+plausible pose) nor float32 stage weights: they are stored as float16 (the checkpoint stays a
+few MB; the shipped figures are measured on the stored weights) and run in float32."""
+_SSD_POSE_BRANCH = ("pose_hidden.", "pose_predictors.")
+
+
+def _stage_tensors(pose_stage: nn.Module) -> dict[str, torch.Tensor]:
+    return {
+        POSE_STAGE_PREFIX + k: (v.half() if v.is_floating_point() else v)
+        for k, v in pose_stage.state_dict().items()
+    }
+
+
+def _without_ssd_pose_branch(tensors: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v for k, v in tensors.items() if not k.startswith(_SSD_POSE_BRANCH)}
+
+
 _MAX_HEADER_BYTES = 100 * 1024 * 1024
 
 
@@ -160,7 +179,8 @@ def save_estimator(
     tensors = dict(model.state_dict())
     doc: dict[str, Any] = dict(extra) if extra is not None else {}
     if pose_stage is not None:
-        tensors.update({POSE_STAGE_PREFIX + k: v for k, v in pose_stage.state_dict().items()})
+        tensors = _without_ssd_pose_branch(tensors)
+        tensors.update(_stage_tensors(pose_stage))
         doc["pose_stage"] = pose_stage.config.to_dict()
     _atomic_save_tensors(weights, tensors)
     doc |= {
@@ -210,6 +230,13 @@ def load_estimator(path: str | os.PathLike[str]) -> Estimator:
         if k.startswith(POSE_STAGE_PREFIX)
     }
     ssd_tensors = {k: v for k, v in tensors.items() if not k.startswith(POSE_STAGE_PREFIX)}
+    if "pose_stage" in doc and not any(k.startswith(_SSD_POSE_BRANCH) for k in ssd_tensors):
+        # The pose stage makes the hypotheses: the SSD's pose branch was not stored.
+        ssd_tensors |= {
+            k: torch.zeros_like(v)
+            for k, v in model.state_dict().items()
+            if k.startswith(_SSD_POSE_BRANCH)
+        }
     _load_state_checked(model, ssd_tensors, weights)
     pose_stage = None
     if "pose_stage" in doc:
@@ -223,6 +250,11 @@ def load_estimator(path: str | os.PathLike[str]) -> Estimator:
                 f"{cfg.num_classes}; allowed: equal"
             )
         pose_stage = CropPoseNet(ps_cfg)
+        reference = pose_stage.state_dict()
+        pose_tensors = {
+            k: v.to(reference[k].dtype) if k in reference and v.is_floating_point() else v
+            for k, v in pose_tensors.items()
+        }
         _load_state_checked(pose_stage, pose_tensors, weights)
     elif pose_tensors:
         raise ValueError(f"{weights} holds pose_stage tensors but {meta} has no pose_stage config")
@@ -246,13 +278,14 @@ def export_with_pose_stage(
     src = _stem(detector)
     src_meta = src.with_suffix(".json")
     doc = json.loads(src_meta.read_text())
-    tensors = {
-        k: v
-        for k, v in read_safetensors(src.with_suffix(".safetensors")).items()
-        if not k.startswith(POSE_STAGE_PREFIX)
-    }
-    for k, v in pose_stage.state_dict().items():
-        tensors[POSE_STAGE_PREFIX + k] = v
+    tensors = _without_ssd_pose_branch(
+        {
+            k: v
+            for k, v in read_safetensors(src.with_suffix(".safetensors")).items()
+            if not k.startswith(POSE_STAGE_PREFIX)
+        }
+    )
+    tensors.update(_stage_tensors(pose_stage))
     out = _stem(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     weights, meta = out.with_suffix(".safetensors"), out.with_suffix(".json")

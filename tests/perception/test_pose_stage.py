@@ -142,9 +142,23 @@ def test_estimator_uses_the_pose_stage_and_checkpoints_keep_it(tmp_path: Path) -
     back = load_estimator(tmp_path / "a")
     assert back.pose_stage is not None and back.num_hypotheses == 3
     again = back.detect(sample["image"], sample["K"])[0]
+    # The stage is stored in float16: the same hypotheses to ~1e-4.
     for a, b in zip(dets, again, strict=True):
-        np.testing.assert_allclose(a.quaternions, b.quaternions, atol=1e-6)
-        np.testing.assert_allclose(a.depths_m, b.depths_m, rtol=1e-6)
+        np.testing.assert_allclose(a.quaternions, b.quaternions, atol=2e-3)
+        np.testing.assert_allclose(a.depths_m, b.depths_m, rtol=2e-3)
+    # ... and exactly the same after a second round trip; the SSD's unused pose branch is not
+    # stored, and its dense outputs are zeros, never a plausible pose.
+    save_estimator(back, back.config, tmp_path / "a2", command="test")
+    again2 = load_estimator(tmp_path / "a2").detect(sample["image"], sample["K"])[0]
+    for a, b in zip(again, again2, strict=True):
+        np.testing.assert_array_equal(a.quaternions, b.quaternions)
+    from ambigrasp.perception.checkpoint import read_safetensors
+
+    names = read_safetensors(tmp_path / "a.safetensors")
+    assert not any(k.startswith(("pose_hidden.", "pose_predictors.")) for k in names)
+    assert names["pose_stage.predictor.weight"].dtype == torch.float16
+    dense = back.forward(sample["image"])
+    assert float(dense.quaternions.abs().max()) == 0.0
     # Export onto another detector file: the detector's command is kept, the stage replaced.
     other = _estimator_with_stage(5).pose_stage
     assert other is not None
@@ -248,7 +262,7 @@ def test_calibration_keeps_the_pose_stage(tmp_path: Path) -> None:
     for a, b in zip(
         stage.state_dict().values(), back.pose_stage.state_dict().values(), strict=True
     ):
-        np.testing.assert_array_equal(a.numpy(), b.numpy())
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-3, atol=1e-4)  # float16
 
 
 def test_annealed_winners_schedule_and_widening_from_one_hypothesis(tmp_path: Path) -> None:
