@@ -1,22 +1,32 @@
-"""Training of the crop pose stage (:mod:`.pose_stage`) with the paper's loss.
+"""Training of the crop pose stage (:mod:`.pose_stage`) with the paper's loss terms.
 
 Per labelled object of the rendered shards: a crop around its (jittered) ground-truth box, the
 allocentric rotation target, the encoded depth; M hypotheses of the object's class; per
-hypothesis ``L_j = angle_j + lam * smoothL1(depth_j)`` (Eq. 9-10); the relaxed meta-loss
-(Eq. 7) over the hypotheses that survive hypotheses dropout (p = 0.5, as the paper).
+hypothesis ``L_j = angle_j + lam * smoothL1(depth_j)`` (Eq. 9-10), combined over the
+hypotheses that survive hypotheses dropout (p = 0.5, as the paper) by a meta-loss:
 
-The one schedule change against the paper's supplement: epsilon starts at 0.5 (not 0.05) and
-decays linearly to 0.01. A strong early pull of every hypothesis toward the target is what makes
-them collapse on unambiguous views (issue 15's experiments: 0.05 -> 0.01 left about half of
-the bracket's hypotheses astray, 0.5 -> 0.01 collapsed them and kept a 2-fold part split);
-late in training the small epsilon lets the winners separate where the image cannot tell
-the poses apart.
+* ``wta="relaxed"``: the paper's relaxed winner-takes-all (Eq. 7), epsilon decaying linearly
+  from ``epsilon_start`` to ``epsilon_end``;
+* ``wta="annealed"``: the evolving WTA of Makansi et al. (CVPR 2019), the k best hypotheses
+  all winning, k = M until ``all_win_until`` and falling geometrically to 1 at
+  ``single_win_from``.
+
+The shipped protocol (``assets/checkpoints/README.md``) is a recorded departure from the paper's
+single relaxed-WTA run, for a reason measured here: WTA is minimised by hypotheses that cover
+every pose *the shape* allows, and it does not need the small cue that rules them out (a cup's
+handle, a square's marked corner). With the relaxed WTA, even started at epsilon 0.5, the slots
+of a marked toy square settled on its four square-symmetric poses (1/8 of 8 valid, median slot
+90 deg off) while one hypothesis alone learned the mark (5 deg); on the renders the cup with its
+handle seen had 20% of 30 hypotheses valid after 12,000 steps. So the M hypotheses start as
+copies of a trained single-hypothesis stage (``init_from`` an M = 1 export: every hypothesis
+already reads the cues) and the winners are annealed from all M to one: where the image fixes
+the pose they stay together; where it does not, the falling k lets them split over the
+equivalent poses. The M = 1 stage is trained exactly as the single-hypothesis baseline.
 
 Crops follow a detector's boxes at inference, so training boxes are jittered (centre and side
 by up to ``box_jitter`` of the side). Runs checkpoint every ``checkpoint_interval`` steps
 (``checkpoint.save_training_state``: safetensors + JSON, atomic) and resume from the latest.
 """
-
 from __future__ import annotations
 
 import dataclasses
@@ -484,6 +494,7 @@ def train_pose_stage(
                     "step": done,
                     "loss": float(loss.detach()),
                     "epsilon": eps,
+                    "top_k": top_k,
                     "lr": _lr_at(cfg, step),
                     "best_angle_deg_median": float(torch.rad2deg(best).median()),
                     "crops_per_s": seen / (time.perf_counter() - t0),
