@@ -58,9 +58,9 @@ from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backpro
 from ambigrasp.perception.refine import REFINE_MARGIN_PX, refine_pose
 from ambigrasp.perception.rotations import _conj, _qmul, matrix_to_quat, quat_to_matrix
 from ambigrasp.perception.verify import (
+    ContourVerifier,
     appearance_agreement,
     box_region,
-    edge_score,
     photometric_check,
 )
 
@@ -614,14 +614,15 @@ class PoseRenderer:
     def edge_scores(
         self, image: np.ndarray, cam: CameraPose, name: str, quats: np.ndarray, ts: np.ndarray
     ) -> np.ndarray:
-        """Edge agreement of ``image`` with a render at each pose (the envs' mode check)."""
+        """Edge agreement of ``image`` with the silhouette at each pose: the envs' contour
+        check, ``edge_score(image, mask, mask)`` (``perception.verify.ContourVerifier``)."""
         ids = list(self.scene.handles[name].visual_geom_ids.values())
+        verifier = ContourVerifier(image)
         scores = np.zeros(len(quats))
         for k, (q, t) in enumerate(zip(quats, ts, strict=True)):
             self._place(name, q, t, cam)
-            rendered = self.renderer.rgb(self._data)
             mask = np.isin(self.renderer.segmentation(self._data), ids)
-            scores[k] = edge_score(image, rendered, mask) if mask.any() else 0.0
+            scores[k] = verifier.score(mask)
         return scores
 
     def photometric_check(
@@ -823,6 +824,14 @@ def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str,
         "cluster_unambiguous": cfg.cluster_unambiguous,
         "detection": f"top-scoring detection of the true class at score >= {cfg.score_threshold}",
         "refine": refine,
+        # Where the envs' perceiver (EstimatorPerceiver) does otherwise; the hypotheses, the
+        # analysis and the mode scorers are the same.
+        "differs_from_envs": [
+            "detection: the envs take the top detection of any class, down to score 0.1",
+            "placement: the envs rest the poses of an object at rest on the table "
+            "(support_plane)",
+            "mode check: the envs render the 4 heaviest modes; the evaluation every mode",
+        ],
     }
 
 
