@@ -588,9 +588,13 @@ class PoseRenderer:
     """
 
     def __init__(self, sampler: SceneSampler):
+        from ambigrasp.envs.estimator_perception import movable_geom_groups
+
         self.scene = sampler.scene
         self.renderer = sampler.renderer
         self._data = mujoco.MjData(self.scene.model)
+        # The contour check's silhouettes are drawn as the envs draw them (without the table).
+        self._silhouette_groups = movable_geom_groups(self.scene.model, self.renderer.option)
 
     def _place(self, name: str, q_cam: np.ndarray, t_cam: np.ndarray, cam: CameraPose) -> None:
         sc, d, m = self.scene, self._data, self.scene.model
@@ -621,7 +625,7 @@ class PoseRenderer:
         scores = np.zeros(len(quats))
         for k, (q, t) in enumerate(zip(quats, ts, strict=True)):
             self._place(name, q, t, cam)
-            mask = np.isin(self.renderer.segmentation(self._data), ids)
+            mask = self.renderer.silhouette(self._data, ids, self._silhouette_groups)
             scores[k] = verifier.score(mask)
         return scores
 
@@ -828,8 +832,7 @@ def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str,
         # analysis and the mode scorers are the same.
         "differs_from_envs": [
             "detection: the envs take the top detection of any class, down to score 0.1",
-            "placement: the envs rest the poses of an object at rest on the table "
-            "(support_plane)",
+            "placement: the envs rest the poses of an object at rest on the table (support_plane)",
             "mode check: the envs render the 4 heaviest modes; the evaluation every mode",
         ],
     }

@@ -120,7 +120,7 @@ def place_on_support(
     )
 
 
-def _movable_groups(model: mujoco.MjModel, option: mujoco.MjvOption) -> tuple[int, ...] | None:
+def movable_geom_groups(model: mujoco.MjModel, option: mujoco.MjvOption) -> tuple[int, ...] | None:
     """The shown geom groups that hold a geom of a non-world body (robot, objects), or None
     (draw everything shown) when a world-body geom shares one of them anyway."""
     shown = {g for g in range(len(option.geomgroup)) if option.geomgroup[g]}
@@ -190,7 +190,7 @@ class EstimatorPerceiver:
         self.verify_modes = verify_modes
         self.max_verified_modes = max_verified_modes
         self._scratch = mujoco.MjData(env.scene.model)
-        self._silhouette_groups = _movable_groups(env.scene.model, env.renderer.option)
+        self._silhouette_groups = movable_geom_groups(env.scene.model, env.renderer.option)
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")

@@ -27,6 +27,7 @@ Crops follow a detector's boxes at inference, so training boxes are jittered (ce
 by up to ``box_jitter`` of the side). Runs checkpoint every ``checkpoint_interval`` steps
 (``checkpoint.save_training_state``: safetensors + JSON, atomic) and resume from the latest.
 """
+
 from __future__ import annotations
 
 import dataclasses

@@ -372,3 +372,33 @@ def test_refinement_by_render_and_compare_recovers_a_perturbed_pose() -> None:
         assert errors[1][0] < 8.8 / 8 and errors[1][1] < 5.0
     finally:
         sampler.close()
+
+
+def test_the_evaluation_scores_modes_as_the_envs_do() -> None:
+    """One view, the same candidate poses: the evaluation's contour check and the envs'
+    perceiver give the same scores (they had drifted apart once)."""
+    from types import SimpleNamespace
+
+    from ambigrasp.envs.estimator_eval import PoseRenderer
+    from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.perception.rotations import axis_angle_to_quat
+
+    env = GraspEnv(object="box", perception="multi", mode_check="contour")
+    try:
+        env.reset(seed=3)
+        image, cam = env.last_image, env.renderer.camera_pose(env.scene.data)
+        t_w, q_w = env.scene.object_pose("box")
+        q_cam = quat_multiply(matrix_to_quat(cam.R_world_cam.T), q_w)
+        t_cam = cam.world_to_cam(t_w)
+        turns = [axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), a) for a in (0.0, 0.3, 1.2, 2.5)]
+        quats = np.stack([quat_multiply(q_cam, r) for r in turns])
+        ts = np.tile(t_cam, (4, 1))
+        perceiver = env._perceiver
+        assert perceiver is not None
+        envs_scores = perceiver.render_scores(image, cam, "box", quats, ts)
+        view = PoseRenderer(SimpleNamespace(scene=env.scene, renderer=env.renderer))
+        eval_scores = view.edge_scores(image, cam, "box", quats, ts)
+        np.testing.assert_allclose(eval_scores, envs_scores, rtol=0, atol=1e-12)
+        assert envs_scores[0] > envs_scores[2]  # the true pose fits the image best
+    finally:
+        env.close()

@@ -77,13 +77,13 @@ def test_silhouette_of_chosen_geom_groups():
     check's choice of groups leaves out exactly the world body's geoms."""
     import mujoco
 
-    from ambigrasp.envs.estimator_perception import _movable_groups
+    from ambigrasp.envs.estimator_perception import movable_geom_groups
 
     env = GraspEnv(object="box", randomize=False)
     try:
         env.reset(seed=0)
         model = env.scene.model
-        groups = _movable_groups(model, env.renderer.option)
+        groups = movable_geom_groups(model, env.renderer.option)
         movable = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i]}
         assert groups is not None and 0 not in groups and set(groups) <= movable
         option = mujoco.MjvOption()
