@@ -254,7 +254,8 @@ class EstimatorPerceiver:
         With ``support_z`` (the table top's height, for an object known to rest on it) the
         positions are placed on that plane (:func:`place_on_support`).
         """
-        dets = self._detector.detect(image, K)[0]
+        # Only the most confident detection is perceived (see above): no hypotheses for the rest.
+        dets = self._detector.detect(image, K, per_image=1)[0]
         if not dets:
             return None
         d = max(dets, key=lambda det: det.score)

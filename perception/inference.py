@@ -244,13 +244,17 @@ class Estimator:
         with torch.inference_mode(), fixed_threads(self.num_threads):
             return self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch))))
 
-    def detect(self, images: np.ndarray, K: np.ndarray | None = None) -> list[list[RawDetection]]:
+    def detect(
+        self, images: np.ndarray, K: np.ndarray | None = None, per_image: int | None = None
+    ) -> list[list[RawDetection]]:
         """Detections with their M pose hypotheses.
 
         Args:
             images: ``(H, W, 3)`` or ``(B, H, W, 3)`` uint8 RGB, ``H = W = image_size``.
             K: ``(3, 3)`` or ``(B, 3, 3)`` OpenCV intrinsics; required with a pose stage (its
                 rotations are relative to the viewing ray and its depth prior uses ``fx``).
+            per_image: keep only this many of each image's most confident detections (and
+                compute no hypotheses for the rest); None keeps ``max_detections``.
 
         Returns:
             Per image (one list even for a single image), detections by decreasing score.
@@ -269,6 +273,8 @@ class Estimator:
             cand = select_candidates(
                 d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], model.anchors, cfg
             )
+            if per_image is not None:
+                cand = _first_per_image(cand, per_image)
             if self.pose_stage is not None:
                 quats, depths = self._pose_stage_hypotheses(x, cand, self._intrinsics(K, len(x)))
             else:
@@ -376,6 +382,22 @@ class Estimator:
         for i, dets in enumerate(self.detect(batch, k)):
             results.append([self.analyze(d, k[i], scorers[i]) for d in dets])
         return results
+
+
+def _first_per_image(cand: Candidates, k: int) -> Candidates:
+    """The first ``k`` candidates of each image (they come grouped by image, by score)."""
+    if k < 1:
+        raise ValueError(f"per_image={k!r}; allowed: an integer >= 1 or None")
+    idx = cand.image_index
+    if idx.numel() == 0:
+        return cand
+    start = torch.ones_like(idx, dtype=torch.bool)
+    start[1:] = idx[1:] != idx[:-1]
+    first = torch.nonzero(start).squeeze(1)
+    group = torch.cumsum(start.long(), 0) - 1
+    rank = torch.arange(idx.numel()) - first[group]
+    keep = rank < k
+    return Candidates(*(f[keep] for f in cand))
 
 
 def _to_detections(

@@ -355,3 +355,19 @@ def test_hypotheses_collapse_on_unambiguous_toys_and_spread_on_symmetric_ones(
     assert marked["unambiguous"]["sigma2_median"] <= 0.15
     assert square["ambiguous"]["valid_fraction"] >= 0.5
     assert square["ambiguous"]["sigma2_median"] >= 0.5  # spread over the equivalent poses
+
+
+def test_detect_per_image_keeps_the_most_confident() -> None:
+    est = _estimator_with_stage(3)
+    rng = np.random.default_rng(4)
+    images = np.stack([toy_sample(rng, num_objects=2)["image"] for _ in range(3)])
+    K = toy_sample(np.random.default_rng(0))["K"]
+    full = est.detect(images, K)
+    top = est.detect(images, K, per_image=1)
+    for f, t in zip(full, top, strict=True):
+        assert len(t) == min(1, len(f))
+        if f:
+            np.testing.assert_allclose(t[0].quaternions, f[0].quaternions, atol=1e-6)
+            assert t[0].score == f[0].score
+    with pytest.raises(ValueError, match="per_image=0"):
+        est.detect(images, K, per_image=0)
