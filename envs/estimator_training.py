@@ -76,7 +76,7 @@ def ambiguity_statistics(
             raise ValueError(
                 "validation data lacks ground-truth ambiguity labels (render val/test splits)"
             )
-        dets = estimator.detect(s["image"], s["K"])[0]
+        dets = estimator.detect(s["image"], s.get("K"))[0]
         for j in range(len(s["classes"])):
             same = [d for d in dets if d.class_id == int(s["classes"][j])]
             if not same:

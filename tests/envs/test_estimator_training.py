@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -114,7 +115,7 @@ class _FakeEstimator:
         self.config = EstimatorConfig(num_classes=1, class_names=("cube",), num_hypotheses=m)
         self.num_hypotheses = m
 
-    def detect(self, image: _Image) -> list[list[SimpleNamespace]]:
+    def detect(self, image: _Image, K: Any = None) -> list[list[SimpleNamespace]]:
         q = image.hypotheses
         return [[SimpleNamespace(class_id=0, box_xyxy=[10.0, 10.0, 50.0, 50.0], quaternions=q)]]
 
