@@ -24,9 +24,12 @@ def test_shipped_checkpoint_loads(kind, m):
     assert est.config.pose_hidden == DEFAULT_POSE_HIDDEN  # what train-estimator trains by default
     assert tuple(est.class_names) == OBJECT_NAMES
     doc = json.loads(stem.with_suffix(".json").read_text())
-    assert (
-        doc["command"].startswith("ambigrasp train-estimator") and doc["metrics"]["step"] == 10000
-    )
+    # A detector (train-estimator, default preset) and a crop pose stage (train-pose-stage).
+    assert doc["detector_command"].startswith("ambigrasp train-estimator")
+    assert doc["detector_metrics"]["step"] == 10000
+    assert doc["command"].startswith("ambigrasp train-pose-stage")
+    assert est.pose_stage is not None and doc["pose_stage"]["num_hypotheses"] == m
+    assert (est.config.mode_check, est.config.ambiguity_test) == ("contour", "pca")
     assert stem.with_suffix(".safetensors").stat().st_size < 6_000_000  # "a few MB"
 
 

@@ -231,7 +231,7 @@ def test_env_mode_check_option() -> None:
 
 def test_env_refine_pose_option() -> None:
     """``refine_pose=True`` refines the chosen pose by render-and-compare: on the box, the
-    median translation error over five scenes drops several-fold (the table-top placement is
+    median translation error over five scenes more than halves (the table-top placement is
     off so the refined depth is what is measured)."""
     errors = {}
     for refine in (False, True):
@@ -249,6 +249,8 @@ def test_env_refine_pose_option() -> None:
             errors[refine] = float(np.median(errs))
         finally:
             env.close()
-    assert errors[True] < errors[False] / 3 and errors[True] < 0.002
+    # The pose stage's own translation is ~3 mm off here (the SSD branch's was several times
+    # that); refinement takes it to ~1 mm.
+    assert errors[True] < errors[False] / 2 and errors[True] < 0.002
     with pytest.raises(ValueError, match="refine_pose must be True or False"):
         GraspEnv(object="cube", refine_pose="yes")  # type: ignore[arg-type]
