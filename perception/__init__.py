@@ -11,6 +11,13 @@ import importlib
 from typing import Any
 
 _EXPORTS: dict[str, str] = {
+    # pose_stage.py, train_pose_stage.py, collapse.py
+    "CropPoseNet": "pose_stage",
+    "PoseStageConfig": "pose_stage",
+    "PoseStageTrainConfig": "train_pose_stage",
+    "CollapseStats": "collapse",
+    "collapse_stats": "collapse",
+    "summarize_collapse": "collapse",
     # rotations.py
     "geodesic_distance": "rotations",
     "to_upper_hemisphere": "rotations",
