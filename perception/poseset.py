@@ -399,6 +399,82 @@ def analyze_hypotheses(
     d = np.asarray(depths_m, dtype=np.float64)
     if d.shape != (m,) or not np.all(np.isfinite(d)) or np.any(d <= 0):
         raise ValueError(f"depths_m must be ({m},) finite and > 0 (one per hypothesis), got {d}")
+    _check_analysis_args(
+        threshold, bandwidth, ambiguity_test, equivalence_threshold, equivalence_min_angle_rad
+    )
+    ray = backproject(center_px, 1.0, K)
+
+    def depth_medians(labels: NDArray[np.int64], counts: NDArray[np.int64]) -> FloatArray:
+        # Per mode the median depth of its members only, back-projected along the box ray.
+        return _grouped_median(d, labels, counts)[:, None] * ray
+
+    res = _analyze_rotations(
+        q,
+        depth_medians,
+        threshold=threshold,
+        bandwidth=bandwidth,
+        mode_scorer=mode_scorer,
+        cluster_unambiguous=cluster_unambiguous,
+        ambiguity_test=ambiguity_test,
+        equivalence_threshold=equivalence_threshold,
+        equivalence_min_angle_rad=equivalence_min_angle_rad,
+    )
+    box = np.zeros(4) if box_xyxy is None else np.array(box_xyxy, dtype=np.float64)
+    if box.shape != (4,) or not np.all(np.isfinite(box)):
+        raise ValueError(f"box_xyxy must be 4 finite pixel coordinates, got {box_xyxy!r}")
+    return PoseSet._trusted(
+        hypotheses=q,
+        depths_m=d.copy(),
+        translations_m=d[:, None] * ray,
+        ambiguous=res.ambiguous,
+        singular_values=res.singular_values,
+        axis=res.axis,
+        modes=res.modes,
+        mode_labels=res.labels,
+        mode_translations_m=res.mode_translations_m,
+        mode_weights=res.weights,
+        best_mode=res.best,
+        rotation=res.modes[res.best].copy(),
+        translation_m=res.mode_translations_m[res.best].copy(),
+        rotation_std_rad=res.rotation_std_rad,
+        class_id=int(class_id),
+        score=float(score),
+        box_xyxy=box,
+        center_px=np.array(center_px, dtype=np.float64),
+        mode_scores=res.mode_scores,
+        equivalent_modes=res.equivalent,
+    )
+
+
+_ModeTranslations = Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArray]
+"""``(labels (M,), counts (K,)) -> (K, 3)`` translation of each mode, given which mode each
+hypothesis fell into (``counts`` = members per mode)."""
+
+
+class _RotationAnalysis(NamedTuple):
+    """What :func:`_analyze_rotations` computes from a hypothesis set (see ``PoseSet``)."""
+
+    singular_values: FloatArray
+    ambiguous: bool
+    axis: FloatArray
+    modes: FloatArray
+    labels: NDArray[np.int64]
+    mode_translations_m: FloatArray
+    weights: FloatArray
+    best: int
+    mode_scores: FloatArray | None
+    equivalent: tuple[int, ...]
+    rotation_std_rad: float
+
+
+def _check_analysis_args(
+    threshold: float,
+    bandwidth: float,
+    ambiguity_test: str = "pca",
+    equivalence_threshold: float = DEFAULT_EQUIVALENCE_THRESHOLD,
+    equivalence_min_angle_rad: float = DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD,
+) -> None:
+    """Raise ``ValueError`` naming the bad value for the settings of :func:`_analyze_rotations`."""
     if not (np.isfinite(threshold) and 0.0 <= threshold <= np.sqrt(0.5)):
         raise ValueError(f"threshold must be in [0, 1/sqrt(2)], got {threshold!r}")
     if not (np.isfinite(bandwidth) and 0.0 < bandwidth <= np.pi):
@@ -411,8 +487,29 @@ def analyze_hypotheses(
         raise ValueError(
             f"equivalence_min_angle_rad={equivalence_min_angle_rad!r}; allowed: (0, pi] radians"
         )
+
+
+def _analyze_rotations(
+    q: FloatArray,
+    mode_translations: _ModeTranslations,
+    *,
+    threshold: float,
+    bandwidth: float,
+    mode_scorer: ModeScorer | None = None,
+    cluster_unambiguous: bool = False,
+    ambiguity_test: str = "pca",
+    equivalence_threshold: float = DEFAULT_EQUIVALENCE_THRESHOLD,
+    equivalence_min_angle_rad: float = DEFAULT_EQUIVALENCE_MIN_ANGLE_RAD,
+) -> _RotationAnalysis:
+    """Steps 1-4 of :func:`analyze_hypotheses` on rotations alone, in whatever frame ``q`` is
+    expressed in; the caller says how a mode gets its translation (camera: the members' median
+    depth along the box ray; fused views: see :mod:`.fusion`).
+
+    ``q`` is a validated ``(M, 4)`` upper-hemisphere set; the settings are those of
+    :func:`analyze_hypotheses` and must have passed :func:`_check_analysis_args`.
+    """
+    m = q.shape[0]
     render_test = ambiguity_test == "render"
-    ray = backproject(center_px, 1.0, K)
     vals, vecs = scatter_eigh(q)
     sv = np.sqrt(vals)
     ambiguous = bool(sv[1] > threshold)
@@ -423,7 +520,7 @@ def analyze_hypotheses(
         modes, labels = _mean_shift(q, float(bandwidth), 300)
         k = modes.shape[0]
         counts = np.bincount(labels, minlength=k)
-        mode_t = _grouped_median(d, labels, counts)[:, None] * ray
+        mode_t = mode_translations(labels, counts)
         weights = counts / m
         mode_scores = None
         if mode_scorer is None:
@@ -456,37 +553,25 @@ def analyze_hypotheses(
         median = _weiszfeld(q, ones[None, :], _upper(vecs[:, 0])[None, :], 50, 1e-8)
         modes = median
         labels = np.zeros(m, dtype=np.int64)
-        mode_t = np.median(d) * ray[None, :]
+        mode_t = mode_translations(labels, np.array([m], dtype=np.int64))
         weights = np.ones(1)
         best = 0
         mode_scores = None
         # Start the Karcher mean at the median: both sit in the cluster, so ~2 steps suffice.
         mean = _karcher(q, ones, median[0], 100, _STD_MEAN_TOL_RAD)
     spread = _geodesic(mean[None, :], q)
-    box = np.zeros(4) if box_xyxy is None else np.array(box_xyxy, dtype=np.float64)
-    if box.shape != (4,) or not np.all(np.isfinite(box)):
-        raise ValueError(f"box_xyxy must be 4 finite pixel coordinates, got {box_xyxy!r}")
-    return PoseSet._trusted(
-        hypotheses=q,
-        depths_m=d.copy(),
-        translations_m=d[:, None] * ray,
-        ambiguous=ambiguous,
+    return _RotationAnalysis(
         singular_values=sv,
+        ambiguous=ambiguous,
         axis=axis,
         modes=modes,
-        mode_labels=labels,
+        labels=labels,
         mode_translations_m=mode_t,
-        mode_weights=weights,
-        best_mode=best,
-        rotation=modes[best].copy(),
-        translation_m=mode_t[best].copy(),
-        rotation_std_rad=float(np.sqrt(np.mean(spread * spread))),
-        class_id=int(class_id),
-        score=float(score),
-        box_xyxy=box,
-        center_px=np.array(center_px, dtype=np.float64),
+        weights=weights,
+        best=best,
         mode_scores=mode_scores,
-        equivalent_modes=equivalent,
+        equivalent=equivalent,
+        rotation_std_rad=float(np.sqrt(np.mean(spread * spread))),
     )
 
 
