@@ -18,6 +18,11 @@ _REGISTRY: dict[str, tuple[str, dict[str, Any], int | None]] = {
         {"object": "random", "perception": "oracle"},
         50,  # envs.lift.EPISODE_STEPS: 2 s at 25 Hz, ends by truncation
     ),
+    "ambigrasp/ActiveGrasp-v0": (
+        "ambigrasp.envs.active:ActiveGraspEnv",
+        {"task": "handle", "perception": "oracle"},
+        None,  # the env ends itself: at most max_looks + 1 steps
+    ),
 }
 
 ENV_IDS: tuple[str, ...] = tuple(_REGISTRY)

@@ -234,7 +234,9 @@ class PerceivedObjectEnv(gym.Env):
         obj = self.scene.objects[name]
         sc = self.scene
         for _ in range(_MAX_PLACEMENT_TRIES):
-            pos, R = sample_resting_pose(obj, rng, WORKSPACE_HALF_EXTENT_M)
+            pos, R = sample_resting_pose(
+                obj, rng, WORKSPACE_HALF_EXTENT_M, self._stable_poses(name)
+            )
             pos = pos + np.array([0.0, 0.0, 0.002])  # drop from 2 mm: no initial contact
             sc.park_object(name)
             sc.set_object_pose(name, pos, matrix_to_quat(R))
@@ -253,6 +255,10 @@ class PerceivedObjectEnv(gym.Env):
                 self._rest_height = float(p[2])
                 return
         raise RuntimeError(f"could not place {name!r} at rest after {_MAX_PLACEMENT_TRIES} tries")
+
+    def _stable_poses(self, name: str) -> Sequence[int] | None:
+        """The stable poses ``name`` is placed in (None: all); a task may narrow them."""
+        return None
 
     # ---------------------------------------------------------- perception
     def _perceive(self, at_rest: bool = True) -> None:

@@ -42,7 +42,7 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -304,11 +304,16 @@ class GraspEnv(PerceivedObjectEnv):
         return object_frames(obs["modes"], obs["mode_weights"], self.perceived_position())
 
     def execute_grasp(
-        self, grasp: Grasp, frame_callback: Callable[[], None] | None = None
+        self,
+        grasp: Grasp,
+        frame_callback: Callable[[], None] | None = None,
+        hold_geoms: Collection[int] | None = None,
     ) -> dict[str, Any]:
         """Run approach, close, lift and hold with physics; report what happened.
 
         ``frame_callback`` (e.g. a video recorder) is called every 0.1 s of simulated time.
+        ``hold_geoms`` (e.g. a handle's collision geoms): also report, as ``"held_on"``,
+        whether both pads touched one of them through the whole hold and at its end.
         """
         self._frame_callback = frame_callback
         sc = self.scene
@@ -332,17 +337,23 @@ class GraspEnv(PerceivedObjectEnv):
             self._frame_callback = None
             return failed
         held = True
+        held_on = hold_geoms is not None
         steps = round(HOLD_S / _CONTROL_DT_S)
         for k in range(steps):
             sc.step(n)
             held &= any(sc.pads_touching(name))
+            if hold_geoms is not None:
+                held_on &= all(sc.pads_touching_geoms(hold_geoms))
             self._tick(k)
         self._frame_callback = None
         if sc.diverged():
-            return failed
+            return {**failed, "held_on": False}
         lift = float(sc.object_pose(name)[0][2] - start_z)
         success = bool(held and all(sc.pads_touching(name)) and lift >= LIFT_SUCCESS_M)
-        return {"success": success, "lift_m": lift, "grasped": bool(grasped), "diverged": False}
+        out = {"success": success, "lift_m": lift, "grasped": bool(grasped), "diverged": False}
+        if hold_geoms is not None:
+            out["held_on"] = bool(held_on and success)
+        return out
 
     def _move(
         self, start: np.ndarray, end: np.ndarray, yaw: float, duration_s: float, n: int

@@ -10,7 +10,7 @@ World frame: origin at the centre of the table top, z up, metres. Quaternions w-
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -261,7 +261,12 @@ class Scene:
 
     def pads_touching(self, name: str) -> tuple[bool, bool]:
         """Whether the left and right finger pads touch object ``name``."""
-        obj = set(self.handles[name].collision_geom_ids)
+        return self.pads_touching_geoms(self.handles[name].collision_geom_ids)
+
+    def pads_touching_geoms(self, geom_ids: Iterable[int]) -> tuple[bool, bool]:
+        """Whether the left and right finger pads touch one of the geoms ``geom_ids`` (e.g. the
+        collision parts of an object's handle)."""
+        obj = {int(g) for g in geom_ids}
         left = right = False
         for g1, g2, _ in self.contact_geom_pairs():
             for pad, other in ((g1, g2), (g2, g1)):
@@ -406,14 +411,30 @@ def unnamed_elements(model: mujoco.MjModel) -> list[str]:
 
 
 def sample_resting_pose(
-    obj: ObjectModel, rng: np.random.Generator, half_extent_m: float
+    obj: ObjectModel,
+    rng: np.random.Generator,
+    half_extent_m: float,
+    stable_poses: Sequence[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw a resting pose on the table: a stable pose (by probability), its free roll if it
     has one (a lying cylinder), a uniform yaw and a uniform position within +-``half_extent_m``.
 
+    ``stable_poses``: draw only among these stable pose indices (their probabilities
+    renormalised); None: all of them.
+
     Returns (position (3,) of the object frame, rotation (3, 3) object -> world).
     """
     probs = np.asarray(obj.stable_pose_probs, dtype=np.float64)
+    if stable_poses is not None:
+        keep = np.zeros(len(probs), dtype=bool)
+        idx = list(stable_poses)
+        if not idx or any(not (0 <= int(i) < len(probs)) for i in idx):
+            raise ValueError(
+                f"stable_poses must be indices in [0, {len(probs)}) of {obj.name!r}'s stable "
+                f"poses, got {idx}"
+            )
+        keep[idx] = True
+        probs = np.where(keep, probs, 0.0)
     k = int(rng.choice(len(probs), p=probs / probs.sum()))  # stored rounded: renormalise
     T = np.asarray(obj.stable_poses[k], dtype=np.float64)
     roll = obj.stable_pose_roll_axes[k]

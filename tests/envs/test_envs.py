@@ -14,6 +14,12 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import ambigrasp
 
 IDS = [i for i in gym.registry if i.startswith("ambigrasp/")]
+# The feature tasks of ActiveGrasp-v0 take only objects with a feature; its "lift" takes all.
+ANY_OBJECT = {"ambigrasp/ActiveGrasp-v0": {"task": "lift"}}
+
+
+def _make(env_id: str, **kwargs):
+    return gym.make(env_id, **{**ANY_OBJECT.get(env_id, {}), **kwargs})
 
 
 def test_registry_holds_the_central_list():
@@ -29,7 +35,7 @@ def test_registered_kwargs_are_json_serialisable(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_gymnasium_check_env(env_id):
-    env = gym.make(env_id, object="box")
+    env = _make(env_id, object="box")
     try:
         gym_check_env(env.unwrapped, skip_render_check=True)
     finally:
@@ -38,7 +44,7 @@ def test_gymnasium_check_env(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_sb3_check_env(env_id):
-    env = gym.make(env_id, object="cube")
+    env = _make(env_id, object="cube")
     try:
         sb3_check_env(env.unwrapped, warn=True)
     finally:
@@ -86,7 +92,7 @@ def test_same_seed_same_rollout(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_different_seeds_differ(env_id):
-    env = gym.make(env_id, object="box")
+    env = _make(env_id, object="box")
     try:
         a, _ = env.reset(seed=1)
         b, _ = env.reset(seed=2)
@@ -98,7 +104,7 @@ def test_different_seeds_differ(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_pickle_round_trip(env_id):
-    env = gym.make(env_id, object="cylinder")
+    env = _make(env_id, object="cylinder")
     try:
         env.reset(seed=3)
         clone = pickle.loads(pickle.dumps(env))
@@ -112,7 +118,7 @@ def test_pickle_round_trip(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_observations_in_space_and_not_shared(env_id):
-    env = gym.make(env_id, object="cup")
+    env = _make(env_id, object="cup")
     try:
         o1, _ = env.reset(seed=0)
         assert env.observation_space.contains(o1)
