@@ -151,10 +151,38 @@ def _add_render_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------ train-estimator
+_DEVICE_HELP = (
+    "where the network trains: auto (CUDA when available), cpu, cuda or cuda:N; under "
+    "torchrun auto/cuda take the GPU of LOCAL_RANK (default: auto)"
+)
+_AMP_HELP = (
+    "mixed precision: auto (bf16 autocast on CUDA, off on the CPU), off, bf16 or fp16 "
+    "(CUDA, with loss scaling); weights and checkpoints stay float32 (default: auto)"
+)
+
+
+def _check_device_args(command: str, device: str, amp: str) -> str | None:
+    """The error of a --device/--amp pair on this machine, or None (checked before any data
+    is loaded or rendered)."""
+    from ambigrasp.perception.device import resolve_amp, resolve_device
+
+    try:
+        resolve_amp(amp, resolve_device(device))
+    except ValueError as exc:
+        return f"{command}: {exc}"
+    return None
+
+
 def _cmd_train_estimator(args: argparse.Namespace) -> int:
     from ambigrasp.envs.estimator_training import run_training
 
+    error = _check_device_args("train-estimator", args.device, args.amp)
+    if error is not None:
+        print(error, file=sys.stderr)
+        return 2
     result = run_training(args)
+    if result.get("rank", 0) != 0:
+        return 0 if not result.get("interrupted") else 130  # rank 0 reports for the run
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=2))
     if args.json:
         write_json_atomic(args.json, result)
@@ -223,6 +251,15 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
         "--resume", action="store_true", help="continue from the run folder's last checkpoint"
     )
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--device", default="auto", metavar="{auto,cpu,cuda,cuda:N}", help=_DEVICE_HELP)
+    p.add_argument("--amp", default="auto", choices=["auto", "off", "bf16", "fp16"], help=_AMP_HELP)
+    p.add_argument(
+        "--no-sync-batchnorm",
+        dest="sync_batchnorm",
+        action="store_false",
+        help="under torchrun: per-process batch-norm statistics (default: those of the "
+        "global batch, so N processes train as one with N times the batch)",
+    )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train_estimator)
@@ -243,9 +280,15 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None
     }
     cfg = PoseStageTrainConfig(**values)
+    error = _check_device_args("train-pose-stage", cfg.device, cfg.amp)
+    if error is not None:
+        print(error, file=sys.stderr)
+        return 2
     net, last = train_pose_stage(
         args.data, args.val, args.out, cfg, log=(lambda _m: None) if args.quiet else print
     )
+    if "val" not in last:
+        return 0  # a torchrun rank other than 0: rank 0 validates, exports and reports
     result: dict[str, Any] = {"out": args.out, "train_config": cfg.__dict__, **last}
     if args.export:
         command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
@@ -282,12 +325,14 @@ def _add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--export", default=None, help="write detector + pose stage to this stem")
     helps = PoseStageTrainConfig.field_help()
+    choices = {"amp": ["auto", "off", "bf16", "fp16"]}
     for name, f in PoseStageTrainConfig.__dataclass_fields__.items():
         p.add_argument(
             "--" + name.replace("_", "-"),
             dest=name,
             type=type(f.default),
             default=None,
+            choices=choices.get(name),
             help=f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%"),
         )
     p.add_argument("--json", default=None)
@@ -502,13 +547,49 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------- train-policy
+_RAY_HELP = (
+    "run the sweep on Ray, one task per {cell}: 'auto' attaches to the Ray instance Ray finds "
+    "(RAY_ADDRESS, or a `ray start` on this machine) or starts a local one; ADDRESS "
+    "(host:port, ray://host:port) connects to that cluster, whose nodes need ambigrasp and "
+    "the same paths. Results are the same as the local run's. Default: the local processes "
+    'of --workers. Needs the optional extra: pip install "ambigrasp[ray]"'
+)
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``."""
+    try:
+        seeds = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        seeds = ()
+    if not seeds:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of integer seeds (e.g. 0,1,2)"
+        )
+    return seeds
+
+
 def _cmd_train_policy(args: argparse.Namespace) -> int:
+    from ambigrasp.policies.sweep import RayNotInstalledError
     from ambigrasp.policies.train import TrainConfig, config_from_args, train
 
     try:
         cfg = config_from_args(args, TrainConfig)
-        result = train(cfg)
-    except ValueError as exc:
+        if args.seeds is None:
+            if args.ray is not None or args.workers != 1:
+                raise ValueError(
+                    "--ray and --workers run several seeds: give them with --seeds S1,S2,... "
+                    f"(got --ray {args.ray}, --workers {args.workers} without --seeds)"
+                )
+            result = train(cfg)
+        elif cfg.seed != TrainConfig.seed:
+            raise ValueError(
+                f"--seeds {','.join(map(str, args.seeds))} replaces --seed; got --seed {cfg.seed} "
+                "too: give the seeds in --seeds only"
+            )
+        else:
+            return _train_policy_seeds(cfg, args)
+    except (ValueError, RayNotInstalledError) as exc:
         print(f"train-policy: {exc}", file=sys.stderr)
         return 2
     print(f"run {result.run_dir}: {result.timesteps} steps in {result.train_seconds:.1f} s")
@@ -525,6 +606,25 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_policy_seeds(cfg: Any, args: argparse.Namespace) -> int:
+    from ambigrasp.policies.train import SEEDS_SUMMARY_NAME, train_seeds
+
+    results, summary = train_seeds(cfg, args.seeds, workers=args.workers, ray=args.ray)
+    for r in results:
+        print(f"run {r.run_dir}: {r.timesteps} steps in {r.train_seconds:.1f} s")
+    if summary["per_object"]:
+        print(f"pooled over seeds {summary['seeds']}:")
+        print(f"{'object':<18} {'success':>8} {'95% CI':>16} {'seed std':>9} {'episodes':>9}")
+        for name, r in summary["per_object"].items():
+            lo, hi = r["ci95"]
+            print(
+                f"{name:<18} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>16} "
+                f"{r['seed_std']:>9.3f} {r['episodes']:>9}"
+            )
+    print(f"wrote {Path(cfg.out) / SEEDS_SUMMARY_NAME}" + (f", {cfg.json}" if cfg.json else ""))
+    return 0
+
+
 def _add_train_policy(sub: argparse._SubParsersAction) -> None:
     from ambigrasp.policies.train import TrainConfig, add_config_arguments
 
@@ -538,6 +638,23 @@ def _add_train_policy(sub: argparse._SubParsersAction) -> None:
         ),
     )
     add_config_arguments(p, TrainConfig)
+    p.add_argument(
+        "--seeds",
+        type=_seed_list,
+        default=None,
+        help="train one run per seed (comma list, e.g. 0,1,2; replaces --seed) into "
+        "<out>/seed_<S>/, then write <out>/seeds.json (every run and the success pooled over "
+        "seeds; --json gets it too)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="with --seeds: local processes training seeds in parallel (default: 1)",
+    )
+    p.add_argument(
+        "--ray", default=None, metavar="auto|ADDRESS", help=_RAY_HELP.format(cell="seed")
+    )
     p.set_defaults(func=_cmd_train_policy)
 
 
@@ -571,6 +688,7 @@ def _comma_list(allowed: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
 
 def _cmd_ablate(args: argparse.Namespace) -> int:
     from ambigrasp.policies.ablation import preset_config, run_ablation
+    from ambigrasp.policies.sweep import RayNotInstalledError
 
     out = Path(args.out)
     json_path = Path(args.json) if args.json else out / "ablation.json"
@@ -598,9 +716,15 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
         if args.resume and json_path.is_file():
             previous = json.loads(json_path.read_text()).get("results", [])
         payload = run_ablation(
-            cfg, out, json_path, previous, progress=not args.quiet, workers=args.workers
+            cfg,
+            out,
+            json_path,
+            previous,
+            progress=not args.quiet,
+            workers=args.workers,
+            ray=args.ray,
         )
-    except ValueError as exc:
+    except (ValueError, RayNotInstalledError) as exc:
         print(f"ablate: {exc}", file=sys.stderr)
         return 2
     print((out / "ablation.md").read_text())
@@ -648,6 +772,12 @@ def _add_ablate(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=1,
         help="processes running (perception, frame, seed) units in parallel",
+    )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="auto|ADDRESS",
+        help=_RAY_HELP.format(cell="(perception, frame, seed) unit"),
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_ablate)

@@ -17,11 +17,16 @@ the identical reset the measured outcome is shared rather than simulated twice.
 Outputs (all written atomically): the ``--json`` file ``{"results": [...], ...}``, and in
 ``--out`` ``ablation.md`` (a table pooled over seeds) and ``ablation.png`` (bars with the
 Wilson intervals). ``--resume`` keeps the rows already in ``--json`` and runs the rest.
+
+Execution: one (perception, frame, seed) unit per sweep cell, in this process, in a local
+process pool (``--workers N``) or as one Ray task per unit (``--ray auto|ADDRESS``); the rows
+are the same whichever ran them (``ambigrasp.policies.sweep``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,11 +35,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
 from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
 from ambigrasp.policies.evaluate import run_episode, wilson_interval
+from ambigrasp.policies.sweep import run_cells
 
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
 ACTION_FRAMES: tuple[str, ...] = ("world", "object")
@@ -296,6 +301,13 @@ def _unit_rows(
     return rows
 
 
+def _run_unit(
+    unit: tuple[str, str, int], *, cfg: AblationConfig, have: frozenset, out: Path
+) -> list[dict[str, Any]]:
+    """One sweep cell: the unit (perception, frame, seed) carries its seed."""
+    return _unit_rows(cfg, *unit, have, out)
+
+
 def _worker_init() -> None:
     # One thread per worker: two processes on two cores, each spinning two OpenMP threads,
     # run ~10x slower than one thread each.
@@ -311,11 +323,14 @@ def run_ablation(
     previous: Sequence[dict[str, Any]] = (),
     progress: bool = True,
     workers: int = 1,
+    ray: str | None = None,
 ) -> dict[str, Any]:
     """Run every missing cell, writing the JSON after each unit; then the table and the plot.
 
     ``workers`` > 1 runs the (perception, frame, seed) units in that many processes (spawned,
-    so no GL context or torch thread pool is inherited); results do not depend on it.
+    so no GL context or torch thread pool is inherited); ``ray`` ("auto" or a cluster
+    address) runs each unit as one Ray task instead (``ambigrasp.policies.sweep.run_cells``).
+    The rows do not depend on either.
     """
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
@@ -330,29 +345,27 @@ def run_ablation(
         for frame in cfg.action_frames
         for seed in cfg.seeds
     ]
-    bar = tqdm(total=len(units), disable=not progress, desc="ablate", unit="arm")
 
-    def collect(new: list[dict[str, Any]]) -> None:
+    def collect(_index: int, new: list[dict[str, Any]]) -> None:
         nonlocal rows
         keys = {_key(n) for n in new}
         rows = [r for r in rows if _key(r) not in keys] + new
         _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
-        bar.update(1)
 
-    if workers == 1:
-        for unit in units:
-            bar.set_postfix_str("/".join(map(str, unit)))
-            collect(_unit_rows(cfg, *unit, have, out))
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) as pool:
-            futures = [pool.submit(_unit_rows, cfg, *unit, have, out) for unit in units]
-            for fut in as_completed(futures):
-                collect(fut.result())
-    bar.close()
+    # A Ray task may run on another node or in another working directory: absolute paths.
+    task_out = out.resolve() if ray is not None else out
+    run_cells(
+        functools.partial(_run_unit, cfg=cfg, have=have, out=task_out),
+        units,
+        workers=workers,
+        ray=ray,
+        initializer=_worker_init,
+        on_result=collect,
+        progress=progress,
+        desc="ablate",
+        unit="arm",
+        label=lambda u: "/".join(map(str, u)),
+    )
     payload = _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=True)
     write_text_atomic(out / "ablation.md", markdown_table(rows, cfg))
     plot_ablation(rows, cfg, out / "ablation.png")

@@ -12,6 +12,11 @@ Driven by one frozen :class:`TrainConfig` whose field docstrings (``metadata["he
 Run names encode env, perception, action frame (when not ``world``), algorithm and seed, e.g.
 ``Grasp-v0__multi__ppo__s0`` or ``Grasp-v0__oracle__object__sac__s1``.
 
+``--seeds 0,1,2`` trains one run per seed into ``<out>/seed_<S>/`` (the same files) through
+the sweep executor (``--workers N`` local processes, or ``--ray auto|ADDRESS``: one Ray task
+per seed) and writes ``<out>/seeds.json``: every run and the success per object pooled over
+the seeds.
+
 SB3 ``.zip`` checkpoints (and SAC's replay-buffer ``.pkl``) contain pickled data (SB3 stores
 some objects with cloudpickle): they are for resuming and evaluating your own runs only.
 """
@@ -20,10 +25,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import inspect
 import re
 import time
 import types
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
@@ -456,6 +463,129 @@ def train(cfg: TrainConfig) -> TrainResult:
     return TrainResult(
         run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation
     )
+
+
+# --------------------------------------------------------------- multi-seed
+SEEDS_SUMMARY_NAME = "seeds.json"
+
+
+def seed_config(cfg: TrainConfig, seed: int, progress: bool | None = None) -> TrainConfig:
+    """Seed ``seed`` of a multi-seed run: ``cfg`` with that seed, run folder
+    ``<out>/seed_<seed>``, no ``--json`` of its own (the summary takes it)."""
+    return dataclasses.replace(
+        cfg,
+        seed=seed,
+        run_name=f"seed_{seed}",
+        json=None,
+        progress=cfg.progress if progress is None else progress,
+    )
+
+
+def _train_seed(seed: int, *, cfg: TrainConfig) -> TrainResult:
+    """One sweep cell: the cell is the seed, and ``cfg`` is the same for every cell."""
+    return train(seed_config(cfg, seed))
+
+
+def train_seeds(
+    cfg: TrainConfig,
+    seeds: Sequence[int],
+    *,
+    workers: int = 1,
+    ray: str | None = None,
+) -> tuple[list[TrainResult], dict[str, Any]]:
+    """Train one run of ``cfg`` per seed into ``<out>/seed_<S>/`` through
+    :func:`ambigrasp.policies.sweep.run_cells` (in this process, ``workers`` local processes,
+    or one Ray task per seed), then write the summary ``<out>/seeds.json`` (and ``cfg.json``).
+
+    Each run is exactly ``train-policy --seed S --run-name seed_S`` with the other fields of
+    ``cfg``: same demonstrations and evaluation episodes, whichever executor trains it.
+    Returns the per-seed results (in the order of ``seeds``) and the summary.
+    """
+    from ambigrasp.fileio import write_json_atomic
+    from ambigrasp.policies.sweep import run_cells
+
+    seeds = list(seeds)
+    bad = [s for s in seeds if not isinstance(s, int | np.integer) or isinstance(s, bool)]
+    if not seeds or bad:
+        raise ValueError(f"seeds must be a non-empty list of ints, got {seeds!r}")
+    repeated = sorted({int(s) for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ValueError(f"seeds must be distinct (one run folder each), got {repeated} twice")
+    if cfg.run_name is not None:
+        raise ValueError(
+            f"run_name names one run, got {cfg.run_name!r}; with several seeds each run is "
+            "<out>/seed_<S>: leave run_name unset"
+        )
+    seeds = [int(s) for s in seeds]
+    in_process = workers == 1 and ray is None
+    # A Ray task may run on another node or in another working directory: absolute paths.
+    base = dataclasses.replace(
+        cfg,
+        out=str(Path(cfg.out).resolve()) if ray is not None else cfg.out,
+        progress=cfg.progress and in_process,  # bars from several processes would interleave
+    )
+    results = run_cells(
+        functools.partial(_train_seed, cfg=base),
+        seeds,
+        workers=workers,
+        ray=ray,
+        cpus_per_cell=cfg.threads * (cfg.n_envs if cfg.vec_env == "subproc" else 1),
+        progress=cfg.progress and not in_process,
+        desc="train-policy",
+        unit="seed",
+        label=lambda s: f"seed {s}",
+    )
+    summary = seeds_summary(cfg, seeds, results)
+    write_json_atomic(Path(cfg.out) / SEEDS_SUMMARY_NAME, summary)
+    if cfg.json:
+        write_json_atomic(cfg.json, summary)
+    return results, summary
+
+
+def seeds_summary(
+    cfg: TrainConfig, seeds: Sequence[int], results: Sequence[TrainResult]
+) -> dict[str, Any]:
+    """Per-seed runs and, when evaluated, success per object pooled over the seeds (Wilson
+    interval of the pooled episodes) with the mean and std of the per-seed rates."""
+    from ambigrasp.policies.evaluate import wilson_interval
+
+    runs = [
+        {
+            "seed": seed,
+            "run_dir": str(r.run_dir),
+            "model_path": str(r.model_path),
+            "timesteps": r.timesteps,
+            "train_seconds": round(r.train_seconds, 1),
+            "evaluation": r.evaluation,
+        }
+        for seed, r in zip(seeds, results, strict=True)
+    ]
+    per_object: dict[str, Any] = {}
+    evaluations = [r.evaluation for r in results if r.evaluation is not None]
+    if len(evaluations) == len(results):
+        for name in evaluations[0]["per_object"]:
+            cells = [e["per_object"][name] for e in evaluations]
+            rates = np.array([c["success_rate"] for c in cells], dtype=float)
+            n = sum(int(c["episodes"]) for c in cells)
+            wins = sum(round(c["success_rate"] * c["episodes"]) for c in cells)
+            lo, hi = wilson_interval(wins, n)
+            per_object[name] = {
+                "success_rate": wins / n,
+                "episodes": n,
+                "ci95": [lo, hi],
+                "seed_mean": float(rates.mean()),
+                "seed_std": float(rates.std(ddof=1)) if len(rates) > 1 else 0.0,
+            }
+    return {
+        "env": cfg.env,
+        "perception": cfg.perception,
+        "action_frame": cfg.action_frame,
+        "algo": cfg.algo,
+        "seeds": list(seeds),
+        "config": {k: v for k, v in dataclasses.asdict(cfg).items() if k != "seed"},
+        "runs": runs,
+        "per_object": per_object,
+    }
 
 
 # --------------------------------------------------------- behaviour cloning
