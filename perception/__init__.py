@@ -72,6 +72,14 @@ _EXPORTS: dict[str, str] = {
     "ModeScorer": "poseset",
     "ModeCheck": "poseset",
     "equivalence_statistic": "poseset",
+    # fusion.py
+    "fuse_pose_sets": "fusion",
+    "fused_log_density": "fusion",
+    "fused_log_weights": "fusion",
+    "kernel_mass": "fusion",
+    "DEFAULT_FUSION_BANDWIDTH_RAD": "fusion",
+    "DEFAULT_FLOOR": "fusion",
+    "DEFAULT_MIN_RELATIVE_WEIGHT": "fusion",
     # plotting.py (matplotlib, Agg)
     "plot_bingham": "plotting",
     # checkpoint.py / model.py / inference.py (torch)
