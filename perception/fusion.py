@@ -80,8 +80,8 @@ hypotheses spread round a full turn, so arcs are smooth rather than beaded; far 
 90 deg between the modes of a 4-fold symmetric object."""
 DEFAULT_FLOOR = 0.01
 """``eps``: the probability that a view is garbage. One contradicting view multiplies a pose's
-weight by ``~eps / p_v``, ``~1e-4`` for a view with 30 hypotheses on one mode or arc; the
-consensus of the others then wins by that factor instead of vanishing."""
+weight by ``~eps / p_v``: ``~2e-5`` for a view with 30 hypotheses on one mode, ``~1e-4`` on an
+arc; the consensus of the others then wins by that factor instead of vanishing."""
 DEFAULT_MIN_RELATIVE_WEIGHT = 1e-3
 """Candidates below this fraction of the best candidate's weight are dropped (contradicted)."""
 
