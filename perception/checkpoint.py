@@ -29,6 +29,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from .device import resolve_device
 from .inference import Estimator
 from .model import EstimatorConfig, MultiHypothesisSSD
 from .pose_stage import CropPoseNet, PoseStageConfig
@@ -71,6 +72,12 @@ def _without_ssd_pose_branch(tensors: Mapping[str, torch.Tensor]) -> dict[str, t
 _MAX_HEADER_BYTES = 100 * 1024 * 1024
 
 
+def _cpu_copy(tensor: torch.Tensor) -> torch.Tensor:
+    """A contiguous CPU copy: files are the same whatever device the tensors were on, and
+    tensors that share storage are written apart (safetensors refuses shared ones)."""
+    return tensor.detach().to("cpu", copy=True).contiguous()
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -89,7 +96,7 @@ def _atomic_save_tensors(path: Path, tensors: Mapping[str, torch.Tensor]) -> Non
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        save_file({k: v.detach().contiguous().clone() for k, v in tensors.items()}, tmp)
+        save_file({k: _cpu_copy(v) for k, v in tensors.items()}, tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -194,18 +201,23 @@ def save_estimator(
     return weights, meta
 
 
-def load_estimator(path: str | os.PathLike[str]) -> Estimator:
+def load_estimator(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Estimator:
     """Load an estimator exported by :func:`save_estimator`.
 
     Args:
         path: the stem, ``<stem>.safetensors`` or ``<stem>.json``.
+        device: where it runs (:meth:`~.inference.Estimator.to`): ``"cpu"`` (default),
+            ``"cuda"``, ``"cuda:N"`` or ``"auto"``. The files are the same for every device.
 
     Raises:
         OSError: a file is missing or unreadable; the message names it.
         ValueError: a file is not what it should be (not safetensors -- e.g. a renamed pickle,
             which is never unpickled --, truncated, invalid JSON, or tensor names/shapes that
-            do not match the config); the message names the file.
+            do not match the config); the message names the file; or a device that is not
+            available here (the message says which are).
     """
+    if not isinstance(device, torch.device):
+        device = resolve_device(device)
     stem = _stem(path)
     weights, meta = stem.with_suffix(".safetensors"), stem.with_suffix(".json")
     for p in (meta, weights):
@@ -258,7 +270,7 @@ def load_estimator(path: str | os.PathLike[str]) -> Estimator:
         _load_state_checked(pose_stage, pose_tensors, weights)
     elif pose_tensors:
         raise ValueError(f"{weights} holds pose_stage tensors but {meta} has no pose_stage config")
-    return Estimator(model, cfg, pose_stage=pose_stage)
+    return Estimator(model, cfg, pose_stage=pose_stage).to(device)
 
 
 def export_with_pose_stage(
@@ -372,10 +384,7 @@ def save_training_state(
     name = f"step-{step:08d}"
     tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=root))
     try:
-        save_file(
-            {k: v.detach().contiguous().clone() for k, v in tensors.items()},
-            str(tmp / "state.safetensors"),
-        )
+        save_file({k: _cpu_copy(v) for k, v in tensors.items()}, str(tmp / "state.safetensors"))
         (tmp / "state.json").write_text(json.dumps(doc, indent=2, sort_keys=True))
         final = root / name
         if final.exists():

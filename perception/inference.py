@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from .anchors import batched_nms, decode_boxes, decode_centers
+from .device import resolve_device
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, to_camera
 
@@ -161,6 +162,9 @@ class Estimator:
     eval mode under ``torch.inference_mode``, on :data:`PERCEPTION_THREADS` intra-op threads
     (``num_threads``; None = the caller's ``torch.set_num_threads``), so that its outputs do
     not depend on the caller's thread count.
+
+    The networks run on :attr:`device` (the model's; :meth:`to` moves them, default the
+    CPU); decoding (threshold, NMS, back-projection) and the outputs stay on the CPU, as numpy.
     """
 
     num_threads: int | None = PERCEPTION_THREADS
@@ -196,7 +200,32 @@ class Estimator:
                 f"pose_stage has {pose_stage.config.num_classes} classes, the detector "
                 f"{self.config.num_classes}; allowed: equal"
             )
-        self._depth_anchor_m = model.depth_anchor_m()
+        # CPU copies for decoding, whatever device the networks run on.
+        self._anchors = model.anchors.cpu()
+        self._depth_anchor_m = model.depth_anchor_m().cpu()
+
+    @property
+    def device(self) -> torch.device:
+        """Where the networks run."""
+        return self.model.anchors.device
+
+    def to(self, device: str | torch.device) -> Estimator:
+        """Move the networks to ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"`` or a
+        ``torch.device``) in place and return ``self``. Estimators made by :meth:`replace`
+        share the networks, so they move too.
+
+        Raises:
+            ValueError: a device that is misspelt or not available here (the message lists the
+                available ones).
+        """
+        if isinstance(device, torch.device) and device.type not in ("cpu", "cuda"):
+            raise ValueError(f"device={str(device)!r}; allowed: 'auto', 'cpu', 'cuda', 'cuda:N'")
+        dev = resolve_device(str(device))
+        if dev != self.device:
+            self.model.to(dev)
+            if self.pose_stage is not None:
+                self.pose_stage.to(dev)
+        return self
 
     def replace(self, **changes: Any) -> Estimator:
         """The same network with inference settings changed, e.g.
@@ -241,8 +270,12 @@ class Estimator:
     def forward(self, images: np.ndarray) -> ModelOutput:
         """Dense network outputs of ``(B, H, W, 3)`` uint8 images (no decoding)."""
         batch, _ = self._check_images(images)
+        dev = self.device
         with torch.inference_mode(), fixed_threads(self.num_threads):
-            return self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch))))
+            out = self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev)))
+        if dev.type == "cpu":
+            return out
+        return ModelOutput(*(t.cpu() for t in out))
 
     def detect(
         self, images: np.ndarray, K: np.ndarray | None = None, per_image: int | None = None
@@ -260,18 +293,20 @@ class Estimator:
             Per image (one list even for a single image), detections by decreasing score.
         """
         batch, _ = self._check_images(images)
-        model, cfg = self.model, self.config
+        model, cfg, dev = self.model, self.config, self.device
         with torch.inference_mode(), fixed_threads(self.num_threads):
-            x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)))
+            x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev))
             feats = model.head_features(x)
             det = [
                 pred(f).permute(0, 2, 3, 1).reshape(x.shape[0], -1, model.num_det)
                 for f, pred in zip(feats, model.det_predictors, strict=True)
             ]
-            d = torch.cat(det, dim=1)
+            # Decoding runs on the CPU (the .cpu() calls are no-ops there): the dense outputs
+            # are small, and NMS over a few candidates gains nothing on a GPU.
+            d = torch.cat(det, dim=1).cpu()
             c1 = cfg.num_classes + 1
             cand = select_candidates(
-                d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], model.anchors, cfg
+                d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], self._anchors, cfg
             )
             if per_image is not None:
                 cand = _first_per_image(cand, per_image)
@@ -279,7 +314,10 @@ class Estimator:
                 quats, depths = self._pose_stage_hypotheses(x, cand, self._intrinsics(K, len(x)))
             else:
                 # Only the kept anchors need their 5 M pose outputs (MultiHypothesisSSD.pose_at).
-                quats, depth_enc = model.pose_at(feats, cand.image_index, cand.anchor_index)
+                quats, depth_enc = model.pose_at(
+                    feats, cand.image_index.to(dev), cand.anchor_index.to(dev)
+                )
+                quats, depth_enc = quats.cpu(), depth_enc.cpu()
                 depths = self._depth_anchor_m[cand.anchor_index][:, None] * torch.exp(
                     depth_enc * cfg.depth_variance
                 )
@@ -305,15 +343,20 @@ class Estimator:
         self, x: torch.Tensor, cand: Candidates, K: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Camera-frame ``(K, M, 4)`` hypotheses and ``(K, M)`` depths (m) of the candidates
-        from the crop pose stage."""
+        from the crop pose stage: crops and the network on ``x``'s device, the rest (CPU
+        candidates and ``K``) on the CPU."""
         stage = self.pose_stage
         assert stage is not None
         pc = stage.config
-        crops, side = crop_boxes(x, cand.image_index, cand.box_xyxy, pc.crop_size, pc.context)
+        dev = x.device
+        crops, side = crop_boxes(
+            x, cand.image_index.to(dev), cand.box_xyxy.to(dev), pc.crop_size, pc.context
+        )
         if crops.shape[0] == 0:
             m = pc.num_hypotheses
-            return x.new_zeros(0, m, 4), x.new_zeros(0, m)
-        q_allo, d_enc = stage(crops, cand.class_id)
+            return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)
+        q_allo, d_enc = stage(crops, cand.class_id.to(dev))
+        q_allo, d_enc, side = q_allo.cpu(), d_enc.cpu(), side.cpu()
         k = K[cand.image_index]
         quats = to_camera(k, cand.center_px, q_allo, pc.allocentric)
         prior = box_depth_prior_m(k[:, 0, 0].to(x.dtype), side, pc.size_reference_m)

@@ -230,7 +230,7 @@ def encode_targets(
         matched = match_anchors(t.boxes, anchors_xyxy, config.match_iou)
         pos = matched >= 0
         idx = matched[pos]
-        lab = torch.zeros(anchors.shape[0], dtype=torch.int64)
+        lab = torch.zeros(anchors.shape[0], dtype=torch.int64, device=anchors.device)
         lab[pos] = t.classes[idx] + 1
         labels.append(lab)
         a = anchors[pos]
@@ -326,15 +326,16 @@ def multi_hypothesis_loss(
     )
     per_hyp = angles + lam * depth_err
     if dropout_p > 0.0 and m > 1:
-        keep_img = hypothesis_dropout_mask(b, m, dropout_p, generator)
+        # Drawn on the generator's device (the CPU: the same masks whatever device trains).
+        keep_img = hypothesis_dropout_mask(b, m, dropout_p, generator).to(pos.device)
     else:
-        keep_img = torch.ones(b, m, dtype=torch.bool)
-    image_of_pos = torch.arange(b)[:, None].expand(b, a)[pos]
+        keep_img = torch.ones(b, m, dtype=torch.bool, device=pos.device)
+    image_of_pos = torch.arange(b, device=pos.device)[:, None].expand(b, a)[pos]
     active = keep_img[image_of_pos]
     pose_loss = meta_loss(per_hyp, active, schedule.epsilon, wta, schedule.top_k).sum()
 
     total = (cls_loss + alpha * fit_loss + schedule.beta * pose_loss) / norm
-    best = angles.detach().min(dim=1).values.mean() if num_pos else torch.zeros(())
+    best = angles.detach().min(dim=1).values.mean() if num_pos else angles.new_zeros(())
     return LossTerms(
         total=total,
         classification=cls_loss.detach() / norm,

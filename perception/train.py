@@ -6,9 +6,22 @@ Determinism: every random draw of step ``t`` comes from generators seeded by ``(
 resumed from a checkpoint repeats the uninterrupted run exactly, and the samples of a step do
 not depend on which process or worker loads them.
 
-Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) it uses DDP with the gloo backend; every
-rank takes its own ``batch_size`` slice of each global step (rank-strided indices), gradients
-are averaged, and only rank 0 validates and writes files.
+Devices (:mod:`.device`): the model, the batches and the loss live on ``TrainConfig.device``
+(default ``"auto"``: CUDA when available); loading, augmentation and target encoding stay on
+the CPU, and every random draw comes from CPU generators, so a run's samples and dropout masks
+are the same on any device. ``amp`` runs the forward pass under autocast (bf16 by default on
+CUDA; fp16 with a ``GradScaler``); the loss is computed in float32. Checkpoints and exports are
+written from CPU copies in float32 and resume on any device.
+
+Distributed: under ``torchrun`` (``WORLD_SIZE`` > 1) it uses DDP, NCCL on CUDA and gloo on the
+CPU. The global batch of step ``t`` is ``batch_size x WORLD_SIZE`` consecutive positions of the
+sample order, rank ``r`` taking the ``r``-th ``batch_size`` of them (a split of every global
+batch, not of the dataset: it repeats the one-process order). The loss is normalised by the
+positives of the whole global batch, and batch-norm statistics are those of the global batch
+(``sync_batchnorm``), so the DDP-averaged gradient is the gradient of one process training on
+the global batch. Augmentation follows the global sample index (as in one process); hypotheses
+dropout draws from a generator seeded by ``(seed, step, rank)``. Only rank 0 logs, validates
+and writes files.
 """
 
 from __future__ import annotations
@@ -39,9 +52,24 @@ from .checkpoint import (
     save_training_state,
 )
 from .data import Batch, Sample, augment_image, collate
+from .device import (
+    AmpMode,
+    DistributedContext,
+    all_reduce_sum,
+    autocast,
+    check_amp,
+    check_device_name,
+    convert_sync_batchnorm,
+    grad_scaler,
+    resolve_amp,
+    resolve_device,
+    setup_distributed,
+    teardown_distributed,
+)
 from .inference import INFERENCE_FIELDS, select_candidates
 from .loss import (
     EPSILON_MAX,
+    EncodedTargets,
     LossSchedule,
     WTASchedule,
     encode_targets,
@@ -49,7 +77,7 @@ from .loss import (
     multi_hypothesis_loss,
     rotation_angle,
 )
-from .model import EstimatorConfig, MultiHypothesisSSD, preprocess
+from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 
 __all__ = ["PRESETS", "TrainConfig", "evaluate", "preset", "train"]
 
@@ -108,6 +136,14 @@ class TrainConfig:
     """DataLoader worker processes (0 loads in the training process)."""
     grad_clip_norm: float = 0.0
     """Clip the gradient norm to this (0 = off, as the paper)."""
+    device: str = "auto"
+    """``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"``; under torchrun
+    ``"auto"``/``"cuda"`` take the GPU of ``LOCAL_RANK``."""
+    amp: AmpMode = "auto"
+    """Mixed precision: ``"auto"`` (bf16 autocast on CUDA, off on the CPU), ``"off"``,
+    ``"bf16"`` or ``"fp16"`` (CUDA, with loss scaling)."""
+    sync_batchnorm: bool = True
+    """Under DDP, batch-norm statistics over the global batch (False: per process, cheaper)."""
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool, str]] = [
@@ -139,6 +175,10 @@ class TrainConfig:
             raise ValueError(f"lr_schedule={self.lr_schedule!r}; allowed: 'constant', 'cosine'")
         if self.preset not in ("smoke", "default", "custom"):
             raise ValueError(f"preset={self.preset!r}; allowed: 'smoke', 'default', 'custom'")
+        check_device_name(self.device)
+        check_amp(self.amp)
+        if not isinstance(self.sync_batchnorm, bool):
+            raise ValueError(f"sync_batchnorm={self.sync_batchnorm!r}; allowed: True, False")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict."""
@@ -333,7 +373,11 @@ def evaluate(
     cfg = model.config
     was_training = model.training
     model.eval()
-    depth_anchor = model.depth_anchor_m()
+    # The network runs on its device; the loss and the decoding run on CPU copies (no-ops on
+    # the CPU), as the data does.
+    device = model.anchors.device
+    anchors = model.anchors.cpu()
+    depth_anchor = model.depth_anchor_m().cpu()
     n = min(num_images, len(data))  # type: ignore[arg-type]
     sums = dict.fromkeys(("loss", "loss_class", "loss_fit", "loss_pose", "angle"), 0.0)
     positives = num_gt = hits = num_det = true_det = 0
@@ -341,11 +385,11 @@ def evaluate(
     with torch.inference_mode():
         for start in range(0, n, batch_size):
             batch = collate([data[i] for i in range(start, min(n, start + batch_size))])
-            out = model(preprocess(batch.images))
+            out = _to_cpu(model(preprocess(batch.images.to(device))))
             terms = multi_hypothesis_loss(
                 out,
                 batch.targets,
-                model.anchors,
+                anchors,
                 depth_anchor,
                 cfg,
                 schedule,
@@ -364,9 +408,7 @@ def evaluate(
                 ("angle", terms.best_angle_rad),
             ):
                 sums[key] += float(value) * p
-            cand = select_candidates(
-                out.logits, out.box_offsets, out.center_offsets, model.anchors, cfg
-            )
+            cand = select_candidates(out.logits, out.box_offsets, out.center_offsets, anchors, cfg)
             for i, t in enumerate(batch.targets):
                 sel = cand.image_index == i
                 num_det += int(sel.sum())
@@ -401,13 +443,21 @@ def evaluate(
     }
 
 
-def _world() -> tuple[int, int]:
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1:
-        if not dist.is_initialized():
-            dist.init_process_group("gloo")
-        return dist.get_rank(), dist.get_world_size()
-    return 0, 1
+def _to_cpu(out: ModelOutput) -> ModelOutput:
+    return ModelOutput(*(t.cpu() for t in out))
+
+
+def _float32(out: ModelOutput) -> ModelOutput:
+    """Outputs of an autocast forward pass as float32 (the loss is computed in float32)."""
+    return ModelOutput(*(t.float() for t in out))
+
+
+def _encoded_to(enc: EncodedTargets, device: torch.device) -> EncodedTargets:
+    if device.type == "cpu":
+        return enc
+    return dataclasses.replace(
+        enc, **{f.name: getattr(enc, f.name).to(device) for f in dataclasses.fields(enc)}
+    )
 
 
 def _append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
@@ -469,8 +519,38 @@ def train(
     if len(train_data) == 0:  # type: ignore[arg-type]
         raise ValueError("train_data is empty; allowed: at least one sample")
     torch.set_num_threads(train_cfg.threads)
-    rank, world = _world()
-    out = Path(out_dir)
+    ctx = setup_distributed(train_cfg.device)
+    try:
+        return _train(
+            train_cfg,
+            est_cfg,
+            train_data,
+            val_data,
+            Path(out_dir),
+            resume,
+            progress,
+            command,
+            ctx,
+            tqdm,
+        )
+    finally:
+        teardown_distributed(ctx)
+
+
+def _train(
+    train_cfg: TrainConfig,
+    est_cfg: EstimatorConfig,
+    train_data: Dataset[Sample],
+    val_data: Dataset[Sample] | None,
+    out: Path,
+    resume: bool,
+    progress: bool,
+    command: str | None,
+    ctx: DistributedContext,
+    tqdm: Any,
+) -> dict[str, Any]:
+    rank, world, device = ctx.rank, ctx.world_size, ctx.device
+    amp_dtype = resolve_amp(train_cfg.amp, device)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
 
@@ -478,30 +558,50 @@ def train(
     model = MultiHypothesisSSD(est_cfg)
     if train_cfg.init_from is not None:
         _init_weights(model, est_cfg, train_cfg.init_from)
+    # CPU copies for target encoding (the data side); the model's own move with it.
+    anchors_cpu = model.anchors.clone()
+    depth_anchor_cpu = model.depth_anchor_m()
+    model.to(device)
+    if world > 1 and train_cfg.sync_batchnorm:
+        convert_sync_batchnorm(model, device)
     optimizer = torch.optim.Adam(
         model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay
     )
+    scaler = grad_scaler(device, amp_dtype)
     start = 0
     log_path = out / "metrics.jsonl"
     if resume:
         state_dir = latest_training_state(out)
         if state_dir is not None:
+            # Loaded from CPU tensors into the model and optimizer where they are: a run
+            # checkpointed on one device resumes on another.
             doc = load_training_state(state_dir, model, optimizer)
             if EstimatorConfig.from_dict(doc["est_config"]) != est_cfg:
                 raise ValueError(
                     f"{state_dir} was trained with another EstimatorConfig; refusing to resume"
                 )
             start = int(doc["step"])
+            if "grad_scaler" in doc and scaler.is_enabled():
+                scaler.load_state_dict(doc["grad_scaler"])
             if rank == 0:
                 _truncate_log(log_path, start)
     elif rank == 0 and log_path.exists():
         log_path.unlink()
     if rank == 0:
-        doc = {"train": train_cfg.to_dict(), "estimator": est_cfg.to_dict(), "world": world}
+        doc = {
+            "train": train_cfg.to_dict(),
+            "estimator": est_cfg.to_dict(),
+            "world": world,
+            "device": str(device),
+            "amp_dtype": None if amp_dtype is None else str(amp_dtype).removeprefix("torch."),
+            "backend": ctx.backend,
+        }
         _atomic_write(out / "train_config.json", json.dumps(doc, indent=2, sort_keys=True).encode())
     net: torch.nn.Module = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model)
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None
+        )
     depth_anchor = model.depth_anchor_m()
 
     batches = _StepBatches(
@@ -513,12 +613,14 @@ def train(
         sampler=range(start, train_cfg.steps),
         num_workers=train_cfg.num_workers,
         collate_fn=_identity,  # type: ignore[arg-type]  # batch_size=None: one Batch per item
+        pin_memory=device.type == "cuda",
     )
     info = {"train_config": train_cfg.to_dict(), "est_config": est_cfg.to_dict()}
 
     def checkpoint(step: int) -> None:
         if rank == 0:
-            save_training_state(out, step, model, optimizer, info)
+            extra = {"grad_scaler": scaler.state_dict()} if scaler.is_enabled() else {}
+            save_training_state(out, step, model, optimizer, {**info, **extra})
 
     last_val: dict[str, float] = {}
 
@@ -542,7 +644,7 @@ def train(
     images = 0
     step = start
     interrupted = False
-    window: dict[str, float] = {}
+    window: dict[str, Any] = {}
     model.train()
     with _StopFlag() as stop:
         for batch in loader:
@@ -550,8 +652,14 @@ def train(
             for group in optimizer.param_groups:
                 group["lr"] = _lr_at(train_cfg, step)
             gen = torch.Generator().manual_seed(_seed_int(train_cfg.seed, 3, step, rank))
-            encoded = encode_targets(batch.targets, model.anchors, depth_anchor, est_cfg)
-            output = net(preprocess(batch.images), pose_index=encoded.pose_index())
+            encoded = _encoded_to(
+                encode_targets(batch.targets, anchors_cpu, depth_anchor_cpu, est_cfg), device
+            )
+            x = preprocess(batch.images.to(device, non_blocking=True))
+            with autocast(device, amp_dtype):
+                output = net(x, pose_index=encoded.pose_index())
+            if amp_dtype is not None:
+                output = _float32(output)
             terms = multi_hypothesis_loss(
                 output,
                 batch.targets,
@@ -566,11 +674,23 @@ def train(
                 generator=gen,
                 encoded=encoded,
             )
+            loss = terms.total
+            if world > 1:
+                # The loss is a sum over positives divided by their count; DDP averages the
+                # gradients of the ranks. Dividing by the global count instead (times the
+                # world size, which DDP's average divides out) makes it the gradient of one
+                # process on the global batch, whatever the positives of each shard.
+                n_local = terms.num_positives
+                count = torch.tensor([float(n_local)], device=device)
+                n_global = float(all_reduce_sum(count).item())
+                loss = loss * (max(n_local, 1) * world / max(n_global, 1.0))
             optimizer.zero_grad(set_to_none=True)
-            terms.total.backward()
+            scaler.scale(loss).backward()
             if train_cfg.grad_clip_norm > 0:
+                scaler.unscale_(optimizer)
                 torch.nn.utils.clip_grad_norm_(model.parameters(), train_cfg.grad_clip_norm)
-            optimizer.step()
+            scaler.step(optimizer)
+            scaler.update()
             step += 1
             images += batch.images.shape[0]
             for key, value in (
@@ -580,12 +700,13 @@ def train(
                 ("loss_pose", terms.pose),
                 ("best_angle_deg", torch.rad2deg(terms.best_angle_rad)),
             ):
-                window[key] = window.get(key, 0.0) + float(value)
-            window["n"] = window.get("n", 0.0) + 1
+                # Summed where they are (on a GPU: no transfer per step), read at log time.
+                window[key] = window.get(key, 0.0) + value.detach().double()
+            window["n"] = window.get("n", 0) + 1
             bar.update(1)
             if step % train_cfg.log_interval == 0 or step == train_cfg.steps:
                 n = window.pop("n")
-                record = {k: v / n for k, v in window.items()}
+                record = {k: float(v) / n for k, v in window.items()}
                 window = {}
                 rate = images / max(time.perf_counter() - t0, 1e-9)
                 bar.set_postfix(loss=f"{record['loss']:.3f}", img_s=f"{rate:.0f}")
@@ -605,8 +726,7 @@ def train(
                     )
             stop_now = stop.raised
             if world > 1:
-                flag = torch.tensor([int(stop_now)])
-                dist.all_reduce(flag)
+                flag = all_reduce_sum(torch.tensor([int(stop_now)], device=device))
                 stop_now = bool(flag.item())
             if step % train_cfg.eval_interval == 0 or step == train_cfg.steps:
                 validate(step)
@@ -617,13 +737,18 @@ def train(
             if step % train_cfg.checkpoint_interval == 0 or step == train_cfg.steps:
                 checkpoint(step)
     bar.close()
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
     elapsed = time.perf_counter() - t0
     result: dict[str, Any] = {
         "step": step,
         "interrupted": interrupted,
         "elapsed_s": elapsed,
         "images_per_s": images / max(elapsed, 1e-9),
+        "global_images_per_s": images * world / max(elapsed, 1e-9),
         "world_size": world,
+        "rank": rank,
+        "device": str(device),
         **{f"val_{k}": v for k, v in last_val.items()},
     }
     if rank == 0 and not interrupted and step == train_cfg.steps:
@@ -634,25 +759,46 @@ def train(
 
 
 def train_samples_per_second(
-    est_cfg: EstimatorConfig, samples: Sequence[Sample], steps: int = 5, threads: int = 2
+    est_cfg: EstimatorConfig,
+    samples: Sequence[Sample],
+    steps: int = 5,
+    threads: int = 2,
+    device: str = "cpu",
+    amp: str = "off",
 ) -> float:
-    """Measured training throughput (images/s) on ``samples`` as one batch, for reports."""
+    """Measured training throughput (images/s) on ``samples`` as one batch, for reports: the
+    step of :func:`train` (targets encoded on the CPU, forward under ``amp`` autocast on
+    ``device``, float32 loss, backward, Adam), without data loading; median of ``steps``
+    after two warm-up steps."""
     torch.set_num_threads(threads)
-    model = MultiHypothesisSSD(est_cfg).train()
+    dev = resolve_device(device)
+    amp_dtype = resolve_amp(amp, dev)
+    model = MultiHypothesisSSD(est_cfg)
+    anchors_cpu, depth_anchor_cpu = model.anchors.clone(), model.depth_anchor_m()
+    model = model.to(dev).train()
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    scaler = grad_scaler(dev, amp_dtype)
     batch = collate(samples)
     depth_anchor = model.depth_anchor_m()
     sched = loss_schedule(0.0, est_cfg.num_hypotheses)
     times = []
     for _ in range(steps + 2):
         t = time.perf_counter()
-        enc = encode_targets(batch.targets, model.anchors, depth_anchor, est_cfg)
-        out = model(preprocess(batch.images), pose_index=enc.pose_index())
+        enc = _encoded_to(
+            encode_targets(batch.targets, anchors_cpu, depth_anchor_cpu, est_cfg), dev
+        )
+        with autocast(dev, amp_dtype):
+            out = model(preprocess(batch.images.to(dev)), pose_index=enc.pose_index())
+        if amp_dtype is not None:
+            out = _float32(out)
         terms = multi_hypothesis_loss(
             out, batch.targets, model.anchors, depth_anchor, est_cfg, sched, encoded=enc
         )
         optimizer.zero_grad()
-        terms.total.backward()
-        optimizer.step()
+        scaler.scale(terms.total).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
         times.append(time.perf_counter() - t)
     return len(samples) / float(np.median(times[2:]))

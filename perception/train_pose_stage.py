@@ -26,6 +26,16 @@ equivalent poses. The M = 1 stage is trained exactly as the single-hypothesis ba
 Crops follow a detector's boxes at inference, so training boxes are jittered (centre and side
 by up to ``box_jitter`` of the side). Runs checkpoint every ``checkpoint_interval`` steps
 (``checkpoint.save_training_state``: safetensors + JSON, atomic) and resume from the latest.
+
+Devices (:mod:`.device`): the network and the loss run on ``device`` (default ``"auto"``),
+the forward pass under ``amp`` autocast; crops, augmentation and every random draw stay on the
+CPU, so the samples do not depend on the device. Under ``torchrun`` (``WORLD_SIZE`` = W > 1,
+DDP: NCCL on CUDA, gloo on the CPU) each step draws ``batch_size x W`` objects, exactly as one
+process with that batch would (the same generators, the same order), and rank ``r`` trains on
+the ``r``-th ``batch_size`` of them; the loss is a mean over equal shards and batch-norm
+statistics are global, so the averaged gradient is the one-process gradient of the whole
+batch. Every rank prepares the whole batch's crops (their random draws are one stream, whose
+state the checkpoint keeps), and only rank 0 logs, validates and writes files.
 """
 
 from __future__ import annotations
@@ -46,6 +56,17 @@ import torch.nn.functional as F
 from .checkpoint import latest_training_state, load_training_state, save_training_state
 from .collapse import collapse_stats, summarize_collapse
 from .data import ShardDataset
+from .device import (
+    AmpMode,
+    autocast,
+    check_amp,
+    check_device_name,
+    convert_sync_batchnorm,
+    grad_scaler,
+    resolve_amp,
+    setup_distributed,
+    teardown_distributed,
+)
 from .loss import WTASchedule, hypothesis_dropout_mask, meta_loss, rotation_angle
 from .pose_stage import (
     CropPoseNet,
@@ -110,6 +131,12 @@ class PoseStageTrainConfig:
     hypotheses (breaks their tie)."""
     threads: int = 1
     """torch intra-op threads."""
+    device: str = "auto"
+    """Where the network trains: ``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or
+    ``"cuda:N"`` (under torchrun ``"auto"``/``"cuda"`` take the GPU of ``LOCAL_RANK``)."""
+    amp: AmpMode = "auto"
+    """Mixed precision: ``"auto"`` (bf16 autocast on CUDA, off on the CPU), ``"off"``,
+    ``"bf16"`` or ``"fp16"`` (CUDA, with loss scaling)."""
 
     def __post_init__(self) -> None:
         checks: list[tuple[str, bool, str]] = [
@@ -139,6 +166,8 @@ class PoseStageTrainConfig:
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
+        check_device_name(self.device)
+        check_amp(self.amp)
 
     @classmethod
     def field_help(cls) -> dict[str, str]:
@@ -301,11 +330,13 @@ def predict_crops(
     cfg = net.config
     qs, ds = [], []
     net.eval()
+    dev = next(net.parameters()).device
     with torch.inference_mode():
         for start in range(0, len(index), batch):
             idx = index[start : start + batch]
             x, cls, _, _ = _inputs(crops, idx, cfg, 0.0, None)
-            q_allo, d_enc = net(x, cls)
+            q_allo, d_enc = net(x.to(dev), cls.to(dev))
+            q_allo, d_enc = q_allo.cpu(), d_enc.cpu()
             K = torch.from_numpy(crops.K[crops.image[idx]])
             centers = torch.from_numpy(crops.centers_px[idx].astype(np.float32))
             qs.append(to_camera(K, centers, q_allo, cfg.allocentric).numpy())
@@ -382,13 +413,44 @@ def train_pose_stage(
     """Train (or resume) a pose stage; writes ``out_dir/metrics.jsonl`` and checkpoints.
 
     ``stop_after`` ends this call after that many steps (checkpointed), as an interruption
-    would; calling again resumes.
+    would; calling again resumes. Under ``torchrun`` see the module docstring.
 
     Returns:
-        The trained network and the last validation record.
+        The trained network (on ``cfg.device``) and the last validation record; on ranks
+        other than 0, which do not validate, ``{"step": ..., "rank": ...}`` instead.
     """
     torch.set_num_threads(cfg.threads)
-    out = Path(out_dir)
+    ctx = setup_distributed(cfg.device)
+    try:
+        return _train_pose_stage(
+            train_dir,
+            val_dir,
+            Path(out_dir),
+            cfg,
+            arch,
+            log,
+            stop_after,
+            ctx.rank,
+            ctx.world_size,
+            ctx.device,
+        )
+    finally:
+        teardown_distributed(ctx)
+
+
+def _train_pose_stage(
+    train_dir: str | Path,
+    val_dir: str | Path,
+    out: Path,
+    cfg: PoseStageTrainConfig,
+    arch: PoseStageConfig | None,
+    log: Callable[[str], None],
+    stop_after: int | None,
+    rank: int,
+    world: int,
+    device: torch.device,
+) -> tuple[CropPoseNet, dict[str, Any]]:
+    amp_dtype = resolve_amp(cfg.amp, device)
     out.mkdir(parents=True, exist_ok=True)
     train = CropSet(train_dir)
     val = CropSet(val_dir, max_objects=cfg.val_objects)
@@ -421,7 +483,11 @@ def train_pose_stage(
         if widen:
             state = _widened(state, arch, cfg.init_noise, cfg.seed)
         net.load_state_dict(state)
+    net.to(device)
+    if world > 1:
+        convert_sync_batchnorm(net, device)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    scaler = grad_scaler(device, amp_dtype)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     metrics_path = out / "metrics.jsonl"
@@ -432,20 +498,32 @@ def train_pose_stage(
         start = int(doc["step"])
         gen.set_state(torch.tensor(doc["generator"], dtype=torch.uint8))
         rng.bit_generator.state = doc["numpy_rng"]
-        if metrics_path.exists():
+        if "grad_scaler" in doc and scaler.is_enabled():
+            scaler.load_state_dict(doc["grad_scaler"])
+        if rank == 0 and metrics_path.exists():
             kept = [
                 ln
                 for ln in metrics_path.read_text().splitlines()
                 if ln.strip() and json.loads(ln).get("step", 0) <= start
             ]
             metrics_path.write_text("".join(k + "\n" for k in kept))
-        log(f"resumed from {state_dir} at step {start}")
+        if rank == 0:
+            log(f"resumed from {state_dir} at step {start}")
+    model: torch.nn.Module = net
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            net, device_ids=[device.index] if device.type == "cuda" else None
+        )
 
     def write(record: Mapping[str, Any]) -> None:
-        with metrics_path.open("a") as fh:
-            fh.write(json.dumps(dict(record), sort_keys=True) + "\n")
+        if rank == 0:
+            with metrics_path.open("a") as fh:
+                fh.write(json.dumps(dict(record), sort_keys=True) + "\n")
 
     def checkpoint(step: int) -> None:
+        if rank != 0:
+            return
+        extra = {"grad_scaler": scaler.state_dict()} if scaler.is_enabled() else {}
         save_training_state(
             out,
             step,
@@ -457,36 +535,54 @@ def train_pose_stage(
                 "class_names": train.class_names,
                 "generator": gen.get_state().tolist(),
                 "numpy_rng": rng.bit_generator.state,
+                **extra,
             },
         )
+
+    def validate(step: int) -> dict[str, Any]:
+        record: dict[str, Any] = {"step": step, "rank": rank}
+        if rank == 0:
+            record = {"step": step, "val": evaluate_pose_stage(net, val)}
+        if world > 1:
+            torch.distributed.barrier()
+        return record
 
     last_val: dict[str, Any] = {}
     t0 = time.perf_counter()
     seen = 0
+    m = cfg.num_hypotheses
+    shard = slice(rank * cfg.batch_size, (rank + 1) * cfg.batch_size)
     stop = cfg.steps if stop_after is None else min(cfg.steps, start + stop_after)
     for step in range(start, stop):
         net.train()
         for g in opt.param_groups:
             g["lr"] = _lr_at(cfg, step)
-        index = rng.integers(0, len(train), cfg.batch_size)
+        # The whole (global) batch is drawn as one process would; this rank trains on its shard.
+        index = rng.integers(0, len(train), cfg.batch_size * world)
         x, cls, q_t, d_t = _inputs(train, index, arch, cfg.box_jitter, gen)
         x = _photometric(x, gen)
-        q, d = net(x, cls)
-        m = cfg.num_hypotheses
-        angles = rotation_angle(q, q_t[:, None, :])
-        depth_err = F.smooth_l1_loss(d, d_t[:, None].expand(-1, m), reduction="none", beta=1.0)
-        per_hyp = angles + cfg.lam * depth_err
         if cfg.dropout_p > 0.0 and m > 1:
             active = hypothesis_dropout_mask(len(index), m, cfg.dropout_p, gen)
         else:
             active = torch.ones(len(index), m, dtype=torch.bool)
+        x, cls, q_t, d_t, active = (
+            t[shard].to(device, non_blocking=True) for t in (x, cls, q_t, d_t, active)
+        )
+        with autocast(device, amp_dtype):
+            q, d = model(x, cls)
+        if amp_dtype is not None:
+            q, d = q.float(), d.float()
+        angles = rotation_angle(q, q_t[:, None, :])
+        depth_err = F.smooth_l1_loss(d, d_t[:, None].expand(-1, m), reduction="none", beta=1.0)
+        per_hyp = angles + cfg.lam * depth_err
         eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
         top_k = _top_k(cfg, step, m)
         loss = meta_loss(per_hyp, active, eps, cfg.wta, top_k).mean()
         opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        seen += len(index)
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+        seen += len(x)
         done = step + 1
         if done % cfg.log_interval == 0:
             best = angles.detach().min(dim=1).values
@@ -504,20 +600,21 @@ def train_pose_stage(
         if done % cfg.checkpoint_interval == 0 or done in (cfg.steps, stop):
             checkpoint(done)
         if done % cfg.eval_interval == 0 or done == cfg.steps:
-            last_val = {"step": done, "val": evaluate_pose_stage(net, val)}
-            write(last_val)
-            ov = last_val["val"]["overall"]
-            log(
-                f"step {done}: "
-                + "; ".join(
-                    f"{k} valid {v['valid_fraction']:.2f} spread {v['spread_deg']:.1f} deg "
-                    f"sigma2 {v['sigma2_median']:.3f}"
-                    for k, v in ov.items()
-                    if k != "all"
+            last_val = validate(done)
+            if rank == 0:
+                write(last_val)
+                ov = last_val["val"]["overall"]
+                log(
+                    f"step {done}: "
+                    + "; ".join(
+                        f"{k} valid {v['valid_fraction']:.2f} spread {v['spread_deg']:.1f} deg "
+                        f"sigma2 {v['sigma2_median']:.3f}"
+                        for k, v in ov.items()
+                        if k != "all"
+                    )
                 )
-            )
     if not last_val:
-        last_val = {"step": stop, "val": evaluate_pose_stage(net, val)}
+        last_val = validate(stop)
     net.eval()
     return net, last_val
 
