@@ -205,7 +205,12 @@ class EstimatorPerceiver:
     def from_config(cls, config: PerceptionConfig, env: GraspEnv) -> EstimatorPerceiver:
         """The perceiver of an env's :class:`~.perception_modes.PerceptionConfig`."""
         return cls.from_mode(
-            config.mode, config.checkpoint, env, config.mode_check, config.refine_pose
+            config.mode,
+            config.checkpoint,
+            env,
+            config.mode_check,
+            config.refine_pose,
+            device=config.device,
         )
 
     @classmethod
@@ -216,7 +221,10 @@ class EstimatorPerceiver:
         env: GraspEnv,
         mode_check: str | None = None,
         refine: bool = False,
+        device: str = "cpu",
     ) -> EstimatorPerceiver:
+        """The perceiver of ``mode`` with ``checkpoint`` (None: the shipped one), its
+        estimator's networks on ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:N"``, ``"auto"``)."""
         from ambigrasp.perception.checkpoint import load_estimator
 
         if checkpoint is None:
@@ -228,7 +236,7 @@ class EstimatorPerceiver:
                     "checkpoint=PATH (see `ambigrasp train-estimator`)"
                 )
             checkpoint = str(stem)
-        est = load_estimator(checkpoint)
+        est = load_estimator(checkpoint, device=device)
         if mode == "single" and est.num_hypotheses != 1:
             raise ValueError(
                 f"perception='single' needs an M = 1 checkpoint; {checkpoint} has M = {est.num_hypotheses}"

@@ -271,6 +271,9 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
         "epsilon_start",
         "epsilon_end",
         "init_from",
+        "device",
+        "amp",
+        "sync_batchnorm",
     ):
         if getattr(args, key, None) is not None:
             overrides[key] = getattr(args, key)
@@ -312,8 +315,8 @@ def run_training(args: argparse.Namespace) -> dict[str, Any]:
             progress=not args.quiet,
             command=command,
         )
-        if result.get("interrupted"):
-            return result
+        if result.get("interrupted") or result.get("rank", 0) != 0:
+            return result  # under torchrun rank 0 alone calibrates and exports
         out = Path(args.out)
         est = load_estimator(out / "estimator")
         calibrated, figures = calibrate(est, val_data, train_cfg.val_images)

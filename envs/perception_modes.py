@@ -16,6 +16,7 @@ import numpy as np
 
 from ambigrasp.envs.camera import CameraPose, project
 from ambigrasp.envs.ground_truth import ViewGroundTruth
+from ambigrasp.perception.device import check_device_name
 from ambigrasp.perception.model import MODE_CHECKS, ModeCheckName
 from ambigrasp.perception.poseset import PoseSet, analyze_hypotheses
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
@@ -53,9 +54,14 @@ class PerceptionConfig:
     """Refine the chosen pose by render-and-compare (~90 renders, ~0.2 s per perception)."""
     support_plane: bool = True
     """Place the poses of an object perceived at rest on the table top."""
+    device: str = "cpu"
+    """Where the estimator's networks run for single/multi: ``"cpu"`` (default: fixed
+    thread count, bit-identical episodes), ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA when
+    available). Checked for existence when the env loads the estimator."""
 
     def __post_init__(self) -> None:
         validate_mode(self.mode)
+        check_device_name(self.device, "perception device")
         if self.checkpoint is not None and not isinstance(self.checkpoint, str):
             raise ValueError(f"checkpoint must be a path string or None, got {self.checkpoint!r}")
         if self.mode_check not in (None, *MODE_CHECKS):
