@@ -151,10 +151,38 @@ def _add_render_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------ train-estimator
+_DEVICE_HELP = (
+    "where the network trains: auto (CUDA when available), cpu, cuda or cuda:N; under "
+    "torchrun auto/cuda take the GPU of LOCAL_RANK (default: auto)"
+)
+_AMP_HELP = (
+    "mixed precision: auto (bf16 autocast on CUDA, off on the CPU), off, bf16 or fp16 "
+    "(CUDA, with loss scaling); weights and checkpoints stay float32 (default: auto)"
+)
+
+
+def _check_device_args(command: str, device: str, amp: str) -> str | None:
+    """The error of a --device/--amp pair on this machine, or None (checked before any data
+    is loaded or rendered)."""
+    from ambigrasp.perception.device import resolve_amp, resolve_device
+
+    try:
+        resolve_amp(amp, resolve_device(device))
+    except ValueError as exc:
+        return f"{command}: {exc}"
+    return None
+
+
 def _cmd_train_estimator(args: argparse.Namespace) -> int:
     from ambigrasp.envs.estimator_training import run_training
 
+    error = _check_device_args("train-estimator", args.device, args.amp)
+    if error is not None:
+        print(error, file=sys.stderr)
+        return 2
     result = run_training(args)
+    if result.get("rank", 0) != 0:
+        return 0 if not result.get("interrupted") else 130  # rank 0 reports for the run
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=2))
     if args.json:
         write_json_atomic(args.json, result)
@@ -223,6 +251,15 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
         "--resume", action="store_true", help="continue from the run folder's last checkpoint"
     )
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--device", default="auto", metavar="{auto,cpu,cuda,cuda:N}", help=_DEVICE_HELP)
+    p.add_argument("--amp", default="auto", choices=["auto", "off", "bf16", "fp16"], help=_AMP_HELP)
+    p.add_argument(
+        "--no-sync-batchnorm",
+        dest="sync_batchnorm",
+        action="store_false",
+        help="under torchrun: per-process batch-norm statistics (default: those of the "
+        "global batch, so N processes train as one with N times the batch)",
+    )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train_estimator)
@@ -243,9 +280,15 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
         if getattr(args, name) is not None
     }
     cfg = PoseStageTrainConfig(**values)
+    error = _check_device_args("train-pose-stage", cfg.device, cfg.amp)
+    if error is not None:
+        print(error, file=sys.stderr)
+        return 2
     net, last = train_pose_stage(
         args.data, args.val, args.out, cfg, log=(lambda _m: None) if args.quiet else print
     )
+    if "val" not in last:
+        return 0  # a torchrun rank other than 0: rank 0 validates, exports and reports
     result: dict[str, Any] = {"out": args.out, "train_config": cfg.__dict__, **last}
     if args.export:
         command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
@@ -282,12 +325,14 @@ def _add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--export", default=None, help="write detector + pose stage to this stem")
     helps = PoseStageTrainConfig.field_help()
+    choices = {"amp": ["auto", "off", "bf16", "fp16"]}
     for name, f in PoseStageTrainConfig.__dataclass_fields__.items():
         p.add_argument(
             "--" + name.replace("_", "-"),
             dest=name,
             type=type(f.default),
             default=None,
+            choices=choices.get(name),
             help=f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%"),
         )
     p.add_argument("--json", default=None)
