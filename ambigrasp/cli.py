@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ambigrasp.cli_active import add_ablate_active
 from ambigrasp.fileio import write_json_atomic
 
 __all__ = ["build_parser", "main", "parse_objects", "write_json_atomic"]
@@ -794,6 +795,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_bench,
     _add_train_policy,
     _add_ablate,
+    add_ablate_active,
 ]
 
 

@@ -57,7 +57,10 @@ perception mode) plus
 Oracle perception gives the true pose; its ambiguity flag is the views' ground truth (True
 while every view taken hides the feature). ``info`` adds ``views_taken``, ``looks``,
 ``first_view_ambiguous`` (the ground truth of the first view: the feature was hidden, or the
-object is symmetric), ``feature_seen`` (some view so far shows the feature), the task's
+object is symmetric), ``feature_seen`` (some view so far shows the feature),
+``first_view_hides_task`` (the first view leaves what the task needs open: poses it cannot
+tell apart put the feature > 20 deg apart; ``lift``: any ambiguity), ``task_state_seen``
+(some view so far settles it), the task's
 outcome (``held_on_handle``, ``feature_error_deg``, ``at_rest``) and the reward terms
 ``reward_success`` and ``reward_look``, which sum to the reward.
 """
@@ -73,6 +76,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ambigrasp.envs.features import (
+    FEATURE_DIRECTIONS_OBJ,
     TASK_OBJECTS,
     TASKS,
     angle_difference,
@@ -82,6 +86,7 @@ from ambigrasp.envs.features import (
     validate_task,
 )
 from ambigrasp.envs.grasp import GraspEnv
+from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.perception_modes import PerceptionConfig
@@ -193,10 +198,9 @@ class ActiveGraspEnv(GraspEnv):
             refine_pose=refine_pose,
         )
         self.task = validate_task(task, self.object_names)
-        self._init_kwargs = {
-            k: v for k, v in self._init_kwargs.items() if k not in ("max_attempts",)
-        }
-        self._init_kwargs.update(own)
+        kwargs: dict[str, Any] = dict(GraspEnv.__getstate__(self)["kwargs"])
+        kwargs.pop("max_attempts")
+        self._init_kwargs = {**kwargs, **own}
         self.max_looks = max_looks
         self.look_cost = float(look_cost)
         self.num_viewpoints = num_viewpoints
@@ -530,7 +534,8 @@ class ActiveGraspEnv(GraspEnv):
 
     def _info(self) -> dict[str, Any]:
         truths = [t for t in self._view_truths if t is not None]
-        saved = self._pose_set, self._truth
+        saved_set: PoseSet | None = getattr(self, "_pose_set")  # noqa: B009 (mypy's cycle)
+        saved_truth: ViewGroundTruth | None = getattr(self, "_truth")  # noqa: B009
         # The errors are the fused set's, modulo what the most telling view leaves equivalent.
         self._pose_set = self._fused
         if truths:
@@ -538,7 +543,7 @@ class ActiveGraspEnv(GraspEnv):
         try:
             info = super()._info()
         finally:
-            self._pose_set, self._truth = saved
+            self._pose_set, self._truth = saved_set, saved_truth
         info.update(
             task=self.task,
             views_taken=np.array(
@@ -550,4 +555,22 @@ class ActiveGraspEnv(GraspEnv):
         if truths:
             info["first_view_ambiguous"] = bool(truths[0].ambiguous)
             info["feature_seen"] = bool(not all(t.ambiguous for t in truths))
+            hides = [self._hides_task_state(t) for t in truths]
+            info["first_view_hides_task"] = hides[0]
+            info["task_state_seen"] = not all(hides)
         return info
+
+    def _hides_task_state(self, truth: Any) -> bool:
+        """Whether a view's ground truth leaves what the task needs open: for ``handle`` and
+        ``orient``, the poses it cannot tell apart put the feature more than the orient
+        tolerance apart in azimuth (a lying cylinder's roll hides nothing the task needs; its
+        flip does); for ``lift``, any ambiguity."""
+        if self.task == "lift":
+            return bool(truth.ambiguous)
+        if not truth.ambiguous or self._object not in FEATURE_DIRECTIONS_OBJ:
+            return False
+        az = feature_azimuth(self._object, quat_to_matrix(truth.equivalent_quats))
+        if not np.all(np.isfinite(az)):
+            return True
+        spread = np.abs(angle_difference(az[:, None], az[None, :]))
+        return bool(spread.max() > ORIENT_TOLERANCE_RAD)

@@ -104,6 +104,8 @@ class PerceivedObjectEnv(gym.Env):
         "render_fps": 10,
     }
     _init_kwargs: dict[str, Any]
+    _pose_set: PoseSet | None
+    _truth: ViewGroundTruth | None
 
     def __init__(
         self,

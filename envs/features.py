@@ -133,7 +133,10 @@ def feature_collision_parts(name: str) -> tuple[int, ...]:
     feature = np.concatenate([surface(p) for p in obj.feature_parts])
     out = []
     for k, path in enumerate(obj.collision_meshes):
-        v = np.asarray(trimesh.load(path, force="mesh").vertices, dtype=np.float64)
+        part = trimesh.load(path, force="mesh")
+        if not isinstance(part, trimesh.Trimesh):
+            raise ValueError(f"{path}: a collision part is not a single mesh")
+        v = np.asarray(part.vertices, dtype=np.float64)
         d_body = np.median(np.min(np.linalg.norm(v[:, None] - body[None], axis=2), axis=1))
         d_feat = np.median(np.min(np.linalg.norm(v[:, None] - feature[None], axis=2), axis=1))
         if d_feat < d_body:

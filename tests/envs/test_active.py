@@ -97,7 +97,7 @@ def test_looks_cost_and_are_limited():
     obs, info = env.reset(seed=3)
     assert obs["views"].tolist() == [1, 0, 0, 0, 0, 0, 0, 0] and obs["looks_left"][0] == 1.0
     first_cam = env.scene.model.cam_pos[env.scene.camera_id].copy()
-    obs, r, term, trunc, info = env.step(_look(env, 4))
+    obs, r, term, _, info = env.step(_look(env, 4))
     assert (r, term, info["reward_look"], info["looks"]) == (-0.1, False, -0.1, 1)
     assert obs["views"][[0, 4]].tolist() == [1, 1] and obs["view"][4] == 1.0
     cam = env.scene.model.cam_pos[env.scene.camera_id]

@@ -1,0 +1,324 @@
+"""``ambigrasp ablate-active``: (object, task) x perception x policy on ActiveGrasp-v0.
+
+The question: when the task depends on what a view may hide, does a multi-hypothesis pose set
+tell the robot when to look, and does looking close the gap to the oracle? Every cell is a
+success rate over seeded episodes with its 95% Wilson interval and the mean number of looks;
+the episodes whose *first* view leaves what the task needs open (``first_view_hides_task``:
+the handle hidden, the marked cap not seen while the flip is open) are reported separately,
+as are the shares of episodes that looked at all.
+
+Policies: the scripted ``commit``, ``random-look`` and ``nbv``
+(:mod:`ambigrasp.policies.active`). Pairing: for ablation seed ``s`` every (perception,
+policy) arm of an (object, task) sees the episode seeds ``2_000_000 + 1000 s + i``, the same
+scenes. One cell per (object, task, perception, policy) runs through
+:func:`ambigrasp.policies.sweep.run_cells` (in this process, ``--workers N`` local processes
+or ``--ray``); rows do not depend on which.
+
+Outputs, written atomically: the ``--json`` file ``{"results": [...], ...}``; in ``--out``,
+``ablation_active.md`` and ``ablation_active.png``. ``--resume`` keeps the rows in ``--json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ambigrasp.fileio import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ambigrasp.policies.evaluate import wilson_interval
+from ambigrasp.policies.sweep import run_cells
+
+ENV_ID = "ambigrasp/ActiveGrasp-v0"
+PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
+POLICIES: tuple[str, ...] = ("commit", "random-look", "nbv")
+CASES: tuple[tuple[str, str], ...] = (
+    ("cup", "handle"),
+    ("cup", "orient"),
+    ("marked_cylinder", "orient"),
+    ("asym_bracket", "orient"),
+    ("cup", "lift"),
+    ("marked_cylinder", "lift"),
+    ("cube", "lift"),
+)
+"""(object, task) pairs: every feature task with each object it is defined on, and ``lift`` on
+the two feature objects and the cube (the control where looking should not pay)."""
+PRESETS: dict[str, dict[str, Any]] = {
+    "quick": {"episodes": 10},
+    "full": {"episodes": 100},
+}
+_EPISODE_SEED_BASE = 2_000_000
+_EPISODE_SEED_STRIDE = 1000
+
+
+@dataclass(frozen=True)
+class ActiveAblationConfig:
+    """One ``ablate-active`` run (JSON-serialisable)."""
+
+    preset: str = "quick"
+    seed: int = 0
+    episodes: int = 10
+    cases: tuple[tuple[str, str], ...] = CASES
+    perceptions: tuple[str, ...] = PERCEPTIONS
+    policies: tuple[str, ...] = POLICIES
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {list(PRESETS)}, got {self.preset!r}")
+        if not isinstance(self.episodes, int) or self.episodes < 1:
+            raise ValueError(f"episodes must be an int >= 1, got {self.episodes!r}")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        for name, values, allowed in (
+            ("perceptions", self.perceptions, PERCEPTIONS),
+            ("policies", self.policies, POLICIES),
+        ):
+            bad = [v for v in values if v not in allowed]
+            if bad or not values:
+                raise ValueError(
+                    f"{name} {bad or list(values)} not allowed; allowed: {list(allowed)}"
+                )
+        from ambigrasp.envs.features import validate_task
+
+        for obj, task in self.cases:
+            validate_task(task, (obj,))
+
+
+def preset_config(preset: str, seed: int = 0, **overrides: Any) -> ActiveAblationConfig:
+    """The preset's config, with any non-None override applied."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {list(PRESETS)}, got {preset!r}")
+    fields = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+    return ActiveAblationConfig(preset=preset, seed=seed, **fields)
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    base = _EPISODE_SEED_BASE + _EPISODE_SEED_STRIDE * seed
+    return [base + i for i in range(episodes)]
+
+
+def _rate_fields(prefix: str, successes: int, n: int) -> dict[str, Any]:
+    if n == 0:
+        return {f"{prefix}episodes": 0, f"{prefix}successes": 0, f"{prefix}success_rate": None}
+    return {
+        f"{prefix}episodes": n,
+        f"{prefix}successes": successes,
+        f"{prefix}success_rate": successes / n,
+    }
+
+
+def run_cell(cell: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
+    """One (object, task, perception, policy, seed, episodes) cell: its result row."""
+    from ambigrasp.envs.active import ActiveGraspEnv
+    from ambigrasp.policies.active import ActivePolicy, run_episode
+
+    obj, task, perception, policy, seed, episodes = cell
+    env = ActiveGraspEnv(task=task, object=obj, perception=perception)
+    try:
+        pol = ActivePolicy(policy, seed=seed)
+        eps = [run_episode(env, pol, s) for s in episode_seeds(seed, episodes)]
+    finally:
+        env.close()
+    n = len(eps)
+    succ = sum(e["success"] for e in eps)
+    hidden = [e for e in eps if e["first_view_hides_task"]]
+    shown = [e for e in eps if not e["first_view_hides_task"]]
+    lo, hi = wilson_interval(succ, n)
+    row: dict[str, Any] = {
+        "object": obj,
+        "task": task,
+        "perception": perception,
+        "policy": policy,
+        "seed": seed,
+        "success_rate": succ / n,
+        "mean_looks": float(np.mean([e["looks"] for e in eps])),
+        "episodes": n,
+        "successes": succ,
+        "ci95": [lo, hi],
+        "looked_share": float(np.mean([e["looks"] > 0 for e in eps])),
+        "diverged": sum(e["diverged"] for e in eps),
+    }
+    row.update(_rate_fields("hidden_", sum(e["success"] for e in hidden), len(hidden)))
+    row["hidden_mean_looks"] = float(np.mean([e["looks"] for e in hidden])) if hidden else None
+    row.update(_rate_fields("shown_", sum(e["success"] for e in shown), len(shown)))
+    return row
+
+
+def _key(row: dict[str, Any]) -> tuple:
+    return (row["object"], row["task"], row["perception"], row["policy"], row["seed"])
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_active_ablation(
+    cfg: ActiveAblationConfig,
+    out: Path,
+    json_path: Path,
+    previous: Sequence[dict[str, Any]] = (),
+    progress: bool = True,
+    workers: int = 1,
+    ray: str | None = None,
+) -> dict[str, Any]:
+    """Run every missing cell, rewriting the JSON as each finishes; then the table and plot."""
+    from ambigrasp.policies.ablation import AblationConfig, check_checkpoints
+
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    check_checkpoints(
+        AblationConfig(preset=cfg.preset, objects=("cup",), perceptions=cfg.perceptions)
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    rows = list(previous)
+    have = {_key(r) for r in rows}
+    cells = [
+        (obj, task, perception, policy, cfg.seed, cfg.episodes)
+        for obj, task in cfg.cases
+        for perception in cfg.perceptions
+        for policy in cfg.policies
+        if (obj, task, perception, policy, cfg.seed) not in have
+    ]
+    t0 = time.perf_counter()
+
+    def collect(_index: int, row: dict[str, Any]) -> None:
+        rows.append(row)
+        _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
+
+    run_cells(
+        run_cell,
+        cells,
+        workers=workers,
+        ray=ray,
+        initializer=_worker_init,
+        on_result=collect,
+        progress=progress,
+        desc="ablate-active",
+        unit="cell",
+        label=lambda c: "/".join(map(str, c[:4])),
+    )
+    payload = _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=True)
+    write_text_atomic(out / "ablation_active.md", markdown_table(payload["results"], cfg))
+    plot_active(payload["results"], cfg, out / "ablation_active.png")
+    return payload
+
+
+def _write_json(
+    path: Path,
+    cfg: ActiveAblationConfig,
+    rows: list[dict[str, Any]],
+    seconds: float,
+    complete: bool,
+) -> dict[str, Any]:
+    cases = list(cfg.cases)
+
+    def order(r: dict[str, Any]) -> tuple:
+        case = (r["object"], r["task"])
+        return (
+            cases.index(case) if case in cases else len(cases),
+            PERCEPTIONS.index(r["perception"]),
+            POLICIES.index(r["policy"]) if r["policy"] in POLICIES else len(POLICIES),
+            r["seed"],
+        )
+
+    payload = {
+        "env": ENV_ID,
+        "config": dataclasses.asdict(cfg),
+        "complete": complete,
+        "elapsed_s": round(seconds, 1),
+        "results": sorted(rows, key=order),
+    }
+    write_json_atomic(path, payload)
+    return payload
+
+
+def _pct(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.0f}"
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig) -> str:
+    """Per (object, task, perception): each policy's success %, looks per episode, and the
+    success % on the episodes whose first view hides what the task needs."""
+    by = {(r["object"], r["task"], r["perception"], r["policy"]): r for r in rows}
+    head = ["object", "task", "perception"]
+    for p in cfg.policies:
+        head += [f"{p} success %", f"{p} looks", f"{p} hidden-first %"]
+    lines = [
+        f"ActiveGrasp-v0, {cfg.episodes} episodes per cell, seed {cfg.seed}; hidden-first: the "
+        "episodes whose first view leaves what the task needs open (their count in brackets).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join("---" for _ in head) + "|",
+    ]
+    for obj, task in cfg.cases:
+        for perception in cfg.perceptions:
+            cells = []
+            for p in cfg.policies:
+                r = by.get((obj, task, perception, p))
+                if r is None:
+                    cells += ["—", "—", "—"]
+                    continue
+                cells += [
+                    _pct(r["success_rate"]),
+                    f"{r['mean_looks']:.2f}",
+                    f"{_pct(r['hidden_success_rate'])} ({r['hidden_episodes']})",
+                ]
+            lines.append(f"| {obj} | {task} | {perception} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_active(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig, path: Path) -> None:
+    """Success per policy and perception for every (object, task), with Wilson intervals."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by = {(r["object"], r["task"], r["perception"], r["policy"]): r for r in rows}
+    fig, axes = plt.subplots(
+        1, len(cfg.cases), figsize=(2.6 * len(cfg.cases), 3.2), squeeze=False, sharey=True
+    )
+    width = 0.8 / len(cfg.policies)
+    x = np.arange(len(cfg.perceptions))
+    for ax, (obj, task) in zip(axes[0], cfg.cases, strict=True):
+        for j, policy in enumerate(cfg.policies):
+            rate, lo_err, hi_err = [], [], []
+            for perception in cfg.perceptions:
+                r = by.get((obj, task, perception, policy))
+                if r is None:
+                    rate.append(np.nan)
+                    lo_err.append(0.0)
+                    hi_err.append(0.0)
+                    continue
+                lo, hi = r["ci95"]
+                rate.append(r["success_rate"])
+                lo_err.append(max(0.0, r["success_rate"] - lo))
+                hi_err.append(max(0.0, hi - r["success_rate"]))
+            ax.bar(
+                x + (j - (len(cfg.policies) - 1) / 2) * width,
+                rate,
+                width,
+                yerr=[lo_err, hi_err],
+                capsize=2,
+                label=policy,
+            )
+        ax.set_xticks(x, list(cfg.perceptions), fontsize=8)
+        ax.set_title(f"{obj}\n{task}", fontsize=9)
+        ax.set_ylim(0, 1.05)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].set_ylabel("success")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=len(cfg.policies), fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.88))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(path, buf.getvalue())
