@@ -137,9 +137,11 @@ def resolve_amp(amp: str, device: torch.device) -> torch.dtype | None:
     """The autocast dtype of an ``amp`` setting on ``device`` (None = float32 throughout).
 
     ``"auto"``: bfloat16 on a CUDA GPU that supports it (Ampere and later; fp16 needs loss
-    scaling and bf16 does not), else off -- on the CPU autocast costs more than it saves for
-    these small convolutions. ``"bf16"`` is allowed on the CPU too (it runs, slowly: useful to
-    check a bf16 run without a GPU). ``"fp16"`` needs CUDA.
+    scaling and bf16 does not), else off: on the CPU the presets, the shipped checkpoints and
+    the tests' figures are float32, and what bf16 gains there depends on the CPU's bf16 units
+    (training 128 px, M = 30, batch 32, one thread: 134-151 -> 194-203 images/s on an Intel
+    Xeon with AMX-BF16; not measured on a CPU without them, which emulates bf16). ``"bf16"``
+    asks for it on the CPU too. ``"fp16"`` needs CUDA.
 
     Raises:
         ValueError: an unknown setting, fp16 off CUDA, or bf16 on a GPU without it.
