@@ -252,8 +252,13 @@ def setup_distributed(device: str = "auto") -> DistributedContext:
                 f"{dist.get_world_size()}, the environment RANK={rank} of WORLD_SIZE={world}"
             )
         return DistributedContext(rank, world, local_rank, dev, dist.get_backend(), False)
-    backend = "nccl" if dev.type == "cuda" else "gloo"
-    dist.init_process_group(backend=backend)
+    if dev.type == "cuda":
+        # device_id binds the NCCL communicator (and barrier()) to this process's GPU.
+        dist.init_process_group(backend="nccl", device_id=dev)
+        backend = "nccl"
+    else:
+        dist.init_process_group(backend="gloo")
+        backend = "gloo"
     return DistributedContext(rank, world, local_rank, dev, backend, True)
 
 
