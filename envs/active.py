@@ -27,7 +27,13 @@ Each step either **looks** or **acts**:
     a ring around the workspace: viewpoint k is the episode's (jittered) perception camera
     turned by 2 pi k / N about the vertical axis through the table centre, so every view sees
     the object from the same distance (~0.45 m) and elevation (~55 deg down) as the
-    estimator's training views; viewpoint 0 is the first view, taken at reset. The new image
+    estimator's training views; viewpoint 0 is the first view, taken at reset. With
+    ``lights_follow_camera`` (default) the scene's lights turn with the camera, as a lamp
+    mounted beside it would: every view is then lit as the estimator's training views are
+    (from the far side of the fixed lights the object is backlit, out of the training
+    distribution: with the lights fixed, 27% of the far half's views put the cup more than
+    2 cm off, most of them detecting another object, against 3% of the near half's; with the
+    lights following, 3% and 2%, 30 handle-task scenes). The new image
     is perceived and its pose set fused with those of the earlier views
     (:func:`ambigrasp.perception.fusion.fuse_pose_sets`: the modes consistent with every
     view). A look costs ``look_cost`` (reward ``-look_cost``, ``info["reward_look"]``);
@@ -43,8 +49,11 @@ Action ``Box(-1, 1, (3 + G,))``, clipped; G = 4 (``action_frame="world"``) or 5
     a[2 : 2 + G]: the grasp, as ``Grasp-v0``'s action in the same ``action_frame`` (world:
         offset from the perceived position, yaw, height; object: the trusted mode slot of the
         *fused* set, then the grasp in that mode's frame);
-    a[2 + G]: ``orient``: the hand's turn about world z between pick and place,
-        a * pi (the feature turns with the object); ignored by the other tasks.
+    a[2 + G]: ``orient``: the hand's turn about world z between pick and place (the feature
+        turns with the object); ignored by the other tasks. World frame: a * pi. Object
+        frame: relative to the trusted mode, as the grasp is: the turn that would bring that
+        mode's feature to the target azimuth, plus a * pi (a mode of an object without a
+        feature: a * pi).
 
 Observation: ``Grasp-v0``'s keys (the fused pose set; the same keys and shapes in every
 perception mode) plus
@@ -85,7 +94,7 @@ from ambigrasp.envs.features import (
     task_stable_poses,
     validate_task,
 )
-from ambigrasp.envs.grasp import GraspEnv
+from ambigrasp.envs.grasp import GraspEnv, mode_slot_from_action
 from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
@@ -107,14 +116,17 @@ _CONTROL_DT_S = 0.02
 _HAND_ABOVE_TCP_M = 0.105
 
 
+def _turn_about_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def viewpoint_pose(
     pos: np.ndarray, quat: np.ndarray, k: int, num_viewpoints: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The MuJoCo camera ``(pos, quat)`` of viewpoint ``k``: the first view's turned by
     2 pi k / N about the world's vertical axis through the table centre."""
-    angle = 2.0 * np.pi * k / num_viewpoints
-    c, s = np.cos(angle), np.sin(angle)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    Rz = _turn_about_z(2.0 * np.pi * k / num_viewpoints)
     q = np.zeros(4)
     mujoco.mju_mulQuat(q, matrix_to_quat(Rz), np.asarray(quat, dtype=np.float64))
     return Rz @ np.asarray(pos, dtype=np.float64), q / np.linalg.norm(q)
@@ -135,6 +147,7 @@ class ActiveGraspEnv(GraspEnv):
         look_cost: reward cost of one look (>= 0).
         num_viewpoints: viewpoints on the ring (>= 2).
         fusion_bandwidth_deg: kernel width of the multi-view fusion, degrees.
+        lights_follow_camera: turn the lights with the camera on a look (module docstring).
         The other kwargs are ``Grasp-v0``'s.
     """
 
@@ -150,6 +163,7 @@ class ActiveGraspEnv(GraspEnv):
         look_cost: float = DEFAULT_LOOK_COST,
         num_viewpoints: int = DEFAULT_VIEWPOINTS,
         fusion_bandwidth_deg: float = 12.0,
+        lights_follow_camera: bool = True,
         reward_type: str = "sparse",
         randomize: bool = True,
         ground_truth: bool = True,
@@ -166,6 +180,7 @@ class ActiveGraspEnv(GraspEnv):
             look_cost=look_cost,
             num_viewpoints=num_viewpoints,
             fusion_bandwidth_deg=fusion_bandwidth_deg,
+            lights_follow_camera=lights_follow_camera,
         )
         if task not in TASKS:
             raise ValueError(f"task must be one of {list(TASKS)}, got {task!r}")
@@ -177,6 +192,10 @@ class ActiveGraspEnv(GraspEnv):
             raise ValueError(f"num_viewpoints must be an int in [2, 64], got {num_viewpoints!r}")
         if not (isinstance(look_cost, (int, float)) and np.isfinite(look_cost) and look_cost >= 0):
             raise ValueError(f"look_cost must be a finite number >= 0, got {look_cost!r}")
+        if not isinstance(lights_follow_camera, bool):
+            raise ValueError(
+                f"lights_follow_camera must be True or False, got {lights_follow_camera!r}"
+            )
         if not (isinstance(fusion_bandwidth_deg, (int, float)) and 0 < fusion_bandwidth_deg <= 90):
             raise ValueError(
                 f"fusion_bandwidth_deg must be in (0, 90] degrees, got {fusion_bandwidth_deg!r}"
@@ -205,6 +224,10 @@ class ActiveGraspEnv(GraspEnv):
         self.look_cost = float(look_cost)
         self.num_viewpoints = num_viewpoints
         self.fusion_bandwidth_rad = float(np.radians(fusion_bandwidth_deg))
+        self.lights_follow_camera = lights_follow_camera
+        m = self.scene.model
+        self._nominal_light_dir = m.light_dir.copy()
+        self._first_lights = (m.light_pos.copy(), m.light_dir.copy())
         self._grasp_dim = 5 if self.action_frame == "object" else 4
         self.action_space = spaces.Box(-1.0, 1.0, (3 + self._grasp_dim,), dtype=np.float32)
         base = dict(observation_space(self.class_names).spaces)
@@ -249,12 +272,16 @@ class ActiveGraspEnv(GraspEnv):
         self._attempt = 0
         self._looks = 0
         self._views, self._view_sets, self._view_truths = [], [], []
+        # randomize_appearance resets the camera and the light positions; the light
+        # directions a look turned are reset here.
+        self.scene.model.light_dir[:] = self._nominal_light_dir
         self._begin_episode(seed, options)  # perceives viewpoint 0 (see _perceive)
         sc = self.scene
         self._first_cam = (
             sc.model.cam_pos[sc.camera_id].copy(),
             sc.model.cam_quat[sc.camera_id].copy(),
         )
+        self._first_lights = (sc.model.light_pos.copy(), sc.model.light_dir.copy())
         self._record_view(0)
         self._target_az = (
             float(self.np_random.uniform(-np.pi, np.pi)) if self.task == "orient" else 0.0
@@ -273,7 +300,7 @@ class ActiveGraspEnv(GraspEnv):
             info.update(acted=False, physics_diverged=False)
             return self._observation(), -self.look_cost, False, False, info
         grasp = self.grasp_from_action(a[2 : 2 + self._grasp_dim])
-        outcome = self.execute_task(grasp, float(a[2 + self._grasp_dim]) * np.pi)
+        outcome = self.execute_task(grasp, self.turn_from_action(a))
         self._attempt += 1
         success = bool(outcome["success"])
         truncated = bool(outcome["diverged"])
@@ -310,6 +337,10 @@ class ActiveGraspEnv(GraspEnv):
         pos, quat = viewpoint_pose(*self._first_cam, view, self.num_viewpoints)
         sc.model.cam_pos[sc.camera_id] = pos
         sc.model.cam_quat[sc.camera_id] = quat
+        if self.lights_follow_camera:
+            Rz = _turn_about_z(2.0 * np.pi * view / self.num_viewpoints)
+            sc.model.light_pos[:] = self._first_lights[0] @ Rz.T
+            sc.model.light_dir[:] = self._first_lights[1] @ Rz.T
         sc.forward()
 
     def camera_pose_of_view(self, view: int) -> tuple[np.ndarray, np.ndarray]:
@@ -416,6 +447,36 @@ class ActiveGraspEnv(GraspEnv):
         return np.stack(sils), np.stack(feats)
 
     # ------------------------------------------------------------- acting
+    def _mode_turn(self, slot_action: float) -> float:
+        """Object frame: the turn bringing the trusted mode's feature to the target (0: none)."""
+        if self._fused is None:
+            return 0.0
+        name = self.class_names[int(self._fused.class_id)]
+        if name not in FEATURE_DIRECTIONS_OBJ:
+            return 0.0
+        frames = self.object_frames()
+        frame = frames[mode_slot_from_action(slot_action, len(frames))]
+        az = float(feature_azimuth(name, quat_to_matrix(frame[3:])))
+        return float(angle_difference(self._target_az, az)) if np.isfinite(az) else 0.0
+
+    def turn_from_action(self, action: np.ndarray) -> float:
+        """The hand's turn (radians) that a full action commands (module docstring)."""
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        turn = float(a[2 + self._grasp_dim]) * np.pi
+        if self.action_frame == "object" and self.task == "orient":
+            turn += self._mode_turn(float(a[2]))
+        return turn
+
+    def action_from_turn(self, turn_rad: float, slot: int = 0) -> float:
+        """Inverse of :meth:`turn_from_action`'s last entry for frame ``slot`` (clipped)."""
+        rel = float(turn_rad)
+        if self.action_frame == "object" and self.task == "orient":
+            from ambigrasp.envs.grasp import action_from_mode_slot
+
+            n = len(self.object_frames())
+            rel -= self._mode_turn(action_from_mode_slot(slot, n))
+        return float(np.clip(angle_difference(rel, 0.0) / np.pi, -1.0, 1.0))
+
     def execute_task(
         self, grasp: Grasp, turn_rad: float, frame_callback: Callable[[], None] | None = None
     ) -> dict[str, Any]:

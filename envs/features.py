@@ -91,9 +91,12 @@ def task_stable_poses(obj: ObjectModel, task: str) -> tuple[int, ...]:
     """Indices of ``obj``'s stable poses on which ``task`` is posed.
 
     ``lift``: all. ``orient``: those whose feature lies horizontal, so that it faces a
-    direction (a lying cylinder rolls freely, which keeps its axis horizontal). ``handle``:
-    the cup standing on its base or its rim, the only rests where the handle's loop is
-    vertical and so can be pinched from above.
+    direction (a lying cylinder rolls freely, which keeps its axis horizontal); for the cup
+    only standing on its base or its rim: lying, its round body rolls in a top-down jaw that
+    closes a few millimetres off its centre, which turns the handle out of the horizontal
+    (measured: every lying cup placed from an estimated pose failed so, 0 of 10, while the
+    true pose placed them). ``handle``: the cup standing on its base or its rim, the only
+    rests where the handle's loop is vertical and so can be pinched from above.
     """
     n = len(obj.stable_poses)
     if task == "lift":
@@ -101,8 +104,12 @@ def task_stable_poses(obj: ObjectModel, task: str) -> tuple[int, ...]:
     keep = []
     for k, T in enumerate(obj.stable_poses):
         R = np.asarray(T, dtype=np.float64)[:3, :3]
-        if task == "handle":
-            if abs(float((R @ obj.shape_continuous_axes[0])[2])) >= UPRIGHT_COS:
+        standing = bool(
+            obj.shape_continuous_axes
+            and abs(float((R @ obj.shape_continuous_axes[0])[2])) >= UPRIGHT_COS
+        )
+        if task == "handle" or obj.name == "cup":
+            if standing:
                 keep.append(k)
         elif np.isfinite(feature_azimuth(obj.name, R)):
             keep.append(k)

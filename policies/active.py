@@ -11,8 +11,9 @@
     than the task's tolerance from where the robust pose puts it (the hypotheses, not only the
     mean-shift modes: a cup whose handle hides behind its body spreads them along an arc of
     ~60-90 deg that mean shift may keep as one mode); ``lift``, the grasp: it looks while the
-    grasp :class:`~ambigrasp.policies.scripted.AmbiguityAwareGraspPolicy` picks is valid under
-    less than 80% of the (weighted) mean-shift modes, as on ``Grasp-v0``;
+    set has several mean-shift modes and the grasp
+    :class:`~ambigrasp.policies.scripted.AmbiguityAwareGraspPolicy` picks is valid under less
+    than 80% of them (weighted), as on ``Grasp-v0``;
   - *where*: the candidate poses are up to four hypotheses spread over the disagreement (the
     robust pose and those farthest from it); for every viewpoint not yet taken, the env renders
     them (:meth:`~ambigrasp.envs.active.ActiveGraspEnv.predicted_view`: what a robot's own
@@ -133,6 +134,10 @@ class ActivePolicy:
         if name is None:
             return True  # nothing seen: another side may show it
         if env.task == "lift":
+            # Looking can only change the decision when the modes disagree: with one mode the
+            # chosen grasp is the best there is under it, whatever its support.
+            if int((np.asarray(obs["mode_weights"]) > 0).sum()) < 2:
+                return False
             self._lift.class_names = env.class_names
             self._lift.action_frame = "world"
             return self._lift.choose(obs).support < MIN_GRASP_SUPPORT
@@ -231,7 +236,7 @@ class ActivePolicy:
             grasp = self._lift.choose(obs).grasp
         g = env.action_from_grasp(grasp)
         a[2 : 2 + len(g)] = g
-        a[-1] = turn / np.pi
+        a[-1] = env.action_from_turn(turn, slot=0)
         return a
 
 

@@ -8,7 +8,10 @@ the handle hidden, the marked cap not seen while the flip is open) are reported 
 as are the shares of episodes that looked at all.
 
 Policies: the scripted ``commit``, ``random-look`` and ``nbv``
-(:mod:`ambigrasp.policies.active`). Pairing: for ablation seed ``s`` every (perception,
+(:mod:`ambigrasp.policies.active`), and ``ppo``, one learned policy per perception mode
+trained on every case together (:mod:`ambigrasp.policies.active_train`: warm-started by
+behaviour cloning nbv's won episodes on demonstration seeds no evaluation uses, then
+optionally fine-tuned by PPO, ``ppo_steps``); its runs live in ``<out>/ppo/``. Pairing: for ablation seed ``s`` every (perception,
 policy) arm of an (object, task) sees the episode seeds ``2_000_000 + 1000 s + i``, the same
 scenes. One cell per (object, task, perception, policy) runs through
 :func:`ambigrasp.policies.sweep.run_cells` (in this process, ``--workers N`` local processes
@@ -21,6 +24,7 @@ Outputs, written atomically: the ``--json`` file ``{"results": [...], ...}``; in
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,7 +39,8 @@ from ambigrasp.policies.sweep import run_cells
 
 ENV_ID = "ambigrasp/ActiveGrasp-v0"
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
-POLICIES: tuple[str, ...] = ("commit", "random-look", "nbv")
+POLICIES: tuple[str, ...] = ("commit", "random-look", "nbv", "ppo")
+SCRIPTED: tuple[str, ...] = ("commit", "random-look", "nbv")
 CASES: tuple[tuple[str, str], ...] = (
     ("cup", "handle"),
     ("cup", "orient"),
@@ -48,8 +53,8 @@ CASES: tuple[tuple[str, str], ...] = (
 """(object, task) pairs: every feature task with each object it is defined on, and ``lift`` on
 the two feature objects and the cube (the control where looking should not pay)."""
 PRESETS: dict[str, dict[str, Any]] = {
-    "quick": {"episodes": 10},
-    "full": {"episodes": 100},
+    "quick": {"episodes": 10, "ppo": {"bc_episodes": 10, "ppo_steps": 0}},
+    "full": {"episodes": 100, "ppo": {"bc_episodes": 100, "ppo_steps": 0}},
 }
 _EPISODE_SEED_BASE = 2_000_000
 _EPISODE_SEED_STRIDE = 1000
@@ -65,6 +70,9 @@ class ActiveAblationConfig:
     cases: tuple[tuple[str, str], ...] = CASES
     perceptions: tuple[str, ...] = PERCEPTIONS
     policies: tuple[str, ...] = POLICIES
+    ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Settings of the learned arm (:class:`~ambigrasp.policies.active_train.ActivePPOConfig`
+    fields: bc_episodes, bc_epochs, ppo_steps, n_steps, learning_rate)."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -82,6 +90,10 @@ class ActiveAblationConfig:
                 raise ValueError(
                     f"{name} {bad or list(values)} not allowed; allowed: {list(allowed)}"
                 )
+        allowed_ppo = {"bc_episodes", "bc_epochs", "ppo_steps", "n_steps", "learning_rate"}
+        unknown = sorted(set(self.ppo) - allowed_ppo)
+        if unknown:
+            raise ValueError(f"ppo settings {unknown} not allowed; allowed: {sorted(allowed_ppo)}")
         from ambigrasp.envs.features import validate_task
 
         for obj, task in self.cases:
@@ -123,8 +135,14 @@ def run_cell(cell: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
         eps = [run_episode(env, pol, s) for s in episode_seeds(seed, episodes)]
     finally:
         env.close()
+    return _episodes_row(obj, task, perception, policy, seed, eps)
+
+
+def _episodes_row(
+    obj: str, task: str, perception: str, policy: str, seed: int, eps: list[dict[str, Any]]
+) -> dict[str, Any]:
     n = len(eps)
-    succ = sum(e["success"] for e in eps)
+    succ = sum(bool(e["success"]) for e in eps)
     hidden = [e for e in eps if e["first_view_hides_task"]]
     shown = [e for e in eps if not e["first_view_hides_task"]]
     lo, hi = wilson_interval(succ, n)
@@ -140,12 +158,38 @@ def run_cell(cell: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
         "successes": succ,
         "ci95": [lo, hi],
         "looked_share": float(np.mean([e["looks"] > 0 for e in eps])),
-        "diverged": sum(e["diverged"] for e in eps),
+        "diverged": sum(bool(e["diverged"]) for e in eps),
     }
-    row.update(_rate_fields("hidden_", sum(e["success"] for e in hidden), len(hidden)))
+    row.update(_rate_fields("hidden_", sum(bool(e["success"]) for e in hidden), len(hidden)))
     row["hidden_mean_looks"] = float(np.mean([e["looks"] for e in hidden])) if hidden else None
-    row.update(_rate_fields("shown_", sum(e["success"] for e in shown), len(shown)))
+    row.update(_rate_fields("shown_", sum(bool(e["success"]) for e in shown), len(shown)))
     return row
+
+
+def run_ppo_unit(
+    unit: tuple[str, int, int, tuple[tuple[str, str], ...]], *, out: Path, ppo: dict[str, Any]
+) -> list[dict[str, Any]]:
+    """The learned arm of one perception: train (or reuse) one policy on every case, then
+    evaluate it per case on the ablation's episode seeds."""
+    from ambigrasp.policies.active_train import (
+        ActivePPOConfig,
+        evaluate_cases,
+        load_active_model,
+        train_active_ppo,
+    )
+
+    perception, seed, episodes, cases = unit
+    pcfg = ActivePPOConfig(perception=perception, cases=cases, seed=seed, **ppo)
+    run_dir = out / "ppo" / f"{perception}_s{seed}"
+    model = load_active_model(run_dir, pcfg)
+    if model is None:
+        train_active_ppo(pcfg, run_dir)
+        model = load_active_model(run_dir, pcfg)
+    per_case = evaluate_cases(model, perception, cases, episode_seeds(seed, episodes))
+    return [
+        _episodes_row(obj, task, perception, "ppo", seed, eps)
+        for (obj, task), eps in zip(cases, per_case, strict=True)
+    ]
 
 
 def _key(row: dict[str, Any]) -> tuple:
@@ -183,7 +227,13 @@ def run_active_ablation(
         for obj, task in cfg.cases
         for perception in cfg.perceptions
         for policy in cfg.policies
-        if (obj, task, perception, policy, cfg.seed) not in have
+        if policy in SCRIPTED and (obj, task, perception, policy, cfg.seed) not in have
+    ]
+    ppo_units = [
+        (perception, cfg.seed, cfg.episodes, tuple(cfg.cases))
+        for perception in cfg.perceptions
+        if "ppo" in cfg.policies
+        and any((o, t, perception, "ppo", cfg.seed) not in have for o, t in cfg.cases)
     ]
     t0 = time.perf_counter()
 
@@ -203,6 +253,27 @@ def run_active_ablation(
         unit="cell",
         label=lambda c: "/".join(map(str, c[:4])),
     )
+    if ppo_units:
+        done = {_key(r) for r in rows}
+
+        def collect_many(_index: int, new: list[dict[str, Any]]) -> None:
+            rows.extend(r for r in new if _key(r) not in done)
+            _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
+
+        # A Ray task may run elsewhere: absolute paths.
+        task_out = out.resolve()
+        run_cells(
+            functools.partial(run_ppo_unit, out=task_out, ppo=dict(cfg.ppo)),
+            ppo_units,
+            workers=min(workers, len(ppo_units)),
+            ray=ray,
+            initializer=_worker_init,
+            on_result=collect_many,
+            progress=progress,
+            desc="ablate-active ppo",
+            unit="perception",
+            label=lambda u: u[0],
+        )
     payload = _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=True)
     write_text_atomic(out / "ablation_active.md", markdown_table(payload["results"], cfg))
     plot_active(payload["results"], cfg, out / "ablation_active.png")

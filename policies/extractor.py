@@ -6,7 +6,9 @@ either. :class:`HypothesisSetExtractor` is a DeepSets encoder (Zaheer et al., Ne
 one MLP shared by every slot, then masked mean and max pooling (modes: weight-averaged and
 max pooled), so permuting the filled slots or changing the values in empty ones changes
 nothing. The remaining keys (robust pose, ambiguity vector, class, detection) go through their
-own MLP; everything is concatenated and projected to ``features_dim``.
+own MLP, with any further keys of the space (``ActiveGrasp-v0``'s ``views``, ``looks_left``,
+``target_direction``, ``task``) flattened beside them; everything is concatenated and
+projected to ``features_dim``.
 
 Each pose enters as its position (metres, world), its position relative to the robust pose
 (in centimetres, where the hypotheses differ) and its rotation matrix (9 values), which,
@@ -24,6 +26,7 @@ from __future__ import annotations
 import itertools
 
 import gymnasium as gym
+import numpy as np
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
@@ -131,8 +134,15 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         super().__init__(observation_space, features_dim)
+        # Keys beyond the pose set's (ActiveGrasp-v0's views, looks left, target direction,
+        # task) join the other keys' MLP, flattened, in sorted order.
+        self.extra_keys = tuple(
+            sorted(k for k in observation_space.spaces if k not in (*SET_KEYS, *OTHER_KEYS))
+        )
         other_in = _POSE_FEATURES + sum(
-            int(_shape(observation_space.spaces[k])[0]) for k in OTHER_KEYS if k != "pose"
+            int(np.prod(_shape(observation_space.spaces[k])))
+            for k in (*OTHER_KEYS, *self.extra_keys)
+            if k != "pose"
         )
         self.hypothesis_net = _mlp([_POSE_FEATURES, set_hidden, set_hidden])
         self.mode_net = _mlp([_POSE_FEATURES + 2, set_hidden, set_hidden])  # + weight, score
@@ -155,7 +165,9 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
         )
         mode_pooled = masked_mean_max(self.mode_net(mode_in), weights)
         other = torch.cat(
-            [pose_features(pose, anchor)] + [observations[k] for k in OTHER_KEYS if k != "pose"],
+            [pose_features(pose, anchor)]
+            + [observations[k] for k in OTHER_KEYS if k != "pose"]
+            + [observations[k].flatten(1) for k in self.extra_keys],
             dim=-1,
         )
         return self.head(torch.cat([hyp_pooled, mode_pooled, self.other_net(other)], dim=-1))

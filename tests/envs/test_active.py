@@ -65,6 +65,8 @@ def test_task_rests():
     cup = load_object("cup")
     # The cup stands on its base or its rim for the handle task (stable poses 2 and 3).
     assert task_stable_poses(cup, "handle") == (2, 3)
+    assert task_stable_poses(cup, "orient") == (2, 3)
+    assert task_stable_poses(load_object("marked_cylinder"), "orient") == (0,)  # lying
     for k in task_stable_poses(cup, "orient"):
         R = np.asarray(cup.stable_poses[k])[:3, :3]
         assert np.isfinite(feature_azimuth("cup", R))
