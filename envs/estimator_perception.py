@@ -10,13 +10,14 @@ pose, and the mode whose rendered edges agree best with the observed image wins
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import mujoco
 import numpy as np
 
-from ambigrasp.envs.camera import CameraPose
+from ambigrasp.envs.camera import CameraPose, project
 from ambigrasp.envs.objects import ObjectModel, load_object
 from ambigrasp.envs.planner import REST_TILT_TOLERANCE_RAD, rest_tilt_rad
 from ambigrasp.perception.model import MODE_CHECKS
@@ -33,12 +34,31 @@ from ambigrasp.perception.verify import (
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
     from ambigrasp.envs.perception_modes import PerceptionConfig
+    from ambigrasp.perception.inference import RawDetection
 
 DEFAULT_MIN_SCORE = 0.1
 """Lowest detection confidence the env's perception accepts for its single target."""
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent.parent / "assets" / "checkpoints"
 SHIPPED = {"single": "single", "multi": "multi"}
+
+SILHOUETTE_MARGIN_PX = 5
+"""Pixels drawn around a candidate's projected bounding box (the mode check's silhouette
+window): the contour check reads the silhouette's box grown by ContourVerifier's 3 px
+margin, the observed gradients there need one more pixel, and one guards the rounding."""
+
+DetectFn = Callable[[np.ndarray, np.ndarray], "list[RawDetection]"]
+"""``(image (H, W, 3) uint8, K (3, 3)) -> detections``, most confident first: what
+:meth:`EstimatorPerceiver.detect` returns, from another place (a batched detection service)."""
+
+
+class ModeSilhouette(NamedTuple):
+    """One candidate pose's silhouette, drawn in a window of the perception image."""
+
+    window: tuple[int, int, int, int]
+    """``(r0, c0, r1, c1)``: rows ``r0:r1`` and columns ``c0:c1`` of the image."""
+    mask: np.ndarray
+    """``(r1 - r0, c1 - c0)`` bool; the silhouette never reaches beyond the window."""
 
 
 def shipped_checkpoint(kind: str) -> Path | None:
@@ -144,6 +164,9 @@ class EstimatorPerceiver:
             test reads); default: the estimator config's ``mode_check``.
         refine: refine the chosen pose by render-and-compare (:meth:`refine_pose`, ~90 RGB
             renders, ~0.2 s per perception).
+        checkpoint: the path the estimator was loaded from (:meth:`from_mode` sets it), which
+            lets a detection service in another process load the same networks
+            (:func:`~ambigrasp.envs.batched_perception.detector_spec`).
         min_score: the env's scene always holds the object to grasp, so when no detection
             reaches the estimator's ``score_threshold`` the most confident one down to this
             score is taken (objects in unusual poses, e.g. a cylinder on its side, score
@@ -160,6 +183,7 @@ class EstimatorPerceiver:
         min_score: float = DEFAULT_MIN_SCORE,
         mode_check: str | None = None,
         refine: bool = False,
+        checkpoint: str | None = None,
     ):
         if not isinstance(refine, bool):
             raise ValueError(f"refine must be True or False, got {refine!r}")
@@ -189,8 +213,12 @@ class EstimatorPerceiver:
         self.env = env
         self.verify_modes = verify_modes
         self.max_verified_modes = max_verified_modes
+        self.checkpoint = checkpoint
+        self._detect_fn: DetectFn | None = None
         self._scratch = mujoco.MjData(env.scene.model)
         self._silhouette_groups = movable_geom_groups(env.scene.model, env.renderer.option)
+        self._hull_points: dict[str, tuple[list[int], np.ndarray, np.ndarray]] = {}
+        self._mode_datas: list[mujoco.MjData] = []  # one state per verified mode
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
@@ -245,7 +273,7 @@ class EstimatorPerceiver:
             raise ValueError(
                 f"perception='multi' needs an M >= 2 checkpoint; {checkpoint} has M = 1"
             )
-        return cls(est, env, mode_check=mode_check, refine=refine)
+        return cls(est, env, mode_check=mode_check, refine=refine, checkpoint=checkpoint)
 
     def perceive(
         self,
@@ -262,8 +290,7 @@ class EstimatorPerceiver:
         With ``support_z`` (the table top's height, for an object known to rest on it) the
         positions are placed on that plane (:func:`place_on_support`).
         """
-        # Only the most confident detection is perceived (see above): no hypotheses for the rest.
-        dets = self._detector.detect(image, K, per_image=1)[0]
+        dets = self.detect(image, K)
         if not dets:
             return None
         d = max(dets, key=lambda det: det.score)
@@ -276,6 +303,30 @@ class EstimatorPerceiver:
         if support_z is None:
             return ps
         return place_on_support(ps, load_object(name), support_z, cam.t_world_cam)
+
+    @property
+    def detector(self) -> Any:
+        """The estimator that detects (the analysis estimator with the lower ``min_score``)."""
+        return self._detector
+
+    def detect(self, image: np.ndarray, K: np.ndarray) -> list[RawDetection]:
+        """The most confident detection of ``image`` with its M hypotheses (an empty list:
+        nothing detected); only it is perceived, so no hypotheses are computed for the rest.
+        Through the attached detection service if there is one (:meth:`attach_detection`),
+        else by this perceiver's own networks."""
+        if self._detect_fn is not None:
+            return self._detect_fn(image, K)
+        return self._detector.detect(image, K, per_image=1)[0]
+
+    def attach_detection(self, detect: DetectFn | None) -> None:
+        """Detect through ``detect`` (e.g. a client of a service that batches the networks'
+        forward pass across vectorised envs) instead of this perceiver's own networks; None
+        goes back to them. ``detect`` must give what :meth:`detect` gives locally: the same
+        networks and :attr:`detector` config (:mod:`~ambigrasp.envs.batched_perception`
+        checks both)."""
+        if detect is not None and not callable(detect):
+            raise ValueError(f"detect must be callable or None, got {detect!r}")
+        self._detect_fn = detect
 
     def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:
         if name not in self.env.scene.objects:
@@ -296,23 +347,38 @@ class EstimatorPerceiver:
     def _place_modes(
         self, cam: CameraPose, quats_cam: np.ndarray, translations_cam: np.ndarray
     ) -> tuple[int, np.ndarray, np.ndarray]:
-        """Copy the scene into the scratch data; the world poses of the first
-        ``max_verified_modes`` modes (``q_w = q_world_cam * q_cam``, ``t_w = R t + c``)."""
+        """Copy the scene into the scratch data; :meth:`_mode_poses`."""
         self._copy_scene()
+        return self._mode_poses(cam, quats_cam, translations_cam)
+
+    def _mode_poses(
+        self, cam: CameraPose, quats_cam: np.ndarray, translations_cam: np.ndarray
+    ) -> tuple[int, np.ndarray, np.ndarray]:
+        """The world poses of the first ``max_verified_modes`` modes (``q_w = q_world_cam *
+        q_cam``, ``t_w = R t + c``) and their number."""
         n = min(len(quats_cam), self.max_verified_modes)
         q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
         t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
         return n, q_world, t_world
 
-    def _copy_scene(self) -> None:
-        sc, d = self.env.scene, self._scratch
+    def _copy_scene(self, data: mujoco.MjData | None = None) -> None:
+        """Copy the env's scene state into ``data`` (default: the scratch data)."""
+        sc, d = self.env.scene, self._scratch if data is None else data
         mujoco.mj_resetData(sc.model, d)
         d.qpos[:] = sc.data.qpos
         d.mocap_pos[:] = sc.data.mocap_pos
         d.mocap_quat[:] = sc.data.mocap_quat
 
-    def _move(self, name: str, q_world: np.ndarray, t_world: np.ndarray) -> None:
-        sc, d = self.env.scene, self._scratch
+    def _move(
+        self,
+        name: str,
+        q_world: np.ndarray,
+        t_world: np.ndarray,
+        data: mujoco.MjData | None = None,
+    ) -> None:
+        """Put ``name`` at the world pose in ``data`` (default: the scratch data) and update
+        its kinematics and cameras."""
+        sc, d = self.env.scene, self._scratch if data is None else data
         h = sc.handles[name]
         d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_world
         d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world
@@ -387,20 +453,139 @@ class EstimatorPerceiver:
         observed gradients, so one segmentation render per mode suffices (its binary mask is
         the rendered image). The world body's geoms (table, floor) are not drawn when no
         movable geom shares their geom groups: the object rests on the table, which never
-        occludes it, and leaving it out halves the render. Only the ``max_verified_modes`` first modes — Algorithm 1 orders
-        them heaviest first — are rendered; the rest score -1 and are never chosen over them.
+        occludes it, and leaving it out halves the render. Only the ``max_verified_modes``
+        first modes -- Algorithm 1 orders them heaviest first -- are rendered; the rest score
+        -1 and are never chosen over them. Each silhouette is drawn in a window around the
+        pose's projected bounding box and scored there (:meth:`mode_silhouettes`,
+        :meth:`contour_scores`): the scores are those of full-image renders.
         """
-        n, q_world, t_world = self._place_modes(cam, quats_cam, translations_cam)
-        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
-        scores = np.full(len(quats_cam), -1.0)
-        verifier = ContourVerifier(image)
-        d = self._scratch
-        for k in range(n):
-            self._move(name, q_world[k], t_world[k])
-            # The score only reads the silhouette's contour (the verifier crops to its box).
-            mask = self.env.renderer.silhouette(d, geoms, self._silhouette_groups)
-            scores[k] = verifier.score(mask)
+        silhouettes = self.mode_silhouettes(cam, name, quats_cam, translations_cam)
+        return self.contour_scores(image, silhouettes, len(quats_cam))
+
+    def mode_silhouettes(
+        self,
+        cam: CameraPose,
+        name: str,
+        quats_cam: np.ndarray,
+        translations_cam: np.ndarray,
+    ) -> list[ModeSilhouette]:
+        """The mode check's renders: the silhouette of ``name`` (its visible pixels, drawn
+        without the table when it never occludes, see :meth:`render_scores`) at each of the
+        first ``max_verified_modes`` camera-frame poses, each in the window of the image
+        that its bounding box projects to, grown by :data:`SILHOUETTE_MARGIN_PX`."""
+        n, q_world, t_world = self._mode_poses(cam, quats_cam, translations_cam)
+        geoms, points, owner = self._object_points(name)
+        while len(self._mode_datas) < n:
+            self._mode_datas.append(mujoco.MjData(self.env.scene.model))
+        datas = self._mode_datas[:n]
+        for k, d in enumerate(datas):
+            self._copy_scene(d)
+            self._move(name, q_world[k], t_world[k], d)
+        windows = self._projected_windows(datas, geoms, points, owner) if n else []
+        # One state per mode: the renderer draws them all before it waits for the pixels.
+        masks = self.env.renderer.silhouette_windows(datas, geoms, windows, self._silhouette_groups)
+        return [ModeSilhouette(w, m) for w, m in zip(windows, masks, strict=True)]
+
+    def contour_scores(
+        self, image: np.ndarray, silhouettes: Sequence[ModeSilhouette], num_modes: int
+    ) -> np.ndarray:
+        """``(num_modes,)`` contour check scores of ``silhouettes`` (the first modes) against
+        ``image``; -1 for the modes not rendered.
+
+        :class:`~ambigrasp.perception.verify.ContourVerifier` works on the part of the image
+        that the windows cover: every silhouette lies inside its window, at least
+        :data:`SILHOUETTE_MARGIN_PX` from its edges (or at the image's), so the pixels it reads
+        and their gradients are those of the full image and the scores are the same.
+        """
+        scores = np.full(num_modes, -1.0)
+        drawn = [s for s in silhouettes if s.mask.any()]
+        scores[: len(silhouettes)] = 0.0  # an empty silhouette has no contour to agree
+        if not drawn:
+            return scores
+        h, w = image.shape[:2]
+        r0 = min(s.window[0] for s in drawn)
+        c0 = min(s.window[1] for s in drawn)
+        r1 = max(s.window[2] for s in drawn)
+        c1 = max(s.window[3] for s in drawn)
+        # ContourVerifier needs 3 x 3 pixels; more context never changes a score.
+        r0, r1 = _at_least(r0, r1, 3, h)
+        c0, c1 = _at_least(c0, c1, 3, w)
+        verifier = ContourVerifier(np.ascontiguousarray(image[r0:r1, c0:c1]))
+        region = np.zeros((r1 - r0, c1 - c0), dtype=bool)
+        for k, s in enumerate(silhouettes):
+            if not s.mask.any():
+                continue
+            wr0, wc0, wr1, wc1 = s.window
+            region[:] = False
+            region[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] = s.mask
+            scores[k] = verifier.score(region)
         return scores
+
+    def _object_points(self, name: str) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """The visual geoms of ``name``, ``(P, 3)`` points in their frames whose convex hull
+        holds each geom (a mesh's vertices, else its bounding box's corners) and ``(P,)``
+        the index into the geoms of each point's geom (cached)."""
+        if name not in self._hull_points:
+            model = self.env.scene.model
+            geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
+            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            points, owner = [], []
+            for i, g in enumerate(geoms):
+                mesh = int(model.geom_dataid[g])
+                if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and mesh >= 0:
+                    a = int(model.mesh_vertadr[mesh])
+                    pts = np.asarray(model.mesh_vert[a : a + model.mesh_vertnum[mesh]], float)
+                else:
+                    aabb = np.asarray(model.geom_aabb[g], dtype=np.float64)
+                    pts = aabb[:3] + signs * aabb[3:]
+                points.append(pts)
+                owner.append(np.full(len(pts), i))
+            self._hull_points[name] = (geoms, np.concatenate(points), np.concatenate(owner))
+        return self._hull_points[name]
+
+    def _projected_windows(
+        self,
+        datas: Sequence[mujoco.MjData],
+        geoms: list[int],
+        points: np.ndarray,
+        owner: np.ndarray,
+    ) -> list[tuple[int, int, int, int]]:
+        """Per state in ``datas``, the image window ``(r0, c0, r1, c1)`` that holds the
+        projection of its geoms ``geoms`` (``points`` of geom ``owner`` in its frame), grown
+        by :data:`SILHOUETTE_MARGIN_PX` and clipped to the image; the whole image when a point
+        is not in front of the camera. A pixel is drawn when its centre is covered, and every
+        covered centre lies within the projected points' bounds."""
+        renderer = self.env.renderer
+        h, w = renderer.height, renderer.width
+        n = len(datas)
+        R = np.stack([d.geom_xmat[geoms] for d in datas]).reshape(n, -1, 3, 3)[:, owner]
+        t = np.stack([d.geom_xpos[geoms] for d in datas])[:, owner]
+        world = t + np.einsum("npij,pj->npi", R, points)
+        # The camera is the world's: the modes move the object only.
+        p_cam = renderer.camera_pose(datas[0]).world_to_cam(world)
+        front = np.all(p_cam[..., 2] > 1e-6, axis=1)
+        p_cam[~front] = (0.0, 0.0, 1.0)
+        uv = project(renderer.K, p_cam)
+        lo = np.floor(uv.min(axis=1)).astype(int) - SILHOUETTE_MARGIN_PX
+        hi = np.ceil(uv.max(axis=1)).astype(int) + 1 + SILHOUETTE_MARGIN_PX
+        out = []
+        for k in range(n):
+            if not front[k]:
+                out.append((0, 0, h, w))
+                continue
+            (c0, r0), (c1, r1) = lo[k].tolist(), hi[k].tolist()
+            out.append(
+                (min(max(r0, 0), h), min(max(c0, 0), w), min(max(r1, 0), h), min(max(c1, 0), w))
+            )
+        return out
 
     def close(self) -> None:
         """Nothing to release: the renderer belongs to the env."""
+
+
+def _at_least(lo: int, hi: int, size: int, limit: int) -> tuple[int, int]:
+    """``[lo, hi)`` grown to at least ``size`` within ``[0, limit)`` (``limit >= size``)."""
+    if hi - lo >= size:
+        return lo, hi
+    hi = min(max(hi, lo + size), limit)
+    return max(min(lo, hi - size), 0), hi

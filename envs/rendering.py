@@ -8,7 +8,7 @@ rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the s
 from __future__ import annotations
 
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 import mujoco
 import numpy as np
@@ -48,6 +48,7 @@ class SceneRenderer:
         self.width = width
         self.height = height
         self.option = mujoco.MjvOption()
+        self._group_options: dict[tuple[int, ...], mujoco.MjvOption] = {}
         self._closed = False
 
     @property
@@ -193,6 +194,170 @@ class SceneRenderer:
             mask = lut[np.minimum(ids, lut.size - 1)]
         return mask[::-1] if r._gl_context else mask
 
+    def silhouette_window(
+        self,
+        data: mujoco.MjData,
+        geom_ids: Iterable[int],
+        window: tuple[int, int, int, int],
+        groups: Iterable[int] | None = None,
+    ) -> np.ndarray:
+        """Boolean ``(r1 - r0, c1 - c0)``: :meth:`silhouette` inside the image window
+        ``(r0, c0, r1, c1)`` (rows ``r0:r1``, columns ``c0:c1``, clipped to the image); see
+        :meth:`silhouette_windows`."""
+        return self.silhouette_windows([data], geom_ids, [window], groups)[0]
+
+    def silhouette_windows(
+        self,
+        datas: Sequence[mujoco.MjData],
+        geom_ids: Iterable[int],
+        windows: Sequence[tuple[int, int, int, int]],
+        groups: Iterable[int] | None = None,
+    ) -> list[np.ndarray]:
+        """:meth:`silhouette_window` of each state in ``datas`` in its window, drawn side by
+        side into the offscreen buffer and read back together.
+
+        Each window is drawn by itself at its own resolution: the camera's frustum is
+        narrowed to the window's pixels and the viewport is the window's size, so only its
+        pixels are cleared, rasterised and read. The pixels are those that :meth:`silhouette`
+        draws there up to the rounding of the narrowed projection (no pixel differed on 300
+        random poses of the library's objects). One read-back waits for all the windows that
+        fit the buffer at once (four mode-check windows usually do), instead of one wait per
+        render. Falls back to cropping :meth:`silhouette` if the MuJoCo renderer's internals
+        differ. The mode check draws each candidate in a window around its projected bounds.
+
+        Args:
+            datas: the states to draw.
+            geom_ids: the model geoms whose pixels are wanted.
+            windows: ``(r0, c0, r1, c1)`` per state.
+            groups: as :meth:`silhouette`.
+        """
+        self._check()
+        if len(datas) != len(windows):
+            raise ValueError(
+                f"{len(datas)} datas and {len(windows)} windows; allowed: one window per data"
+            )
+        clipped = [
+            (max(int(r0), 0), max(int(c0), 0), min(int(r1), self.height), min(int(c1), self.width))
+            for r0, c0, r1, c1 in windows
+        ]
+        option = self._group_option(groups)
+        r = self._renderer
+        ctx = getattr(r, "_mjr_context", None)
+        if ctx is None or not hasattr(r, "_gl_context"):
+            wanted_list = list(geom_ids)
+            return [
+                self.silhouette(d, wanted_list, groups)[r0:r1, c0:c1]
+                for d, (r0, c0, r1, c1) in zip(datas, clipped, strict=True)
+            ]
+        wanted = {int(g) for g in geom_ids}
+        out: list[np.ndarray] = [np.zeros((0, 0), dtype=bool)] * len(datas)
+        fb_w, fb_h = int(ctx.offWidth), int(ctx.offHeight)
+        placed: list[tuple[int, int, int, int, int, np.ndarray]] = []  # k, x, y, w, h, lut
+        x = y = shelf = 0
+        for k, (d, (r0, c0, r1, c1)) in enumerate(zip(datas, clipped, strict=True)):
+            h, w = r1 - r0, c1 - c0
+            if h <= 0 or w <= 0:
+                out[k] = np.zeros((max(h, 0), max(w, 0)), dtype=bool)
+                continue
+            if x + w > fb_w:  # next shelf
+                x, y, shelf = 0, y + shelf, 0
+            if y + h > fb_h:  # the buffer is full: read back what it holds
+                self._read_windows(ctx, placed, out)
+                placed, x, y, shelf = [], 0, 0, 0
+            r.update_scene(d, self.camera, option)
+            placed.append((k, x, y, w, h, _segid_lut(r.scene, wanted)))
+            self._draw_window(r, ctx, (r0, c0, r1, c1), mujoco.MjrRect(x, y, w, h))
+            x, shelf = x + w, max(shelf, h)
+        self._read_windows(ctx, placed, out)
+        return out
+
+    def _draw_window(
+        self,
+        r: mujoco.Renderer,
+        ctx: mujoco.MjrContext,
+        window: tuple[int, int, int, int],
+        viewport: mujoco.MjrRect,
+    ) -> None:
+        """Draw the updated scene's id colours of the image ``window`` into ``viewport``."""
+        scene = r.scene
+        r0, c0, r1, c1 = window
+        cams = (scene.camera[0], scene.camera[1])
+        saved_frusta = [
+            (c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams
+        ]
+        for c in cams:
+            # The full image's frustum (MuJoCo's, for a width / height aspect) cut to the
+            # window's pixels; GL's y runs up, image rows down.
+            top, bottom = c.frustum_top, c.frustum_bottom
+            half = (
+                c.frustum_width
+                if c.frustum_width
+                else 0.5 * self.width / self.height * (top - bottom)
+            )
+            px, py = 2.0 * half / self.width, (top - bottom) / self.height
+            left = c.frustum_center - half
+            c.frustum_center = left + px * 0.5 * (c0 + c1)
+            c.frustum_width = px * 0.5 * (c1 - c0)
+            c.frustum_top = top - py * r0
+            c.frustum_bottom = top - py * r1
+        flags = scene.flags
+        saved = flags.copy()
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        try:
+            if r._gl_context:
+                r._gl_context.make_current()
+            mujoco.mjr_render(viewport, scene, ctx)
+        finally:
+            flags[:] = saved
+            for c, f in zip(cams, saved_frusta, strict=True):
+                c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = f
+
+    def _read_windows(
+        self,
+        ctx: mujoco.MjrContext,
+        placed: list[tuple[int, int, int, int, int, np.ndarray]],
+        out: list[np.ndarray],
+    ) -> None:
+        """Read the drawn windows ``placed`` back into ``out`` (one wait for all of them)."""
+        if not placed:
+            return
+        width = max(x + w for _, x, _, w, _, _ in placed)
+        height = max(y + h for _, _, y, _, h, _ in placed)
+        buf = np.empty((height, width, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(buf, None, mujoco.MjrRect(0, 0, width, height), ctx)
+        flipped = bool(self._renderer._gl_context)
+        for k, x, y, w, h, lut in placed:
+            tile = buf[y : y + h, x : x + w]
+            if lut.size <= 256:  # every id colour fits the red channel
+                mask = lut[tile[..., 0]]
+            else:
+                seg = tile.astype(np.int32)
+                ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
+                mask = lut[np.minimum(ids, lut.size - 1)]
+            # GL rows count from the bottom.
+            out[k] = np.ascontiguousarray(mask[::-1]) if flipped else mask
+
+    def _group_option(self, groups: Iterable[int] | None) -> mujoco.MjvOption:
+        """:attr:`option`, or a cached option that shows only the geom ``groups``."""
+        if groups is None:
+            return self.option
+        key = tuple(groups)
+        option = self._group_options.get(key)
+        if option is None:
+            option = mujoco.MjvOption()
+            option.geomgroup[:] = 0
+            for g in key:
+                if not (isinstance(g, (int, np.integer)) and 0 <= g < len(option.geomgroup)):
+                    raise ValueError(
+                        f"geom group {g!r} is not allowed: groups are ints 0..{len(option.geomgroup) - 1}"
+                    )
+                option.geomgroup[int(g)] = 1
+            self._group_options[key] = option
+        return option
+
     def close(self) -> None:
         if not self._closed:
             if self._gl is not None and self._gl_pid == os.getpid():
@@ -205,3 +370,15 @@ class SceneRenderer:
             self.close()
         except Exception:
             pass
+
+
+def _segid_lut(scene: mujoco.MjvScene, wanted: set[int]) -> np.ndarray:
+    """Boolean lookup table over id colours (0 = background, ``segid + 1`` = a scene geom):
+    True for the scene geoms drawn for the model geoms ``wanted``."""
+    lut = np.zeros(max(scene.ngeom + 2, 256), dtype=bool)
+    geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+    for i in range(scene.ngeom):
+        g = scene.geoms[i]
+        if g.segid >= 0 and g.objtype == geom_type and g.objid in wanted:
+            lut[g.segid + 1] = True
+    return lut

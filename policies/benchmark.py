@@ -3,6 +3,12 @@
 Every figure is a median over repeated runs after a warm-up, measured in this process; ratios
 (``*_speedup*``, ``*_over_*``) come from the same run. ``perception_ms_per_frame`` and the
 estimator latencies run on one core (``torch.set_num_threads(1)``), as the targets state.
+
+Machines differ by up to 2x in absolute speed, so perception is also reported against its
+floor measured in the same loop (:func:`perception_breakdown`): one 128 px render of the
+perception camera, one estimator pass (detector + crop pose stage for the top detection) and
+Algorithm 1's analysis without the mode check. ``perception_over_floor`` is the frame's
+time over that floor; the ``perception_*_ms`` figures say where the rest goes.
 """
 
 from __future__ import annotations
@@ -20,8 +26,9 @@ from ambigrasp.perception.benchmark import median_ms
 
 TARGETS: dict[str, tuple[str, float]] = {
     "perception_ms_per_frame": ("<=", 15.0),
+    "perception_over_floor": ("<=", 1.3),  # issue 17
     "meanshift_speedup_vs_sklearn": (">=", 50.0),
-    "grasp_multi_over_oracle_throughput": (">=", 0.5),
+    "grasp_multi_over_oracle_throughput": (">=", 0.7),  # issue 17 (was 0.5)
     "lift_steps_per_s": (">=", 1000.0),
     "analysis_ms_m30": ("<=", 1.0),
     "estimator_algorithm1_ms_m30": ("<=", 10.0),  # issue 4's estimator target
@@ -34,6 +41,14 @@ UNITS: dict[str, str] = {
     "estimator_ms_m30": "ms/image",
     "analysis_ms_m30": "ms/set",
     "perception_ms_per_frame": "ms/frame",
+    "perception_floor_ms": "ms/frame",
+    "perception_over_floor": "x",
+    "perception_render_ms": "ms/frame",
+    "perception_detect_ms": "ms/frame",
+    "perception_pose_stage_ms": "ms/frame",
+    "perception_analysis_ms": "ms/frame",
+    "perception_mode_check_render_ms": "ms/frame",
+    "perception_mode_check_score_ms": "ms/frame",
     "estimator_algorithm1_ms_m30": "ms/image",
     "estimator_algorithm1_photometric_ms_m30": "ms/image",
     "meanshift_speedup_vs_sklearn": "x",
@@ -112,6 +127,106 @@ def _estimator(kind: str):
     return Estimator(MultiHypothesisSSD(cfg).eval(), cfg), False
 
 
+BREAKDOWN = (
+    "perception_render_ms",
+    "perception_detect_ms",
+    "perception_pose_stage_ms",
+    "perception_analysis_ms",
+    "perception_mode_check_render_ms",
+    "perception_mode_check_score_ms",
+)
+"""The stages of :func:`perception_breakdown`; the pose stage is part of the detection."""
+
+
+def perception_breakdown(
+    perceiver: Any, env: Any, repeats: int, target: str = "box", warmup: int = 3
+) -> dict[str, float]:
+    """Per-stage medians (ms) of the envs' perception of ``env``'s current scene, every stage
+    timed in the same loop iteration on a fresh render, so that a busy machine slows all of
+    them alike.
+
+    Returns ``perception_ms_per_frame`` (render + :meth:`EstimatorPerceiver.perceive`, as
+    the env perceives), the :data:`BREAKDOWN` stages, ``perception_floor_ms`` (render +
+    detect + analysis: what perception cannot do without) and ``perception_over_floor``
+    (the frame's median over the floor's).
+
+    Args:
+        perceiver: an :class:`~ambigrasp.envs.estimator_perception.EstimatorPerceiver` of
+            ``env`` (its mode check is timed as configured: contour renders and scoring).
+        env: a reset perceiving env (its scene, renderer and perception camera).
+        repeats: loop iterations (medians over them), after ``warmup`` untimed ones.
+        target: the object perceived (the scene's object).
+    """
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+    renderer, data = env.renderer, env.scene.data
+    K = renderer.K
+    cam = renderer.camera_pose(data)
+    est = perceiver.estimator
+    pc = time.perf_counter
+    samples: dict[str, list[float]] = {k: [] for k in ("frame", *BREAKDOWN)}
+    for i in range(warmup + repeats):
+        t0 = pc()
+        image = renderer.rgb(data)
+        t1 = pc()
+        dets = perceiver.detect(image, K)
+        t2 = pc()
+        if not dets:
+            raise ValueError(f"nothing detected in env's scene of {target!r}: no frame to time")
+        det = max(dets, key=lambda d: d.score)
+        pose_stage_s = _pose_stage_seconds(perceiver.detector, image, det)
+        t3 = pc()
+        ps = est.analyze(det, K, None)
+        t4 = pc()
+        # The mode check, as Algorithm 1 runs it: on the modes of an ambiguous set only.
+        checked = len(ps.modes) > 1 or bool(ps.ambiguous)
+        sil = perceiver.mode_silhouettes(cam, target, ps.modes, ps.mode_translations_m)
+        t5 = pc()
+        perceiver.contour_scores(image, sil, len(ps.modes))
+        t6 = pc()
+        perceiver.perceive(renderer.rgb(data), K, cam, target)
+        t7 = pc()
+        if i < warmup:
+            continue
+        samples["frame"].append(t7 - t6)
+        samples["perception_render_ms"].append(t1 - t0)
+        samples["perception_detect_ms"].append(t2 - t1)
+        samples["perception_pose_stage_ms"].append(pose_stage_s)
+        samples["perception_analysis_ms"].append(t4 - t3)
+        samples["perception_mode_check_render_ms"].append(t5 - t4 if checked else 0.0)
+        samples["perception_mode_check_score_ms"].append(t6 - t5 if checked else 0.0)
+    out = {k: 1e3 * float(np.median(v)) for k, v in samples.items() if k != "frame"}
+    out["perception_ms_per_frame"] = 1e3 * float(np.median(samples["frame"]))
+    out["perception_floor_ms"] = (
+        out["perception_render_ms"] + out["perception_detect_ms"] + out["perception_analysis_ms"]
+    )
+    out["perception_over_floor"] = out["perception_ms_per_frame"] / out["perception_floor_ms"]
+    return out
+
+
+def _pose_stage_seconds(detector: Any, image: np.ndarray, det: Any) -> float:
+    """Seconds of the crop pose stage (crop + network) on ``det``'s box, as
+    ``Estimator.detect`` runs it for the top detection; 0.0 for an estimator without one."""
+    import torch
+
+    from ambigrasp.perception.inference import fixed_threads
+    from ambigrasp.perception.model import preprocess
+    from ambigrasp.perception.pose_stage import crop_boxes
+
+    stage = detector.pose_stage
+    if stage is None:
+        return 0.0
+    dev = detector.device
+    t0 = time.perf_counter()
+    with torch.inference_mode(), fixed_threads(detector.num_threads):
+        x = preprocess(torch.from_numpy(np.ascontiguousarray(image[None])).to(dev))
+        box = torch.as_tensor(np.asarray(det.box_xyxy, np.float32)[None], device=dev)
+        index = torch.zeros(1, dtype=torch.long, device=dev)
+        crops, _ = crop_boxes(x, index, box, stage.config.crop_size, stage.config.context)
+        stage(crops, torch.tensor([det.class_id], device=dev))
+    return time.perf_counter() - t0
+
+
 def bench_rendering(quick: bool) -> dict[str, float]:
     from ambigrasp.envs.grasp import GraspEnv
     from ambigrasp.envs.rendering import SceneRenderer
@@ -160,11 +275,8 @@ def bench_perception(quick: bool) -> dict[str, float]:
     cam = env.renderer.camera_pose(env.scene.data)
     K = env.renderer.K
 
-    def frame() -> None:
-        img = env.renderer.rgb(env.scene.data)
-        perceiver.perceive(img, K, cam, "box")
-
-    out["perception_ms_per_frame"] = median_ms(frame, reps)
+    # The frame (render + perception) and, in the same loop, its floor and breakdown.
+    out.update(perception_breakdown(perceiver, env, reps))
     # Issue 4's figure: CNN + Algorithm 1 on a given image (the camera render excluded, the
     # mode check's silhouette renders included).
     # 3x the repetitions: this figure has a target, and a 20-sample median on a shared

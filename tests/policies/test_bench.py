@@ -20,6 +20,9 @@ REQUIRED = (
     "estimator_ms_m30",
     "analysis_ms_m30",
     "perception_ms_per_frame",
+    "perception_floor_ms",
+    "perception_over_floor",
+    *B.BREAKDOWN,
     "meanshift_speedup_vs_sklearn",
     "grasp_steps_per_s_oracle",
     "grasp_steps_per_s_multi",
@@ -51,9 +54,13 @@ def test_run_bench_reports_every_figure_with_units_and_targets(
     result = B.run_bench(quick=True)
     assert set(REQUIRED) <= set(result["figures"])
     assert all(result["units"][n] for n in REQUIRED)
+    assert result["units"]["perception_over_floor"] == "x"
+    assert all(result["units"][n] == "ms/frame" for n in B.BREAKDOWN)
     t = result["targets"]
     assert set(t) == set(B.TARGETS)
     assert t["perception_ms_per_frame"] == {"op": "<=", "target": 15.0, "met": False}
+    assert t["perception_over_floor"] == {"op": "<=", "target": 1.3, "met": True}
+    assert t["grasp_multi_over_oracle_throughput"]["target"] == 0.7
     assert t["lift_steps_per_s"]["met"] is True  # >= is inclusive
     assert t["analysis_ms_m30"]["met"] is True and t["meanshift_speedup_vs_sklearn"]["met"] is False
     assert "MISSED" in B.format_table(result)
@@ -81,6 +88,16 @@ def test_perception_figures_are_measured_on_the_shipped_estimators() -> None:
     ):
         assert math.isfinite(fig[name]) and fig[name] > 0, name
     assert fig["estimators_trained"] == 1.0  # the shipped checkpoints, not stand-ins
+    # Issue 17: the frame against its floor measured in the same loop, and where the rest goes.
+    for name in ("perception_floor_ms", "perception_over_floor", *B.BREAKDOWN):
+        assert math.isfinite(fig[name]) and fig[name] >= 0, name
+    floor = fig["perception_render_ms"] + fig["perception_detect_ms"]
+    floor += fig["perception_analysis_ms"]
+    assert fig["perception_floor_ms"] == pytest.approx(floor)
+    assert fig["perception_over_floor"] == pytest.approx(fig["perception_ms_per_frame"] / floor)
+    # The bench scene is an ambiguous box: its frame runs the mode check.
+    assert fig["perception_mode_check_render_ms"] > 0 and fig["perception_mode_check_score_ms"] > 0
+    assert fig["perception_pose_stage_ms"] > 0  # the shipped estimators have a pose stage
     # A frame is the render plus CNN + Algorithm 1 on it: never cheaper than the CNN alone.
     assert fig["perception_ms_per_frame"] > fig["estimator_ms_m30"]
     # The photometric check adds an RGB render per verified mode to the contour check's work.
