@@ -38,7 +38,7 @@ import numpy as np
 
 from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
-from ambigrasp.policies.evaluate import run_episode, wilson_interval
+from ambigrasp.policies.evaluate import run_episode, success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells
 
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
@@ -453,30 +453,15 @@ def plot_ablation(rows: Sequence[dict[str, Any]], cfg: AblationConfig, path: Pat
         squeeze=False,
         sharex=True,
     )
-    width = 0.8 / len(cfg.policies)
     x = np.arange(len(groups))
     for ax, object_ in zip(axes[:, 0], cfg.objects, strict=True):
-        for j, policy in enumerate(cfg.policies):
-            rate, lo_err, hi_err = [], [], []
-            for perception, frame in groups:
-                s, n = pool.get((object_, perception, frame, policy), (0, 0))
-                if n == 0:
-                    rate.append(np.nan)
-                    lo_err.append(0.0)
-                    hi_err.append(0.0)
-                    continue
-                lo, hi = wilson_interval(s, n)
-                rate.append(s / n)
-                lo_err.append(max(0.0, s / n - lo))  # Wilson bounds can miss p by 1 ulp
-                hi_err.append(max(0.0, hi - s / n))
-            ax.bar(
-                x + (j - (len(cfg.policies) - 1) / 2) * width,
-                rate,
-                width,
-                yerr=[lo_err, hi_err],
-                capsize=2,
-                label=policy,
-            )
+        success_bars(
+            ax,
+            [
+                (policy, [pool.get((object_, p, f, policy), (0, 0)) for p, f in groups])
+                for policy in cfg.policies
+            ],
+        )
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("success")
         ax.set_title(object_, fontsize=10)

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ambigrasp.fileio import write_bytes_atomic, write_json_atomic, write_text_atomic
-from ambigrasp.policies.evaluate import wilson_interval
+from ambigrasp.policies.evaluate import success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells
 
 ENV_ID = "ambigrasp/ActiveGrasp-v0"
@@ -357,30 +357,16 @@ def plot_active(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig, path:
     fig, axes = plt.subplots(
         1, len(cfg.cases), figsize=(2.6 * len(cfg.cases), 3.2), squeeze=False, sharey=True
     )
-    width = 0.8 / len(cfg.policies)
     x = np.arange(len(cfg.perceptions))
     for ax, (obj, task) in zip(axes[0], cfg.cases, strict=True):
-        for j, policy in enumerate(cfg.policies):
-            rate, lo_err, hi_err = [], [], []
+        series = []
+        for policy in cfg.policies:
+            counts = []
             for perception in cfg.perceptions:
                 r = by.get((obj, task, perception, policy))
-                if r is None:
-                    rate.append(np.nan)
-                    lo_err.append(0.0)
-                    hi_err.append(0.0)
-                    continue
-                lo, hi = r["ci95"]
-                rate.append(r["success_rate"])
-                lo_err.append(max(0.0, r["success_rate"] - lo))
-                hi_err.append(max(0.0, hi - r["success_rate"]))
-            ax.bar(
-                x + (j - (len(cfg.policies) - 1) / 2) * width,
-                rate,
-                width,
-                yerr=[lo_err, hi_err],
-                capsize=2,
-                label=policy,
-            )
+                counts.append((r["successes"], r["episodes"]) if r else (0, 0))
+            series.append((policy, counts))
+        success_bars(ax, series)
         ax.set_xticks(x, list(cfg.perceptions), fontsize=8)
         ax.set_title(f"{obj}\n{task}", fontsize=9)
         ax.set_ylim(0, 1.05)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -46,6 +47,27 @@ class EvalResult:
 
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
+
+
+def success_bars(ax: Any, series: Sequence[tuple[str, Sequence[tuple[int, int]]]]) -> None:
+    """Grouped bars of success rates with 95% Wilson-interval error bars on a matplotlib
+    ``ax``: one bar series per ``(label, [(successes, episodes) per group])``; a group with
+    0 episodes leaves a gap. The groups sit at x = 0, 1, ..."""
+    width = 0.8 / max(1, len(series))
+    for j, (label, counts) in enumerate(series):
+        rate, lo_err, hi_err = [], [], []
+        for s, n in counts:
+            if n == 0:
+                rate.append(np.nan)
+                lo_err.append(0.0)
+                hi_err.append(0.0)
+                continue
+            lo, hi = wilson_interval(s, n)
+            rate.append(s / n)
+            lo_err.append(max(0.0, s / n - lo))  # Wilson bounds can miss p by 1 ulp
+            hi_err.append(max(0.0, hi - s / n))
+        x = np.arange(len(counts)) + (j - (len(series) - 1) / 2) * width
+        ax.bar(x, rate, width, yerr=[lo_err, hi_err], capsize=2, label=label)
 
 
 def run_episode(env: gym.Env, policy: Policy, seed: int) -> bool:
