@@ -127,16 +127,21 @@ def place_on_support(
         ok = (scale > 0) & (rest_tilt_rad(obj, R) <= max_tilt_rad)
         return np.where(ok[:, None], c + np.where(ok, scale, 1.0)[:, None] * ray, positions)
 
-    modes = snap(ps.modes, ps.mode_translations_m)
+    # One pass over every rotation: the hypotheses, the modes and (unless it is its best
+    # mode, Algorithm 1's usual case, which is then placed once, not twice) the robust pose.
+    m, k = len(ps.hypotheses), len(ps.modes)
     robust_is_mode = np.array_equal(ps.translation_m, ps.mode_translations_m[ps.best_mode])
+    quats = [ps.hypotheses, ps.modes] + ([] if robust_is_mode else [ps.rotation[None]])
+    positions = [ps.translations_m, ps.mode_translations_m]
+    if not robust_is_mode:
+        positions.append(ps.translation_m[None])
+    placed = snap(np.concatenate(quats), np.concatenate(positions))
+    modes = placed[m : m + k]
     return dataclasses.replace(
         ps,
-        translations_m=snap(ps.hypotheses, ps.translations_m),
+        translations_m=placed[:m],
         mode_translations_m=modes,
-        # The robust pose is its best mode (Algorithm 1): placed once, not twice.
-        translation_m=modes[ps.best_mode]
-        if robust_is_mode
-        else snap(ps.rotation[None], ps.translation_m[None])[0],
+        translation_m=modes[ps.best_mode].copy() if robust_is_mode else placed[m + k],
     )
 
 
