@@ -3,8 +3,11 @@
 Two formats:
 
 * The exported estimator, ``<stem>.safetensors`` (model weights and BatchNorm buffers) beside
-  ``<stem>.json`` (format version, :class:`~.model.EstimatorConfig`, class names, the command
-  that trained it, its metrics). :func:`save_estimator` / :func:`load_estimator`.
+  ``<stem>.json`` (format version, :class:`~.config.EstimatorConfig`, class names, the command
+  that trained it, its metrics). :func:`save_estimator` / :func:`load_estimator`. The config
+  is written in its version 2 (architecture at the top level, the Algorithm 1 settings under
+  ``"analysis"``); the flat version 1 of older files (the shipped checkpoints) loads to the
+  same config.
 * The training state, a directory ``<out>/checkpoints/step-XXXXXXXX/`` with ``state.safetensors``
   (model, Adam moments, torch RNG state) and ``state.json`` (step, configs, optimizer param
   groups and the index of its flattened state, numpy RNG states), published by an atomic

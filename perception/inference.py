@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, NamedTuple
 
@@ -22,12 +23,12 @@ import torch
 import torch.nn.functional as F
 
 from .anchors import batched_nms, decode_boxes, decode_centers
+from .config import ANALYSIS_FIELDS, ARCHITECTURE_FIELDS, AnalysisConfig
 from .device import resolve_device
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, to_camera
 
 __all__ = [
-    "INFERENCE_FIELDS",
     "PERCEPTION_THREADS",
     "Candidates",
     "Estimator",
@@ -36,22 +37,19 @@ __all__ = [
     "select_candidates",
 ]
 
-INFERENCE_FIELDS = frozenset(
-    {
-        "score_threshold",
-        "nms_iou",
-        "pre_nms_top_k",
-        "max_detections",
-        "ambiguity_threshold",
-        "meanshift_bandwidth",
-        "cluster_unambiguous",
-        "mode_check",
-        "ambiguity_test",
-        "equivalence_threshold",
-        "extra",
-    }
-)
-"""EstimatorConfig fields that change decoding or analysis, not the network's weights."""
+
+def __getattr__(name: str) -> Any:
+    # INFERENCE_FIELDS: deprecated for one release (the fields are AnalysisConfig's now).
+    if name == "INFERENCE_FIELDS":
+        warnings.warn(
+            "ambigrasp.perception.inference.INFERENCE_FIELDS is deprecated: the settings that "
+            "do not change the weights are the fields of EstimatorConfig.analysis; use "
+            "ambigrasp.perception.config.ANALYSIS_FIELDS (or dataclasses.fields(AnalysisConfig))",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return frozenset(ANALYSIS_FIELDS)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class RawDetection(NamedTuple):
@@ -96,22 +94,23 @@ def select_candidates(
         box_offsets: ``(B, A, 4)`` SSD offsets.
         center_offsets: ``(B, A, 2)`` object-origin offsets.
         anchors: ``(A, 4)`` cxcywh anchors, pixels.
-        config: thresholds and variances.
+        config: the box variances (architecture) and the thresholds (``config.analysis``).
 
     Returns:
         :class:`Candidates`, grouped by image and within an image by decreasing score.
     """
+    settings = config.analysis
     probs = F.softmax(logits, dim=-1)[..., 1:]  # (B, A, C)
     b, _, c = probs.shape
     out: list[tuple[torch.Tensor, ...]] = []
     for i in range(b):
         p = probs[i].reshape(-1)
-        keep = torch.nonzero(p >= config.score_threshold).squeeze(1)
-        if keep.numel() > config.pre_nms_top_k:
-            keep = keep[torch.topk(p[keep], config.pre_nms_top_k).indices]
+        keep = torch.nonzero(p >= settings.score_threshold).squeeze(1)
+        if keep.numel() > settings.pre_nms_top_k:
+            keep = keep[torch.topk(p[keep], settings.pre_nms_top_k).indices]
         anchor_idx, cls = keep // c, keep % c
         boxes = decode_boxes(box_offsets[i, anchor_idx], anchors[anchor_idx], config.box_variances)
-        kept = batched_nms(boxes, p[keep], cls, config.nms_iou)[: config.max_detections]
+        kept = batched_nms(boxes, p[keep], cls, settings.nms_iou)[: settings.max_detections]
         anchor_idx, cls = anchor_idx[kept], cls[kept]
         centers = decode_centers(
             center_offsets[i, anchor_idx], anchors[anchor_idx], config.box_variances[0]
@@ -175,8 +174,8 @@ class Estimator:
         config: EstimatorConfig | None = None,
         pose_stage: CropPoseNet | None = None,
     ) -> None:
-        """Wrap ``model``; ``config`` may differ from the model's in the inference settings
-        (:data:`INFERENCE_FIELDS`: thresholds, NMS, top-k, pose-set analysis) only.
+        """Wrap ``model``; ``config`` may differ from the model's in its ``analysis``
+        (thresholds, NMS, top-k, pose-set analysis: :class:`~.config.AnalysisConfig`) only.
 
         With ``pose_stage`` (:mod:`.pose_stage`) the M hypotheses of every detection come from
         the crop pose stage (crop around the detected box, the detected class's slots,
@@ -184,14 +183,12 @@ class Estimator:
         object origin); the SSD's own pose branch is then not run."""
         self.config = config if config is not None else model.config
         differ = [
-            f
-            for f in type(self.config).__dataclass_fields__
-            if f not in INFERENCE_FIELDS and getattr(self.config, f) != getattr(model.config, f)
+            f for f in ARCHITECTURE_FIELDS if getattr(self.config, f) != getattr(model.config, f)
         ]
         if differ:
             raise ValueError(
                 f"config differs from the model's in architecture fields {differ}; allowed: "
-                f"differences in {sorted(INFERENCE_FIELDS)} only"
+                "differences in its analysis settings (EstimatorConfig.analysis) only"
             )
         self.model = model.eval()
         self.pose_stage = pose_stage.eval() if pose_stage is not None else None
@@ -227,14 +224,35 @@ class Estimator:
                 self.pose_stage.to(dev)
         return self
 
-    def replace(self, **changes: Any) -> Estimator:
-        """The same network with inference settings changed, e.g.
-        ``est.replace(score_threshold=0.3, ambiguity_threshold=0.15)``."""
-        bad = sorted(set(changes) - INFERENCE_FIELDS)
-        if bad:
-            raise ValueError(f"cannot replace {bad}; allowed: {sorted(INFERENCE_FIELDS)}")
+    def replace(self, analysis: AnalysisConfig | None = None, **changes: Any) -> Estimator:
+        """The same networks with other analysis settings (:class:`~.config.AnalysisConfig`),
+        e.g. ``est.replace(score_threshold=0.3, ambiguity_threshold=0.15)``, or
+        ``est.replace(analysis=other_analysis)``; ``changes`` apply on top of ``analysis``
+        (default: this estimator's) and are validated together.
+
+        Raises:
+            ValueError: an architecture field (the weights depend on it: retrain instead), an
+                unknown name, or settings that are invalid together (the message says which).
+        """
+        base = self.config.analysis if analysis is None else analysis
+        if not isinstance(base, AnalysisConfig):
+            raise ValueError(f"analysis={base!r}; allowed: an AnalysisConfig or None")
+        arch = sorted(set(changes) & set(ARCHITECTURE_FIELDS))
+        if arch:
+            raise ValueError(
+                f"cannot replace {arch}: architecture fields, which the weights depend on "
+                f"(retrain instead); allowed: the analysis settings {list(ANALYSIS_FIELDS)}"
+            )
+        unknown = sorted(set(changes) - set(ANALYSIS_FIELDS))
+        if unknown:
+            raise ValueError(
+                f"cannot replace {unknown}: not EstimatorConfig fields; allowed: the analysis "
+                f"settings {list(ANALYSIS_FIELDS)}"
+            )
         return Estimator(
-            self.model, dataclasses.replace(self.config, **changes), pose_stage=self.pose_stage
+            self.model,
+            dataclasses.replace(self.config, analysis=base.replace(**changes)),
+            pose_stage=self.pose_stage,
         )
 
     @property
@@ -373,7 +391,7 @@ class Estimator:
         test; camera frame."""
         from .poseset import analyze_hypotheses
 
-        cfg = self.config
+        cfg = self.config.analysis
         return analyze_hypotheses(
             detection.quaternions,
             detection.depths_m,
@@ -386,7 +404,7 @@ class Estimator:
             score=detection.score,
             box_xyxy=detection.box_xyxy,
             cluster_unambiguous=cfg.cluster_unambiguous,
-            ambiguity_test=cfg.ambiguity_test,  # type: ignore[arg-type]
+            ambiguity_test=cfg.ambiguity_test,
             equivalence_threshold=cfg.equivalence_threshold,
         )
 

@@ -31,8 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass, field
-from typing import Any, Literal, NamedTuple, cast, get_args
+from typing import NamedTuple, cast
 
 import torch
 import torch.nn.functional as F
@@ -40,215 +39,29 @@ from torch import nn
 
 from .anchors import generate_anchors
 
+# The configs live in the torch-free :mod:`.config`; imported from here as well.
+from .config import (
+    ANALYSIS_FIELDS,
+    ARCHITECTURE_FIELDS,
+    DEFAULT_POSE_HIDDEN,
+    MODE_CHECKS,
+    AnalysisConfig,
+    EstimatorConfig,
+    ModeCheckName,
+)
+
 __all__ = [
+    "ANALYSIS_FIELDS",
+    "ARCHITECTURE_FIELDS",
     "DEFAULT_POSE_HIDDEN",
     "MODE_CHECKS",
+    "AnalysisConfig",
     "EstimatorConfig",
     "ModeCheckName",
     "ModelOutput",
     "MultiHypothesisSSD",
     "preprocess",
 ]
-
-DEFAULT_POSE_HIDDEN: tuple[int, ...] = (256, 256)
-"""The pose branch of new trainings and of the shipped checkpoints (``EstimatorConfig``'s own
-default stays ``()``, the linear head, so that JSONs written before the field load as such)."""
-
-ModeCheckName = Literal["contour", "photometric"]
-"""How Algorithm 1's best mode is chosen against the image (``EstimatorConfig.mode_check``)."""
-MODE_CHECKS: tuple[str, ...] = get_args(ModeCheckName)
-"""Allowed ``EstimatorConfig.mode_check`` values."""
-
-_CONFIG_VERSION = 1
-
-
-def _check_range(name: str, value: float, low: float, high: float) -> None:
-    if not (low <= value <= high):
-        raise ValueError(f"{name}={value!r} is out of range; allowed: [{low}, {high}]")
-
-
-@dataclass(frozen=True)
-class EstimatorConfig:
-    """Architecture and inference settings of the estimator; JSON round-trips via
-    :meth:`to_dict` / :meth:`from_dict` and is stored beside every checkpoint.
-
-    Lengths are pixels of the network input unless the name says otherwise.
-    """
-
-    num_classes: int
-    """Number of object classes C (background is added internally)."""
-    class_names: tuple[str, ...]
-    """One name per class, index = class id."""
-    image_size: int = 128
-    """Side of the square RGB input, pixels (multiple of ``2 ** len(widths)``)."""
-    num_hypotheses: int = 30
-    """M, the number of pose hypotheses per anchor (M = 1 is the single-hypothesis baseline)."""
-    widths: tuple[int, ...] = (16, 32, 64, 96, 128)
-    """Channels of each backbone stage; every stage halves the resolution."""
-    head_width: int = 64
-    """Channels of the top-down pathway and of the prediction heads."""
-    pose_hidden: tuple[int, ...] = ()
-    """Widths of the hidden layers (1x1 conv + ReLU, per feature map) of the pose branch
-    before its predictor; empty = a linear 1x1 predictor, as SSD's heads (see the class)."""
-    anchor_sizes: tuple[tuple[float, ...], ...] = ((16.0, 24.0), (32.0, 48.0), (64.0, 96.0))
-    """Square anchor sides per feature map, for the last ``len(anchor_sizes)`` stages."""
-    aspect_ratios: tuple[float, ...] = (2.0, 0.5)
-    """Extra anchor shapes (width / height) at every cell, see :func:`generate_anchors`."""
-    box_variances: tuple[float, float] = (0.1, 0.2)
-    """SSD variances of the centre and size offsets."""
-    depth_variance: float = 0.2
-    """Variance of the log-depth offset."""
-    depth_reference_m: float = 0.5
-    """Depth prior: an anchor of ``depth_reference_px`` side predicts this depth at offset 0."""
-    depth_reference_px: float = 32.0
-    """See ``depth_reference_m``."""
-    match_iou: float = 0.5
-    """IoU at which an anchor is a positive for a ground-truth box (training)."""
-    score_threshold: float = 0.5
-    """Class confidence a detection needs (Algorithm 1's threshold)."""
-    nms_iou: float = 0.45
-    """IoU above which class-wise NMS suppresses the lower-scoring box."""
-    pre_nms_top_k: int = 100
-    """Candidates per image kept before NMS."""
-    max_detections: int = 10
-    """Detections per image kept after NMS."""
-    ambiguity_threshold: float = 0.2
-    """Threshold of the pose-set ambiguity test on the normalised sigma_2 (see
-    ``ambiguity.is_ambiguous``; calibrate on validation renders and record it here)."""
-    meanshift_bandwidth: float = 0.5
-    """Mean-shift bandwidth, radians of rotation angle."""
-    cluster_unambiguous: bool = False
-    """Take the pose from the mean-shift modes (and the mode check) also for sets the
-    ambiguity test calls unambiguous (``analyze_hypotheses``); False is the paper's
-    Algorithm 1."""
-    mode_check: str = "contour"
-    """How the envs and the evaluation score each mode against the image (Algorithm 1's best
-    mode): ``"contour"`` is the paper's contour check (silhouette edges against image
-    gradients, :func:`~.verify.edge_score`); ``"photometric"`` compares the camera image with
-    a render of the scene at each mode (:func:`~.verify.photometric_check`), which also sees
-    the object's inside and lets the renders be compared with each other."""
-    ambiguity_test: str = "pca"
-    """``"pca"``: the paper's test on the hypotheses' singular values (``ambiguity_threshold``);
-    ``"render"``: ambiguous when another mode renders like the best one (needs
-    ``mode_check="photometric"``; see ``poseset.analyze_hypotheses``)."""
-    equivalence_threshold: float = 0.95
-    """Render test: agreement of two modes' renders above which they give the same image
-    (calibrated on validation renders with ground-truth labels, like ``ambiguity_threshold``)."""
-    extra: dict[str, Any] = field(default_factory=dict)
-    """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.num_classes, int) or self.num_classes < 1:
-            raise ValueError(f"num_classes={self.num_classes!r}; allowed: an integer >= 1")
-        object.__setattr__(self, "class_names", tuple(str(c) for c in self.class_names))
-        if len(self.class_names) != self.num_classes:
-            raise ValueError(
-                f"class_names has {len(self.class_names)} entries {self.class_names!r}; "
-                f"allowed: exactly num_classes={self.num_classes}"
-            )
-        if not isinstance(self.num_hypotheses, int) or not 1 <= self.num_hypotheses <= 256:
-            raise ValueError(
-                f"num_hypotheses={self.num_hypotheses!r}; allowed: integer in [1, 256]"
-            )
-        object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
-        object.__setattr__(
-            self, "anchor_sizes", tuple(tuple(float(s) for s in lv) for lv in self.anchor_sizes)
-        )
-        object.__setattr__(self, "aspect_ratios", tuple(float(r) for r in self.aspect_ratios))
-        object.__setattr__(self, "box_variances", tuple(float(v) for v in self.box_variances))
-        if not 2 <= len(self.widths) <= 8 or any(w < 4 or w > 1024 for w in self.widths):
-            raise ValueError(
-                f"widths={self.widths!r}; allowed: 2 to 8 stage widths, each in [4, 1024]"
-            )
-        _check_range("head_width", self.head_width, 4, 1024)
-        object.__setattr__(self, "pose_hidden", tuple(int(w) for w in self.pose_hidden))
-        if len(self.pose_hidden) > 4 or any(not 4 <= w <= 4096 for w in self.pose_hidden):
-            raise ValueError(
-                f"pose_hidden={self.pose_hidden!r}; allowed: up to 4 layer widths, each in "
-                "[4, 4096]"
-            )
-        if not 1 <= len(self.anchor_sizes) <= len(self.widths):
-            raise ValueError(
-                f"anchor_sizes has {len(self.anchor_sizes)} levels; allowed: 1 to "
-                f"len(widths)={len(self.widths)}"
-            )
-        for level in self.anchor_sizes:
-            if not level or any(s <= 0 for s in level):
-                raise ValueError(
-                    f"anchor_sizes={self.anchor_sizes!r}; allowed: a non-empty tuple of "
-                    "positive sizes per level"
-                )
-        if any(r <= 0 for r in self.aspect_ratios):
-            raise ValueError(f"aspect_ratios={self.aspect_ratios!r}; allowed: positive ratios")
-        divisor = 2 ** len(self.widths)
-        if self.image_size % divisor or not 16 <= self.image_size <= 1024:
-            raise ValueError(
-                f"image_size={self.image_size!r}; allowed: a multiple of {divisor} "
-                "(2 ** len(widths)) in [16, 1024]"
-            )
-        if len(self.box_variances) != 2 or any(v <= 0 for v in self.box_variances):
-            raise ValueError(f"box_variances={self.box_variances!r}; allowed: two positive floats")
-        _check_range("depth_variance", self.depth_variance, 1e-3, 10.0)
-        _check_range("depth_reference_m", self.depth_reference_m, 1e-3, 1e3)
-        _check_range("depth_reference_px", self.depth_reference_px, 1e-3, 1e4)
-        _check_range("match_iou", self.match_iou, 0.05, 0.95)
-        _check_range("score_threshold", self.score_threshold, 0.0, 1.0)
-        _check_range("nms_iou", self.nms_iou, 0.0, 1.0)
-        _check_range("pre_nms_top_k", self.pre_nms_top_k, 1, 100_000)
-        _check_range("max_detections", self.max_detections, 1, 10_000)
-        _check_range("ambiguity_threshold", self.ambiguity_threshold, 0.0, math.sqrt(0.5))
-        _check_range("meanshift_bandwidth", self.meanshift_bandwidth, 1e-4, math.pi)
-        if self.mode_check not in MODE_CHECKS:
-            raise ValueError(f"mode_check={self.mode_check!r}; allowed: {list(MODE_CHECKS)}")
-        if self.ambiguity_test not in ("pca", "render"):
-            raise ValueError(f"ambiguity_test={self.ambiguity_test!r}; allowed: ['pca', 'render']")
-        if self.ambiguity_test == "render" and self.mode_check != "photometric":
-            raise ValueError(
-                "ambiguity_test='render' compares the renders of the photometric mode check; "
-                f"allowed with mode_check='photometric' only, got {self.mode_check!r}"
-            )
-        _check_range("equivalence_threshold", self.equivalence_threshold, 0.0, 1.0)
-        if not isinstance(self.cluster_unambiguous, bool):
-            raise ValueError(
-                f"cluster_unambiguous={self.cluster_unambiguous!r}; allowed: True or False"
-            )
-
-    @property
-    def strides(self) -> tuple[int, ...]:
-        """Stride (pixels) of each feature map that carries anchors."""
-        n = len(self.widths)
-        return tuple(2 ** (i + 1) for i in range(n - len(self.anchor_sizes), n))
-
-    @property
-    def anchors_per_cell(self) -> tuple[int, ...]:
-        """Anchor shapes per cell of each feature map."""
-        return tuple(len(lv) + len(self.aspect_ratios) for lv in self.anchor_sizes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable dict (tuples become lists) with a format version."""
-        d = asdict(self)
-        d["config_version"] = _CONFIG_VERSION
-        return d
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EstimatorConfig:
-        """Inverse of :meth:`to_dict`; unknown keys raise ValueError naming them."""
-        data = dict(data)
-        version = data.pop("config_version", _CONFIG_VERSION)
-        if version != _CONFIG_VERSION:
-            raise ValueError(
-                f"EstimatorConfig config_version={version!r}; allowed: {_CONFIG_VERSION}"
-            )
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown EstimatorConfig keys {unknown}; allowed: {sorted(known)}")
-        if "anchor_sizes" in data:
-            data["anchor_sizes"] = tuple(tuple(lv) for lv in data["anchor_sizes"])
-        for key in ("class_names", "widths", "aspect_ratios", "box_variances", "pose_hidden"):
-            if key in data:
-                data[key] = tuple(data[key])
-        return cls(**data)
 
 
 class ModelOutput(NamedTuple):

@@ -211,9 +211,12 @@ def test_config_fields_validate_and_round_trip() -> None:
         **base, mode_check="photometric", ambiguity_test="render", equivalence_threshold=0.93
     )
     assert EstimatorConfig.from_dict(cfg.to_dict()) == cfg
-    old = EstimatorConfig(**base).to_dict()
+    nested = EstimatorConfig(**base).to_dict()
+    # A JSON written before the fields existed: the flat config_version 1 without them.
+    old = {**{k: v for k, v in nested.items() if k != "analysis"}, **nested["analysis"]}
+    old["config_version"] = 1
     for key in ("mode_check", "ambiguity_test", "equivalence_threshold"):
-        del old[key]  # a JSON written before the fields existed
+        del old[key]
     legacy = EstimatorConfig.from_dict(old)
     assert (legacy.mode_check, legacy.ambiguity_test) == ("contour", "pca")
     with pytest.raises(ValueError, match="mode_check='edges'; allowed"):
