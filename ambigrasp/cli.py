@@ -8,10 +8,15 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ambigrasp.cli_active import add_ablate_active
 from ambigrasp.fileio import write_json_atomic
+
+if TYPE_CHECKING:  # imported where used: the CLI starts without torch or MuJoCo
+    from ambigrasp.envs.estimator_training import EstimatorRun
+    from ambigrasp.perception.config import EstimatorConfig
+    from ambigrasp.perception.train import EstimatorTrainConfig
 
 __all__ = ["build_parser", "main", "parse_objects", "write_json_atomic"]
 
@@ -152,16 +157,6 @@ def _add_render_dataset(sub: argparse._SubParsersAction) -> None:
 
 
 # ------------------------------------------------------------ train-estimator
-_DEVICE_HELP = (
-    "where the network trains: auto (CUDA when available), cpu, cuda or cuda:N; under "
-    "torchrun auto/cuda take the GPU of LOCAL_RANK (default: auto)"
-)
-_AMP_HELP = (
-    "mixed precision: auto (bf16 autocast on CUDA, off on the CPU), off, bf16 or fp16 "
-    "(CUDA, with loss scaling); weights and checkpoints stay float32 (default: auto)"
-)
-
-
 def _check_device_args(command: str, device: str, amp: str) -> str | None:
     """The error of a --device/--amp pair on this machine, or None (checked before any data
     is loaded or rendered)."""
@@ -174,14 +169,40 @@ def _check_device_args(command: str, device: str, amp: str) -> str | None:
     return None
 
 
+def _train_estimator_configs(
+    args: argparse.Namespace,
+) -> tuple[EstimatorTrainConfig, EstimatorConfig, EstimatorRun]:
+    """The typed configs of ``train-estimator``'s flags: the training (``--preset`` with the
+    given flags replaced), the architecture and the run's folders."""
+    from ambigrasp.envs.estimator_training import EstimatorRun, scene_estimator_config
+    from ambigrasp.perception.config import DEFAULT_POSE_HIDDEN
+    from ambigrasp.perception.config_flags import config_from_args
+    from ambigrasp.perception.train import EstimatorTrainConfig, preset
+
+    train_cfg = config_from_args(args, EstimatorTrainConfig, base=preset(args.preset))
+    pose_hidden = DEFAULT_POSE_HIDDEN if args.pose_hidden is None else args.pose_hidden
+    est_cfg = scene_estimator_config(pose_hidden=pose_hidden)
+    return train_cfg, est_cfg, config_from_args(args, EstimatorRun)
+
+
 def _cmd_train_estimator(args: argparse.Namespace) -> int:
+    import shlex
+
     from ambigrasp.envs.estimator_training import run_training
 
-    error = _check_device_args("train-estimator", args.device, args.amp)
+    try:
+        train_cfg, est_cfg, run = _train_estimator_configs(args)
+    except ValueError as exc:
+        print(f"train-estimator: {exc}", file=sys.stderr)
+        return 2
+    error = _check_device_args("train-estimator", train_cfg.device, train_cfg.amp)
     if error is not None:
         print(error, file=sys.stderr)
         return 2
-    result = run_training(args)
+    command = (
+        "ambigrasp " + shlex.join(sys.argv[1:]) if sys.argv and "ambigrasp" in sys.argv[0] else None
+    )
+    result = run_training(train_cfg, est_cfg, run, progress=not args.quiet, command=command)
     if result.get("rank", 0) != 0:
         return 0 if not result.get("interrupted") else 130  # rank 0 reports for the run
     print(json.dumps({k: v for k, v in result.items() if not isinstance(v, dict)}, indent=2))
@@ -191,16 +212,22 @@ def _cmd_train_estimator(args: argparse.Namespace) -> int:
 
 
 def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("train-estimator", help="train the multi-hypothesis detector/pose estimator")
-    p.add_argument("--preset", default="default", choices=["smoke", "default"])
-    p.add_argument(
-        "--hypotheses", type=int, default=30, help="M (1 = the single-hypothesis baseline)"
+    from ambigrasp.envs.estimator_training import EstimatorRun
+    from ambigrasp.perception.config_flags import add_config_arguments
+    from ambigrasp.perception.train import PRESETS, EstimatorTrainConfig
+
+    p = sub.add_parser(
+        "train-estimator",
+        help="train the multi-hypothesis detector/pose estimator",
+        description="Train the estimator, calibrate Algorithm 1 on validation renders and "
+        "export it. Every training flag is a field of EstimatorTrainConfig "
+        "(ambigrasp.perception.train): --preset picks the values, the flags given replace them.",
     )
     p.add_argument(
-        "--wta",
-        default="relaxed",
-        choices=["relaxed", "annealed"],
-        help="relaxed WTA as the paper (Eq. 7) or annealed/evolving WTA (Makansi et al. 2019)",
+        "--preset",
+        default="default",
+        choices=list(PRESETS),
+        help="the training values the flags below replace (default: default)",
     )
     p.add_argument(
         "--pose-hidden",
@@ -211,58 +238,18 @@ def _add_train_estimator(sub: argparse._SubParsersAction) -> None:
         "checkpoints', perception.model.DEFAULT_POSE_HIDDEN = 256,256; 'none' = a linear "
         "predictor)",
     )
-    p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--lr", type=float, default=None)
-    p.add_argument(
-        "--lr-schedule", default=None, choices=["constant", "cosine"], help="override the preset's"
+    training = p.add_argument_group("training (EstimatorTrainConfig)")
+    add_config_arguments(
+        training,
+        EstimatorTrainConfig,
+        exclude=("preset",),
+        aliases={"num_hypotheses": ["--hypotheses"]},
+        base=PRESETS["default"],
+        base_label="--preset default",
     )
-    p.add_argument(
-        "--epsilon-start",
-        type=float,
-        default=None,
-        help="relaxed-WTA weight of the losing hypotheses at the first step (paper: 0.05)",
-    )
-    p.add_argument(
-        "--epsilon-end", type=float, default=None, help="... at the last step (paper: 0.01)"
-    )
-    p.add_argument(
-        "--init-from",
-        default=None,
-        help="start from this exported estimator's weights (fine-tuning; same architecture)",
-    )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--data", default=None, help="training shards (render-dataset); default: render on the fly"
-    )
-    p.add_argument(
-        "--val",
-        default=None,
-        help="validation shards with ground truth (calibrates the ambiguity threshold)",
-    )
-    p.add_argument(
-        "--on-the-fly-images",
-        type=int,
-        default=20000,
-        help="distinct scenes cycled through when training on the fly",
-    )
-    p.add_argument("--out", default="runs/estimator", help="run folder (metrics, checkpoints)")
-    p.add_argument("--export", default=None, help="also write the final estimator to this stem")
-    p.add_argument(
-        "--resume", action="store_true", help="continue from the run folder's last checkpoint"
-    )
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--device", default="auto", metavar="{auto,cpu,cuda,cuda:N}", help=_DEVICE_HELP)
-    p.add_argument("--amp", default="auto", choices=["auto", "off", "bf16", "fp16"], help=_AMP_HELP)
-    p.add_argument(
-        "--no-sync-batchnorm",
-        dest="sync_batchnorm",
-        action="store_false",
-        help="under torchrun: per-process batch-norm statistics (default: those of the "
-        "global batch, so N processes train as one with N times the batch)",
-    )
-    p.add_argument("--json", default=None)
-    p.add_argument("--quiet", action="store_true")
+    add_config_arguments(p.add_argument_group("data and outputs (EstimatorRun)"), EstimatorRun)
+    p.add_argument("--json", default=None, help="also write the result as JSON here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_train_estimator)
 
 
@@ -572,10 +559,10 @@ def _seed_list(text: str) -> tuple[int, ...]:
 
 def _cmd_train_policy(args: argparse.Namespace) -> int:
     from ambigrasp.policies.sweep import RayNotInstalledError
-    from ambigrasp.policies.train import TrainConfig, config_from_args, train
+    from ambigrasp.policies.train import PolicyTrainConfig, config_from_args, train
 
     try:
-        cfg = config_from_args(args, TrainConfig)
+        cfg = config_from_args(args, PolicyTrainConfig)
         if args.seeds is None:
             if args.ray is not None or args.workers != 1:
                 raise ValueError(
@@ -583,13 +570,13 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
                     f"(got --ray {args.ray}, --workers {args.workers} without --seeds)"
                 )
             result = train(cfg)
-        elif cfg.seed != TrainConfig.seed:
+        elif cfg.seed != PolicyTrainConfig.seed:
             raise ValueError(
                 f"--seeds {','.join(map(str, args.seeds))} replaces --seed; got --seed {cfg.seed} "
                 "too: give the seeds in --seeds only"
             )
         else:
-            return _train_policy_seeds(cfg, args)
+            return _train_policy_seeds(cfg, args.seeds, args.workers, args.ray)
     except (ValueError, RayNotInstalledError) as exc:
         print(f"train-policy: {exc}", file=sys.stderr)
         return 2
@@ -607,10 +594,10 @@ def _cmd_train_policy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_policy_seeds(cfg: Any, args: argparse.Namespace) -> int:
+def _train_policy_seeds(cfg: Any, seeds: Sequence[int], workers: int, ray: str | None) -> int:
     from ambigrasp.policies.train import SEEDS_SUMMARY_NAME, train_seeds
 
-    results, summary = train_seeds(cfg, args.seeds, workers=args.workers, ray=args.ray)
+    results, summary = train_seeds(cfg, seeds, workers=workers, ray=ray)
     for r in results:
         print(f"run {r.run_dir}: {r.timesteps} steps in {r.train_seconds:.1f} s")
     if summary["per_object"]:
@@ -627,7 +614,7 @@ def _train_policy_seeds(cfg: Any, args: argparse.Namespace) -> int:
 
 
 def _add_train_policy(sub: argparse._SubParsersAction) -> None:
-    from ambigrasp.policies.train import TrainConfig, add_config_arguments
+    from ambigrasp.policies.train import PolicyTrainConfig, add_config_arguments
 
     p = sub.add_parser(
         "train-policy",
@@ -638,7 +625,7 @@ def _add_train_policy(sub: argparse._SubParsersAction) -> None:
             "<out>/<run name>/. SB3 .zip checkpoints contain pickled data: load only your own."
         ),
     )
-    add_config_arguments(p, TrainConfig)
+    add_config_arguments(p, PolicyTrainConfig)
     p.add_argument(
         "--seeds",
         type=_seed_list,

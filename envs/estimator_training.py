@@ -8,13 +8,10 @@ sigma threshold by hand) and records it in the exported checkpoint's config.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import json
-import shlex
-import sys
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -23,16 +20,71 @@ from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.perception.ambiguity import singular_values
 from ambigrasp.perception.checkpoint import load_estimator, save_estimator
 from ambigrasp.perception.clustering import mean_shift
+from ambigrasp.perception.config import DEFAULT_POSE_HIDDEN, EstimatorConfig
 from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
 from ambigrasp.perception.metrics import iou
-from ambigrasp.perception.model import DEFAULT_POSE_HIDDEN, EstimatorConfig
-from ambigrasp.perception.train import preset, train
+from ambigrasp.perception.train import EstimatorTrainConfig, train
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
 THRESHOLD_FLOOR = 0.05  # sigma_2 of a 3 deg spread; anything lower is noise
 SPLIT_LIMIT = 0.1
 """Largest share of the validation sets the ambiguity test calls unambiguous that may still
 fall into several mean-shift modes before the calibration sets ``cluster_unambiguous``."""
+
+CalibrationTest = Literal["pca", "render", "both"]
+"""What :func:`calibrate_checkpoint` calibrates: the paper's PCA test, the render test (with
+the photometric mode check), or both (the PCA test and contour check staying the default)."""
+CALIBRATION_TESTS: tuple[str, ...] = get_args(CalibrationTest)
+
+
+@dataclass(frozen=True)
+class EstimatorRun:
+    """Where ``train-estimator`` reads its data and writes its run (the field docstrings are
+    its ``--help``); the training itself is an
+    :class:`~ambigrasp.perception.train.EstimatorTrainConfig`."""
+
+    data: str | None = None
+    """Training shards (render-dataset); None: render scenes on the fly."""
+    val: str | None = None
+    """Validation shards with ground truth (they calibrate the ambiguity threshold); None:
+    render them on the fly."""
+    on_the_fly_images: int = 20000
+    """Distinct scenes cycled through when training on the fly."""
+    out: str = "runs/estimator"
+    """Run folder (metrics, checkpoints, the export ``estimator.*``)."""
+    export: str | None = None
+    """Also write the final estimator to this stem."""
+    resume: bool = False
+    """Continue from the run folder's last checkpoint."""
+
+    def __post_init__(self) -> None:
+        if (
+            isinstance(self.on_the_fly_images, bool)
+            or not isinstance(self.on_the_fly_images, int)
+            or self.on_the_fly_images < 1
+        ):
+            raise ValueError(
+                f"on_the_fly_images={self.on_the_fly_images!r}; allowed: an integer >= 1"
+            )
+        if not isinstance(self.out, str) or not self.out:
+            raise ValueError(f"out={self.out!r}; allowed: a non-empty folder path")
+        if not isinstance(self.resume, bool):
+            raise ValueError(f"resume={self.resume!r}; allowed: True or False")
+
+
+def scene_estimator_config(
+    num_hypotheses: int | None = None, pose_hidden: tuple[int, ...] = DEFAULT_POSE_HIDDEN
+) -> EstimatorConfig:
+    """The architecture ``train-estimator`` trains: one class per object of the scene library
+    (:data:`~ambigrasp.envs.objects.OBJECT_NAMES`), the default analysis settings (calibrated
+    after training); ``num_hypotheses`` None keeps :class:`EstimatorConfig`'s M."""
+    kwargs: dict[str, Any] = {} if num_hypotheses is None else {"num_hypotheses": num_hypotheses}
+    return EstimatorConfig(
+        num_classes=len(OBJECT_NAMES),
+        class_names=OBJECT_NAMES,
+        pose_hidden=tuple(pose_hidden),
+        **kwargs,
+    )
 
 
 def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
@@ -111,9 +163,7 @@ def calibrate(estimator: Any, data: Any, limit: int) -> tuple[EstimatorConfig, d
     called_unambiguous = sigma2 <= threshold
     split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
     cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)
-    calibrated = dataclasses.replace(
-        cfg, ambiguity_threshold=threshold, cluster_unambiguous=cluster
-    )
+    calibrated = cfg.with_analysis(ambiguity_threshold=threshold, cluster_unambiguous=cluster)
     metrics = {
         "ambiguity_threshold": threshold,
         "ambiguity_balanced_accuracy_val": bal_acc,
@@ -185,11 +235,8 @@ def calibrate_render_test(
         raise ValueError("no validation view had a detection; cannot calibrate the render test")
     threshold, bal_acc = calibrate_threshold(stats, labels)
     pred = stats > threshold
-    calibrated = dataclasses.replace(
-        estimator.config,
-        mode_check="photometric",
-        ambiguity_test="render",
-        equivalence_threshold=threshold,
+    calibrated = estimator.config.with_analysis(
+        mode_check="photometric", ambiguity_test="render", equivalence_threshold=threshold
     )
     metrics = {
         "equivalence_threshold": threshold,
@@ -215,7 +262,7 @@ def calibrate_checkpoint(
     data: Any,
     limit: int,
     command: str | None = None,
-    ambiguity_test: str = "pca",
+    ambiguity_test: CalibrationTest = "pca",
     views_per_object: int = 40,
 ) -> dict[str, Any]:
     """Re-run :func:`calibrate` on an exported estimator and rewrite it in place (atomically;
@@ -226,12 +273,12 @@ def calibrate_checkpoint(
     ``command`` is recorded as ``calibration_command``."""
     if not isinstance(limit, int) or limit < 1:
         raise ValueError(f"limit must be an int >= 1 (validation images), got {limit!r}")
-    if ambiguity_test not in ("pca", "render", "both"):
-        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: 'pca', 'render', 'both'")
+    if ambiguity_test not in CALIBRATION_TESTS:
+        raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: {list(CALIBRATION_TESTS)}")
     est = load_estimator(stem)
     calibrated, figures = calibrate(est, data, limit)
     if ambiguity_test in ("render", "both"):
-        pca_only = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
+        pca_only = calibrated.with_analysis(mode_check="contour", ambiguity_test="pca")
         from ambigrasp.perception.inference import Estimator
 
         calibrated, render_figures = calibrate_render_test(
@@ -241,9 +288,9 @@ def calibrate_checkpoint(
         if ambiguity_test == "both":
             # Both thresholds calibrated; the paper's contour check and PCA test stay the
             # checkpoint's default, the render test one override away (mode_check=photometric).
-            calibrated = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
+            calibrated = calibrated.with_analysis(mode_check="contour", ambiguity_test="pca")
     else:
-        calibrated = dataclasses.replace(calibrated, mode_check="contour", ambiguity_test="pca")
+        calibrated = calibrated.with_analysis(mode_check="contour", ambiguity_test="pca")
     meta = Path(stem).with_suffix(".json")
     doc = json.loads(meta.read_text())
     metrics = {**doc.get("metrics", {}), **figures}
@@ -256,73 +303,65 @@ def calibrate_checkpoint(
     return figures
 
 
-def run_training(args: argparse.Namespace) -> dict[str, Any]:
-    overrides: dict[str, Any] = {
-        "seed": args.seed,
-        "num_hypotheses": args.hypotheses,
-        "wta": args.wta,
-    }
-    for key in (
-        "steps",
-        "batch_size",
-        "lr",
-        "lr_schedule",
-        "threads",
-        "epsilon_start",
-        "epsilon_end",
-        "init_from",
-        "device",
-        "amp",
-        "sync_batchnorm",
-    ):
-        if getattr(args, key, None) is not None:
-            overrides[key] = getattr(args, key)
-    train_cfg = preset(args.preset, **overrides)
-    est_cfg = EstimatorConfig(
-        num_classes=len(OBJECT_NAMES),
-        class_names=OBJECT_NAMES,
-        num_hypotheses=args.hypotheses,
-        pose_hidden=tuple(
-            DEFAULT_POSE_HIDDEN if getattr(args, "pose_hidden", None) is None else args.pose_hidden
-        ),
-    )
+def run_training(
+    train_cfg: EstimatorTrainConfig,
+    est_cfg: EstimatorConfig | None = None,
+    run: EstimatorRun | None = None,
+    *,
+    progress: bool = True,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """``train-estimator``: train on ``run``'s shards (or scenes rendered on the fly), then
+    calibrate Algorithm 1 on the validation data (:func:`calibrate`) and export.
+
+    Args:
+        train_cfg: the training settings (e.g. :func:`~ambigrasp.perception.train.preset`).
+        est_cfg: the architecture; default :func:`scene_estimator_config` (its M replaced by
+            ``train_cfg.num_hypotheses`` when that is set).
+        run: data and output folders; default :class:`EstimatorRun`'s.
+        progress: show a progress bar.
+        command: the command line recorded in the export (None: this process's ``sys.argv``).
+
+    Returns:
+        :func:`~ambigrasp.perception.train.train`'s result with the calibration figures; under
+        torchrun rank 0 alone calibrates and exports.
+    """
+    est_cfg = scene_estimator_config() if est_cfg is None else est_cfg
+    run = EstimatorRun() if run is None else run
     samplers: list[SceneSampler] = []
-    if args.data:
-        train_data: Any = ShardDataset(args.data)
+    if run.data:
+        train_data: Any = ShardDataset(run.data)
     else:
         sampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size))
         samplers.append(sampler)
-        train_data = OnTheFlyDataset(sampler, args.on_the_fly_images, args.seed)
-    if args.val:
-        val_data: Any = ShardDataset(args.val)
+        train_data = OnTheFlyDataset(sampler, run.on_the_fly_images, train_cfg.seed)
+    if run.val:
+        val_data: Any = ShardDataset(run.val)
     else:
         vsampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size, ground_truth=True))
         samplers.append(vsampler)
         val_data = OnTheFlyDataset(
-            vsampler, max(train_cfg.val_images, 32), args.seed + VAL_SEED_OFFSET
+            vsampler, max(train_cfg.val_images, 32), train_cfg.seed + VAL_SEED_OFFSET
         )
-    command = (
-        "ambigrasp " + shlex.join(sys.argv[1:]) if sys.argv and "ambigrasp" in sys.argv[0] else None
-    )
     try:
         result = train(
             train_cfg,
             est_cfg,
             train_data,
             val_data,
-            args.out,
-            resume=args.resume,
-            progress=not args.quiet,
+            run.out,
+            resume=run.resume,
+            progress=progress,
             command=command,
         )
         if result.get("interrupted") or result.get("rank", 0) != 0:
             return result  # under torchrun rank 0 alone calibrates and exports
-        out = Path(args.out)
+        out = Path(run.out)
         est = load_estimator(out / "estimator")
         calibrated, figures = calibrate(est, val_data, train_cfg.val_images)
         doc = json.loads((out / "estimator.json").read_text())
         metrics = {**doc.get("metrics", {}), **figures}
-        targets = [out / "estimator"] + ([Path(args.export)] if args.export else [])
+        targets = [out / "estimator"] + ([Path(run.export)] if run.export else [])
         for stem in targets:
             save_estimator(est, calibrated, stem, metrics=metrics, command=doc.get("command"))
         result.update(figures)

@@ -88,8 +88,10 @@ _EXPORTS: dict[str, str] = {
     "Estimator": "inference",
     "RawDetection": "inference",
     "EstimatorConfig": "model",
+    "AnalysisConfig": "config",
     "MultiHypothesisSSD": "model",
-    "TrainConfig": "train",
+    "EstimatorTrainConfig": "train",
+    "TrainConfig": "train",  # deprecated: EstimatorTrainConfig (warns on access)
     "train": "train",
     "preset": "train",
     "ShardDataset": "data",

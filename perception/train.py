@@ -6,7 +6,8 @@ Determinism: every random draw of step ``t`` comes from generators seeded by ``(
 resumed from a checkpoint repeats the uninterrupted run exactly, and the samples of a step do
 not depend on which process or worker loads them.
 
-Devices (:mod:`.device`): the model, the batches and the loss live on ``TrainConfig.device``
+Devices (:mod:`.device`): the model, the batches and the loss live on
+``EstimatorTrainConfig.device``
 (default ``"auto"``: CUDA when available); loading, augmentation and target encoding stay on
 the CPU, and every random draw comes from CPU generators, so a run's samples and dropout masks
 are the same on any device. ``amp`` runs the forward pass under autocast (bf16 by default on
@@ -32,6 +33,7 @@ import math
 import os
 import signal
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,6 +53,7 @@ from .checkpoint import (
     save_estimator,
     save_training_state,
 )
+from .config_flags import check_choices
 from .data import Batch, Sample, augment_image, collate
 from .device import (
     AmpMode,
@@ -66,7 +69,7 @@ from .device import (
     setup_distributed,
     teardown_distributed,
 )
-from .inference import INFERENCE_FIELDS, select_candidates
+from .inference import select_candidates
 from .loss import (
     EPSILON_MAX,
     EncodedTargets,
@@ -79,14 +82,41 @@ from .loss import (
 )
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 
-__all__ = ["PRESETS", "TrainConfig", "evaluate", "preset", "train"]
+__all__ = [
+    "PRESETS",
+    "EstimatorTrainConfig",
+    "LRSchedule",
+    "PresetName",
+    "evaluate",
+    "preset",
+    "train",
+]
 
 PresetName = Literal["smoke", "default", "custom"]
+"""Where an :class:`EstimatorTrainConfig`'s values came from (``"custom"``: none of
+:data:`PRESETS`)."""
+LRSchedule = Literal["constant", "cosine"]
+"""Learning-rate schedules of :func:`train` (``EstimatorTrainConfig.lr_schedule``)."""
+
+
+def __getattr__(name: str) -> Any:
+    # The estimator's TrainConfig was renamed (policies.train had a TrainConfig too).
+    if name == "TrainConfig":
+        warnings.warn(
+            "ambigrasp.perception.train.TrainConfig is deprecated: it is "
+            "EstimatorTrainConfig now (the policies' is ambigrasp.policies.train."
+            "PolicyTrainConfig)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return EstimatorTrainConfig
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """Settings of one training run (JSON-serialisable with :func:`dataclasses.asdict`)."""
+class EstimatorTrainConfig:
+    """Settings of one estimator training run (JSON-serialisable with :meth:`to_dict`; field
+    docstrings are ``train-estimator``'s ``--help``)."""
 
     preset: PresetName = "custom"
     """Name of the preset these values came from."""
@@ -96,12 +126,13 @@ class TrainConfig:
     """Images per step and per process."""
     lr: float = 1e-4
     """Adam learning rate (paper: 1e-4)."""
-    lr_schedule: Literal["constant", "cosine"] = "constant"
+    lr_schedule: LRSchedule = "constant"
     """Constant (paper) or cosine decay to 5% of ``lr`` after a 2% linear warm-up."""
     weight_decay: float = 0.0
     """Adam (L2) weight decay."""
     num_hypotheses: int | None = None
-    """M; overrides the estimator config's when given."""
+    """M, hypotheses per anchor (1 = the single-hypothesis baseline); overrides the estimator
+    config's when given (None: the config's, 30 by default)."""
     wta: WTASchedule = "relaxed"
     """Pose meta-loss: relaxed WTA (Eq. 7, paper) or annealed EWTA (Makansi et al. 2019)."""
     dropout_p: float = 0.5
@@ -169,12 +200,7 @@ class TrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
         if self.num_hypotheses is not None and not 1 <= self.num_hypotheses <= 256:
             raise ValueError(f"num_hypotheses={self.num_hypotheses!r}; allowed: None or [1, 256]")
-        if self.wta not in ("relaxed", "annealed"):
-            raise ValueError(f"wta={self.wta!r}; allowed: 'relaxed', 'annealed'")
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise ValueError(f"lr_schedule={self.lr_schedule!r}; allowed: 'constant', 'cosine'")
-        if self.preset not in ("smoke", "default", "custom"):
-            raise ValueError(f"preset={self.preset!r}; allowed: 'smoke', 'default', 'custom'")
+        check_choices(self)  # preset, lr_schedule, wta, amp: their Literal sets
         check_device_name(self.device)
         check_amp(self.amp)
         if not isinstance(self.sync_batchnorm, bool):
@@ -185,11 +211,14 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+    def from_dict(cls, data: Mapping[str, Any]) -> EstimatorTrainConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ValueError."""
         unknown = sorted(set(data) - set(cls.__dataclass_fields__))
         if unknown:
-            raise ValueError(f"unknown TrainConfig keys {unknown}")
+            raise ValueError(
+                f"unknown EstimatorTrainConfig keys {unknown}; allowed: "
+                f"{sorted(cls.__dataclass_fields__)}"
+            )
         return cls(**data)
 
 
@@ -205,9 +234,9 @@ class TrainConfig:
 # 1-thread step whenever other processes were busy (OpenMP threads waiting on each other),
 # while one thread alone trains ~150 images/s at 128 px, M = 30, batch 16 when the machine is
 # idle. Pass threads=2 on an idle machine, or scale out with torchrun.
-PRESETS: dict[str, TrainConfig] = {
+PRESETS: dict[str, EstimatorTrainConfig] = {
     # End-to-end check used by the tests: a few seconds.
-    "smoke": TrainConfig(
+    "smoke": EstimatorTrainConfig(
         preset="smoke",
         steps=20,
         batch_size=8,
@@ -222,7 +251,7 @@ PRESETS: dict[str, TrainConfig] = {
     # train side by side, one core each, within the 90-minute budget. 10,000 steps measured
     # better than 5,000 (assets/checkpoints/README.md): val recall 0.891 -> 0.945, median
     # best-hypothesis angle 15.5 -> 12.6 deg, bracket rotation error 54 -> 9 deg.
-    "default": TrainConfig(
+    "default": EstimatorTrainConfig(
         preset="default",
         steps=10000,
         batch_size=32,
@@ -237,7 +266,7 @@ PRESETS: dict[str, TrainConfig] = {
 }
 
 
-def preset(name: str, **overrides: Any) -> TrainConfig:
+def preset(name: str, **overrides: Any) -> EstimatorTrainConfig:
     """A preset by name, with fields replaced by ``overrides``."""
     if name not in PRESETS:
         raise ValueError(f"preset {name!r} is unknown; allowed: {sorted(PRESETS)}")
@@ -318,7 +347,7 @@ def _identity(batch: Batch) -> Batch:
     return batch
 
 
-def _schedule(cfg: TrainConfig, step: int, num_hypotheses: int) -> LossSchedule:
+def _schedule(cfg: EstimatorTrainConfig, step: int, num_hypotheses: int) -> LossSchedule:
     return loss_schedule(
         step / cfg.steps, num_hypotheses, cfg.wta, cfg.epsilon_start, cfg.epsilon_end
     )
@@ -327,8 +356,8 @@ def _schedule(cfg: TrainConfig, step: int, num_hypotheses: int) -> LossSchedule:
 def _init_weights(model: MultiHypothesisSSD, est_cfg: EstimatorConfig, source: str) -> None:
     """Copy the weights of the exported estimator ``source`` into ``model`` (fine-tuning)."""
     donor = load_estimator(source)
-    mine, theirs = est_cfg.to_dict(), donor.config.to_dict()
-    diff = sorted(k for k in mine if k not in INFERENCE_FIELDS and mine[k] != theirs.get(k))
+    mine, theirs = est_cfg.architecture(), donor.config.architecture()
+    diff = sorted(k for k in mine if mine[k] != theirs[k])
     if diff:
         raise ValueError(
             f"init_from={source!r} has another architecture: "
@@ -346,7 +375,7 @@ def cosine_lr(lr: float, step: int, steps: int) -> float:
     return lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def _lr_at(cfg: TrainConfig, step: int) -> float:
+def _lr_at(cfg: EstimatorTrainConfig, step: int) -> float:
     if cfg.lr_schedule == "constant":
         return cfg.lr
     return cosine_lr(cfg.lr, step, cfg.steps)
@@ -357,7 +386,7 @@ def evaluate(
     data: Dataset[Sample],
     num_images: int,
     schedule: LossSchedule,
-    train_cfg: TrainConfig,
+    train_cfg: EstimatorTrainConfig,
     batch_size: int = 32,
 ) -> dict[str, float]:
     """Validation metrics on the first ``num_images`` samples of ``data`` (no augmentation, no
@@ -476,7 +505,7 @@ def _truncate_log(path: Path, step: int) -> None:
 
 
 def train(
-    train_cfg: TrainConfig,
+    train_cfg: EstimatorTrainConfig,
     est_cfg: EstimatorConfig,
     train_data: Dataset[Sample],
     val_data: Dataset[Sample] | None,
@@ -538,7 +567,7 @@ def train(
 
 
 def _train(
-    train_cfg: TrainConfig,
+    train_cfg: EstimatorTrainConfig,
     est_cfg: EstimatorConfig,
     train_data: Dataset[Sample],
     val_data: Dataset[Sample] | None,

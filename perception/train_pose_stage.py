@@ -41,7 +41,6 @@ state the checkpoint keeps), and only rank 0 logs, validates and writes files.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import time
 from collections.abc import Callable, Mapping
@@ -55,6 +54,7 @@ import torch.nn.functional as F
 
 from .checkpoint import latest_training_state, load_training_state, save_training_state
 from .collapse import collapse_stats, summarize_collapse
+from .config_flags import check_choices, field_docs
 from .data import ShardDataset
 from .device import (
     AmpMode,
@@ -83,7 +83,8 @@ __all__ = ["CropSet", "PoseStageTrainConfig", "evaluate_pose_stage", "train_pose
 
 @dataclass(frozen=True)
 class PoseStageTrainConfig:
-    """Settings of one pose-stage training run (field docstrings are the CLI's ``--help``)."""
+    """Settings of one pose-stage training run (field docstrings are the CLI's ``--help``,
+    :mod:`.config_flags`)."""
 
     num_hypotheses: int = 30
     """M, hypotheses per detection (1 = the single-hypothesis baseline)."""
@@ -148,7 +149,6 @@ class PoseStageTrainConfig:
             ("epsilon_end", 0.0 <= self.epsilon_end <= 0.5, "[0, 0.5]"),
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
             ("lam", self.lam >= 0.0, ">= 0"),
-            ("wta", self.wta in ("relaxed", "annealed"), "'relaxed' or 'annealed'"),
             ("all_win_until", 0.0 <= self.all_win_until < 1.0, "[0, 1)"),
             (
                 "single_win_from",
@@ -163,6 +163,7 @@ class PoseStageTrainConfig:
             ("threads", self.threads >= 1, ">= 1"),
             ("init_noise", 0.0 <= self.init_noise <= 1.0, "[0, 1]"),
         ]
+        check_choices(self)  # wta, amp: their Literal sets
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
@@ -171,22 +172,8 @@ class PoseStageTrainConfig:
 
     @classmethod
     def field_help(cls) -> dict[str, str]:
-        """Field name -> its docstring (for ``--help``)."""
-        import ast
-        import inspect
-
-        tree = ast.parse(inspect.getsource(cls))
-        body = tree.body[0].body  # type: ignore[attr-defined]
-        out: dict[str, str] = {}
-        for node, nxt in itertools.pairwise(body):
-            if (
-                isinstance(node, ast.AnnAssign)
-                and isinstance(node.target, ast.Name)
-                and isinstance(nxt, ast.Expr)
-                and isinstance(nxt.value, ast.Constant)
-            ):
-                out[node.target.id] = " ".join(str(nxt.value.value).split())
-        return out
+        """Field name -> its docstring (for ``--help``, see :mod:`.config_flags`)."""
+        return dict(field_docs(cls))
 
 
 class CropSet:

@@ -1,7 +1,9 @@
 """``ambigrasp train-policy``: SB3 PPO / SAC (+ HER on goal envs) on the ambigrasp ids.
 
-Driven by one frozen :class:`TrainConfig` whose field docstrings (``metadata["help"]``) are the
-``--help`` text, CleanRL style. A run lives in ``<out>/<run name>/``:
+Driven by one frozen :class:`PolicyTrainConfig` whose field docstrings (``metadata["help"]``)
+are the ``--help`` text, CleanRL style (:mod:`ambigrasp.perception.config_flags`, the convention
+of every training entry point; the closed sets are ``Literal`` types defined beside their
+owners). A run lives in ``<out>/<run name>/``:
 
     config.json              the config (JSON), written first
     checkpoints/*.zip        SB3 checkpoints every ``checkpoint_freq`` steps (``--resume``)
@@ -29,11 +31,11 @@ import functools
 import inspect
 import re
 import time
-import types
-from collections.abc import Sequence
+import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -43,6 +45,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm import tqdm
 
+from ambigrasp.envs.grasp import ActionFrame, RewardType
+from ambigrasp.envs.perception_modes import PerceptionMode
+from ambigrasp.perception import config_flags
 from ambigrasp.policies.evaluate import EvalResult, evaluate_policy
 from ambigrasp.policies.extractor import HypothesisSetExtractor, default_policy_kwargs
 from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, custom_objects
@@ -53,12 +58,31 @@ _CHECKPOINT_RE = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
 _CHECKPOINT_PREFIX = "model"
 
 
+VecEnvName = Literal["dummy", "subproc"]
+"""SB3 vector env classes of ``PolicyTrainConfig.vec_env``."""
+ExtractorName = Literal["auto", "set", "flatten"]
+"""Features extractors of ``PolicyTrainConfig.extractor`` (see :func:`policy_kwargs`)."""
+
+
+def __getattr__(name: str) -> Any:
+    # The policies' TrainConfig was renamed (perception.train had a TrainConfig too).
+    if name == "TrainConfig":
+        warnings.warn(
+            "ambigrasp.policies.train.TrainConfig is deprecated: it is PolicyTrainConfig now "
+            "(the estimator's is ambigrasp.perception.train.EstimatorTrainConfig)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return PolicyTrainConfig
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _help(text: str, **choices: Any) -> Any:
     return {"help": text, **choices}
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class PolicyTrainConfig:
     """Everything a policy training run depends on (also its ``--help``)."""
 
     env: str = field(default="ambigrasp/Grasp-v0", metadata=_help("environment id"))
@@ -70,26 +94,17 @@ class TrainConfig:
     object: str = field(
         default="random", metadata=_help("object name, comma list, or 'random' (all)")
     )
-    perception: str = field(
-        default="oracle", metadata=_help("perception mode", choices=["oracle", "single", "multi"])
-    )
+    perception: PerceptionMode = field(default="oracle", metadata=_help("perception mode"))
     checkpoint: str | None = field(
         default=None, metadata=_help("estimator checkpoint stem for single/multi")
     )
-    action_frame: str = field(
-        default="world",
-        metadata=_help("Grasp-v0 action frame", choices=["world", "object"]),
-    )
-    reward_type: str = field(
-        default="sparse", metadata=_help("env reward", choices=["sparse", "dense"])
-    )
+    action_frame: ActionFrame = field(default="world", metadata=_help("Grasp-v0 action frame"))
+    reward_type: RewardType = field(default="sparse", metadata=_help("env reward"))
     image_size: int = field(default=128, metadata=_help("perception image side (px)"))
     total_timesteps: int = field(default=20_000, metadata=_help("env steps to train for"))
     seed: int = field(default=0, metadata=_help("seed of the algorithm and the training envs"))
     n_envs: int = field(default=1, metadata=_help("parallel training envs"))
-    vec_env: str = field(
-        default="dummy", metadata=_help("vector env class", choices=["dummy", "subproc"])
-    )
+    vec_env: VecEnvName = field(default="dummy", metadata=_help("vector env class"))
     learning_rate: float = field(default=3e-4, metadata=_help("Adam learning rate"))
     n_steps: int = field(default=256, metadata=_help("PPO: rollout steps per env per update"))
     batch_size: int = field(default=64, metadata=_help("minibatch size"))
@@ -97,12 +112,11 @@ class TrainConfig:
     gamma: float = field(default=0.99, metadata=_help("discount factor"))
     buffer_size: int = field(default=100_000, metadata=_help("SAC: replay buffer size"))
     learning_starts: int = field(default=100, metadata=_help("SAC: steps before learning"))
-    extractor: str = field(
+    extractor: ExtractorName = field(
         default="auto",
         metadata=_help(
             "features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's "
-            "CombinedExtractor), 'auto' (set where the observation has the pose-set keys)",
-            choices=["auto", "set", "flatten"],
+            "CombinedExtractor), 'auto' (set where the observation has the pose-set keys)"
         ),
     )
     features_dim: int = field(default=128, metadata=_help("'set' extractor output size"))
@@ -141,11 +155,11 @@ class TrainConfig:
     threads: int = field(default=1, metadata=_help("torch CPU threads"))
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            allowed = f.metadata.get("choices")
-            value = getattr(self, f.name)
-            if allowed is not None and value not in allowed:
-                raise ValueError(f"{f.name} must be one of {allowed}, got {value!r}")
+        # The closed sets: the Literal annotations, and metadata["choices"] (algo).
+        for name, allowed in config_flags.field_choices(type(self)).items():
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
         positive = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "bc_epochs")
         for name in (*positive, "buffer_size", "features_dim", "threads", "image_size"):
             value = getattr(self, name)
@@ -189,41 +203,19 @@ class TrainConfig:
 
 
 # ------------------------------------------------------------------ argparse
-def _arg_type(annotation: Any) -> tuple[type, bool]:
-    """(scalar type, optional?) of a field annotation such as ``int`` or ``str | None``."""
-    if get_origin(annotation) in (Union, types.UnionType):
-        args = [a for a in get_args(annotation) if a is not type(None)]
-        return args[0], True
-    return annotation, False
+def add_config_arguments(
+    parser: argparse.ArgumentParser, cls: type = PolicyTrainConfig, **options: Any
+) -> None:
+    """Add one ``--flag`` per dataclass field (help and choices from the field, see
+    :func:`ambigrasp.perception.config_flags.add_config_arguments`, which takes ``options``)."""
+    config_flags.add_config_arguments(parser, cls, **options)
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type = TrainConfig) -> None:
-    """Add one ``--flag`` per dataclass field; help and choices come from the field metadata."""
-    hints = get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
-        typ, _ = _arg_type(hints[f.name])
-        text = f.metadata.get("help", "")
-        if typ is bool:
-            parser.add_argument(
-                flag,
-                action=argparse.BooleanOptionalAction,
-                default=f.default,
-                help=text,
-            )
-            continue
-        parser.add_argument(
-            flag,
-            type=typ,
-            default=f.default,
-            choices=f.metadata.get("choices"),
-            help=f"{text} (default: {f.default})",
-        )
-
-
-def config_from_args(args: argparse.Namespace, cls: type = TrainConfig) -> Any:
+def config_from_args(
+    args: argparse.Namespace | Mapping[str, Any], cls: type = PolicyTrainConfig
+) -> Any:
     """Build the dataclass from parsed arguments (validated in ``__post_init__``)."""
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+    return config_flags.config_from_args(args, cls)
 
 
 # -------------------------------------------------------------------- envs
@@ -242,7 +234,7 @@ def require_registered(env_id: str) -> None:
     raise ValueError(f"environment {env_id!r} is not registered{extra}; registered: {ours}")
 
 
-def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict[str, Any]:
+def env_kwargs(cfg: PolicyTrainConfig, object_: str | list[str] | None = None) -> dict[str, Any]:
     """The kwargs ``gym.make(cfg.env, ...)`` gets: those the env's constructor accepts.
 
     A field the env does not take is dropped only when it has its default value; a non-default
@@ -267,7 +259,7 @@ def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict
         raise ValueError(f"env {cfg.env!r} has no entry point; allowed: a registered id")
     params = inspect.signature(ctor).parameters
     takes_any = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    defaults = {f.name: f.default for f in dataclasses.fields(PolicyTrainConfig)}
     kwargs: dict[str, Any] = {}
     for name, value in wanted.items():
         if takes_any or name in params:
@@ -277,7 +269,7 @@ def env_kwargs(cfg: TrainConfig, object_: str | list[str] | None = None) -> dict
     return kwargs
 
 
-def make_train_env(cfg: TrainConfig) -> VecEnv:
+def make_train_env(cfg: PolicyTrainConfig) -> VecEnv:
     """The vectorised, Monitor-wrapped training env (seeded from ``cfg.seed``)."""
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
     return make_vec_env(
@@ -289,7 +281,7 @@ def _is_goal_space(space: gym.Space) -> bool:
     return GOAL_KEYS <= set(getattr(space, "spaces", {}))
 
 
-def policy_kwargs(cfg: TrainConfig, observation_space: gym.Space) -> dict[str, Any]:
+def policy_kwargs(cfg: PolicyTrainConfig, observation_space: gym.Space) -> dict[str, Any]:
     """``policy_kwargs`` for the configured features extractor."""
     if cfg.extractor == "flatten":
         return {}
@@ -304,7 +296,7 @@ def policy_kwargs(cfg: TrainConfig, observation_space: gym.Space) -> dict[str, A
     return kwargs
 
 
-def build_model(cfg: TrainConfig, env: VecEnv, tensorboard_log: str | None) -> BaseAlgorithm:
+def build_model(cfg: PolicyTrainConfig, env: VecEnv, tensorboard_log: str | None) -> BaseAlgorithm:
     """A fresh PPO / SAC (/ SAC + HER) model for ``env``."""
     common: dict[str, Any] = dict(
         policy="MultiInputPolicy",
@@ -385,7 +377,7 @@ class TrainResult:
     evaluation: dict[str, Any] | None
 
 
-def _load_for_resume(cfg: TrainConfig, ckpt: Path, steps: int, env: VecEnv) -> BaseAlgorithm:
+def _load_for_resume(cfg: PolicyTrainConfig, ckpt: Path, steps: int, env: VecEnv) -> BaseAlgorithm:
     model = ALGORITHMS[cfg.algo].load(
         ckpt, env=env, device="cpu", custom_objects=custom_objects(cfg.learning_rate)
     )
@@ -395,7 +387,7 @@ def _load_for_resume(cfg: TrainConfig, ckpt: Path, steps: int, env: VecEnv) -> B
     return model
 
 
-def train(cfg: TrainConfig) -> TrainResult:
+def train(cfg: PolicyTrainConfig) -> TrainResult:
     """Train (or resume) one policy, save it, and evaluate it per object."""
     import torch
 
@@ -469,7 +461,9 @@ def train(cfg: TrainConfig) -> TrainResult:
 SEEDS_SUMMARY_NAME = "seeds.json"
 
 
-def seed_config(cfg: TrainConfig, seed: int, progress: bool | None = None) -> TrainConfig:
+def seed_config(
+    cfg: PolicyTrainConfig, seed: int, progress: bool | None = None
+) -> PolicyTrainConfig:
     """Seed ``seed`` of a multi-seed run: ``cfg`` with that seed, run folder
     ``<out>/seed_<seed>``, no ``--json`` of its own (the summary takes it)."""
     return dataclasses.replace(
@@ -481,13 +475,13 @@ def seed_config(cfg: TrainConfig, seed: int, progress: bool | None = None) -> Tr
     )
 
 
-def _train_seed(seed: int, *, cfg: TrainConfig) -> TrainResult:
+def _train_seed(seed: int, *, cfg: PolicyTrainConfig) -> TrainResult:
     """One sweep cell: the cell is the seed, and ``cfg`` is the same for every cell."""
     return train(seed_config(cfg, seed))
 
 
 def train_seeds(
-    cfg: TrainConfig,
+    cfg: PolicyTrainConfig,
     seeds: Sequence[int],
     *,
     workers: int = 1,
@@ -543,7 +537,7 @@ def train_seeds(
 
 
 def seeds_summary(
-    cfg: TrainConfig, seeds: Sequence[int], results: Sequence[TrainResult]
+    cfg: PolicyTrainConfig, seeds: Sequence[int], results: Sequence[TrainResult]
 ) -> dict[str, Any]:
     """Per-seed runs and, when evaluated, success per object pooled over the seeds (Wilson
     interval of the pooled episodes) with the mean and std of the per-seed rates."""
@@ -592,7 +586,7 @@ def seeds_summary(
 _BC_MIN_LOG_STD = float(np.log(0.05))  # the cloned Gaussian keeps some exploration for PPO
 
 
-def collect_demonstrations(cfg: TrainConfig) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
+def collect_demonstrations(cfg: PolicyTrainConfig) -> tuple[dict[str, np.ndarray], np.ndarray, int]:
     """Observations and actions of the scripted ambiguity-aware planner on ``cfg.bc_episodes``
     episodes of the configured Grasp-v0 (same perception and action frame), reset with seeds
     ``bc_seed + i``; only the episodes it wins are kept. Returns (obs, actions, episodes)."""
@@ -687,7 +681,7 @@ def behaviour_clone(
     }
 
 
-def _tensorboard_dir(cfg: TrainConfig, run_dir: Path) -> str | None:
+def _tensorboard_dir(cfg: PolicyTrainConfig, run_dir: Path) -> str | None:
     if not cfg.tensorboard:
         return None
     try:
@@ -698,7 +692,9 @@ def _tensorboard_dir(cfg: TrainConfig, run_dir: Path) -> str | None:
     return str(run_dir)
 
 
-def evaluate_trained(cfg: TrainConfig, model: BaseAlgorithm, model_path: Path) -> dict[str, Any]:
+def evaluate_trained(
+    cfg: PolicyTrainConfig, model: BaseAlgorithm, model_path: Path
+) -> dict[str, Any]:
     """Success per object of ``model`` (deterministic actions), in the eval-policy JSON format."""
     from ambigrasp.envs.objects import OBJECT_NAMES
 
