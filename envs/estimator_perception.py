@@ -224,6 +224,7 @@ class EstimatorPerceiver:
         self._silhouette_groups = movable_geom_groups(env.scene.model, env.renderer.option)
         self._hull_points: dict[str, tuple[list[int], np.ndarray, np.ndarray]] = {}
         self._mode_datas: list[mujoco.MjData] = []  # one state per verified mode
+        self._cam_quat: tuple[bytes, np.ndarray] | None = None
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
@@ -362,9 +363,17 @@ class EstimatorPerceiver:
         """The world poses of the first ``max_verified_modes`` modes (``q_w = q_world_cam *
         q_cam``, ``t_w = R t + c``) and their number."""
         n = min(len(quats_cam), self.max_verified_modes)
-        q_world = _qmul(matrix_to_quat(cam.R_world_cam)[None], np.asarray(quats_cam[:n]))
+        q_world = _qmul(self._camera_quat(cam)[None], np.asarray(quats_cam[:n]))
         t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
         return n, q_world, t_world
+
+    def _camera_quat(self, cam: CameraPose) -> np.ndarray:
+        """``q_world_cam`` of ``cam``; the camera stays put for an episode (and the mode
+        check asks once per perception), so the last one is kept."""
+        key = cam.R_world_cam.tobytes()
+        if self._cam_quat is None or self._cam_quat[0] != key:
+            self._cam_quat = (key, matrix_to_quat(cam.R_world_cam))
+        return self._cam_quat[1]
 
     def _copy_scene(self, data: mujoco.MjData | None = None) -> None:
         """Copy the env's scene state into ``data`` (default: the scratch data)."""
@@ -563,8 +572,8 @@ class EstimatorPerceiver:
         renderer = self.env.renderer
         h, w = renderer.height, renderer.width
         n = len(datas)
-        R = np.stack([d.geom_xmat[geoms] for d in datas]).reshape(n, -1, 3, 3)[:, owner]
-        t = np.stack([d.geom_xpos[geoms] for d in datas])[:, owner]
+        R = np.array([d.geom_xmat[geoms] for d in datas]).reshape(n, -1, 3, 3)[:, owner]
+        t = np.array([d.geom_xpos[geoms] for d in datas])[:, owner]
         world = t + np.einsum("npij,pj->npi", R, points)
         # The camera is the world's: the modes move the object only.
         p_cam = renderer.camera_pose(datas[0]).world_to_cam(world)
