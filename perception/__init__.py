@@ -101,6 +101,7 @@ _EXPORTS: dict[str, str] = {
 }
 
 __all__ = sorted(_EXPORTS)
+_DEPRECATED = frozenset({"TrainConfig"})
 
 
 def __getattr__(name: str) -> Any:
@@ -108,7 +109,8 @@ def __getattr__(name: str) -> Any:
     if module is None:
         raise AttributeError(f"module 'ambigrasp.perception' has no attribute {name!r}")
     value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
-    globals()[name] = value
+    if name not in _DEPRECATED:  # a deprecated name warns on every access
+        globals()[name] = value
     return value
 
 
