@@ -22,7 +22,6 @@ from ambigrasp.perception.checkpoint import load_estimator, save_estimator
 from ambigrasp.perception.clustering import mean_shift
 from ambigrasp.perception.config import DEFAULT_POSE_HIDDEN, EstimatorConfig
 from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
-from ambigrasp.perception.metrics import iou
 from ambigrasp.perception.train import EstimatorTrainConfig, train
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
@@ -120,8 +119,10 @@ def ambiguity_statistics(
     """For each ground-truth object's matched detection (IoU >= 0.5) in the first ``limit``
     samples: sigma_2 of its hypotheses, its true ambiguity label, and its number of
     mean-shift modes (the estimator's bandwidth)."""
+    from ambigrasp.perception.metrics import iou  # scipy: imported when calibrating only
+
     sig, lab, modes = [], [], []
-    bandwidth = estimator.config.meanshift_bandwidth
+    bandwidth = estimator.config.analysis.meanshift_bandwidth
     for i in range(min(limit, len(data))):
         s = data[i]
         if "ambiguous" not in s:
@@ -159,7 +160,7 @@ def calibrate(estimator: Any, data: Any, limit: int) -> tuple[EstimatorConfig, d
     if len(sigma2) and estimator.num_hypotheses > 1:
         threshold, bal_acc = calibrate_threshold(sigma2, labels)
     else:
-        threshold, bal_acc = cfg.ambiguity_threshold, float("nan")
+        threshold, bal_acc = cfg.analysis.ambiguity_threshold, float("nan")
     called_unambiguous = sigma2 <= threshold
     split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
     cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)
