@@ -11,8 +11,8 @@ process, for the workers that wait). Grasp-v0 perceives at every reset, i.e. at 
 (one grasp attempt per episode), so every env perceives in every vector step.
 
 Each figure is the median over ``--repeats`` runs of ``--steps`` vector steps with random
-actions, after a warm-up, the three arms of a row interleaved run by run (a shared machine's
-load then slows them alike); every process runs on one thread (``torch.set_num_threads(1)``,
+actions, after a warm-up, the three arms of a row interleaved run by run in rotating order (a
+shared machine's load then slows them alike); every process runs on one thread (``torch.set_num_threads(1)``,
 ``OMP_NUM_THREADS=1``). ``multi_over_oracle`` is multi's rate over oracle's in the same
 vector env and ``n_envs``; ``batched_speedup`` the batched multi rate over the unbatched one.
 
@@ -54,8 +54,8 @@ def measure_cell(
     env_kwargs: dict[str, Any],
 ) -> dict[str, Any]:
     """One row: the :data:`ARMS` of one vector env class and ``n_envs``, their repeats
-    interleaved (oracle, unbatched, batched, oracle, ...) so that all three see the same
-    machine load; medians of env steps/s and the ratios."""
+    interleaved (oracle, unbatched, batched; then unbatched, batched, oracle; ...) so that
+    all three see the same machine load; medians of env steps/s and the ratios."""
     from ambigrasp.policies.vec_perception import make_batched_vec_env
 
     venvs = []
@@ -80,8 +80,10 @@ def measure_cell(
         service = getattr(venvs[2], "service", None)
         before = (service.batches, service.images) if service is not None else (0, 0)
         rates: list[list[float]] = [[] for _ in venvs]
-        for _ in range(repeats):
-            for k, venv in enumerate(venvs):
+        for r in range(repeats):
+            for j in range(len(venvs)):
+                k = (j + r) % len(venvs)  # each arm goes first, second, third in turn
+                venv = venvs[k]
                 t0 = time.perf_counter()
                 for _ in range(steps):
                     venv.step(rng.uniform(-1, 1, shape).astype(np.float32))
@@ -171,7 +173,7 @@ def main(argv: list[str]) -> int:
     if args.steps is None:
         args.steps = 3 if args.quick else 8
     if args.repeats is None:
-        args.repeats = 1 if args.quick else 5
+        args.repeats = 1 if args.quick else 7
     for name in ("steps", "repeats"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")

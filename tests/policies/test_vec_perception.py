@@ -89,3 +89,39 @@ def test_make_batched_vec_env_validates_its_arguments() -> None:
         make_batched_vec_env("ambigrasp/Grasp-v0", 2, "threads")
     with pytest.raises(ValueError, match="n_envs must be an int >= 1"):
         make_batched_vec_env("ambigrasp/Grasp-v0", 0)
+
+
+def test_the_throughput_script_writes_its_table_and_json(tmp_path) -> None:
+    """benchmarks/vec_throughput.py end to end on its smallest setting (schema, not speed)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "vec_throughput.py"
+    out = tmp_path / "vec.json"
+    args = ["--vec", "dummy", "--n-envs", "1", "--steps", "1", "--repeats", "1", "--warmup", "0"]
+    r = subprocess.run(
+        [sys.executable, str(script), *args, "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "| dummy | 1 |" in r.stdout
+    doc = json.loads(out.read_text())
+    (row,) = doc["rows"]
+    for key in (
+        "oracle_steps_per_s",
+        "multi_unbatched_steps_per_s",
+        "multi_batched_steps_per_s",
+        "multi_unbatched_over_oracle",
+        "multi_batched_over_oracle",
+        "batched_speedup",
+    ):
+        assert row[key] > 0, key
+    assert row["multi_batched_over_oracle"] == pytest.approx(
+        row["multi_batched_steps_per_s"] / row["oracle_steps_per_s"]
+    )
+    assert row["images_per_batch"] == 1.0  # one env: one image per forward pass
+    assert doc["settings"]["threads_per_process"] == 1
