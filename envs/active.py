@@ -43,7 +43,8 @@ Each step either **looks** or **acts**:
     ends the episode (``terminated``), so an episode has at most ``max_looks + 1`` steps.
 
 Action ``Box(-1, 1, (3 + G,))``, clipped; G = 4 (``action_frame="world"``) or 5
-(``"object"``), with exactly ``Grasp-v0``'s mapping of the grasp part:
+(``"object"``), with ``Grasp-v0``'s mapping of the grasp part, except that the grasp-centre
+offsets reach +-5 cm instead of 3 (the handle pinch lies ~4 cm from the cup's origin):
     a[0]: > 0 looks, <= 0 acts;
     a[1]: the viewpoint of a look: min(floor((a[1] + 1) / 2 * N), N - 1);
     a[2 : 2 + G]: the grasp, as ``Grasp-v0``'s action in the same ``action_frame`` (world:
@@ -150,6 +151,10 @@ class ActiveGraspEnv(GraspEnv):
         lights_follow_camera: turn the lights with the camera on a look (module docstring).
         The other kwargs are ``Grasp-v0``'s.
     """
+
+    offset_range_m = 0.05
+    """The grasp offsets reach +-5 cm (``Grasp-v0``: 3 cm): the cup's handle pinch lies
+    ~4 cm from the cup's origin, out of a 3 cm reach along the object frame's axes."""
 
     def __init__(
         self,

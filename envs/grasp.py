@@ -72,21 +72,26 @@ ActionFrame = Literal["world", "object"]
 RewardType = Literal["sparse", "dense"]
 
 
-def grasp_from_action(a: np.ndarray, anchor_m: np.ndarray) -> Grasp:
+def grasp_from_action(
+    a: np.ndarray, anchor_m: np.ndarray, offset_range_m: float = OFFSET_RANGE_M
+) -> Grasp:
     """Map a world-frame action in [-1, 1]^4 to a grasp relative to ``anchor_m`` (3,).
 
-    ``anchor_m`` is the perceived object position (``obs["pose"][:3]``).
+    ``anchor_m`` is the perceived object position (``obs["pose"][:3]``); the offsets span
+    +-``offset_range_m``.
     """
     a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
-    xy = np.asarray(anchor_m, dtype=np.float64)[:2] + OFFSET_RANGE_M * a[:2]
+    xy = np.asarray(anchor_m, dtype=np.float64)[:2] + offset_range_m * a[:2]
     yaw = float(a[2]) * np.pi / 2.0
     h = MIN_TCP_HEIGHT_M + (float(a[3]) + 1.0) / 2.0 * (MAX_TCP_HEIGHT_M - MIN_TCP_HEIGHT_M)
     return Grasp(np.array([xy[0], xy[1], h]), yaw, float("nan"))
 
 
-def action_from_grasp(grasp: Grasp, anchor_m: np.ndarray) -> np.ndarray:
+def action_from_grasp(
+    grasp: Grasp, anchor_m: np.ndarray, offset_range_m: float = OFFSET_RANGE_M
+) -> np.ndarray:
     """Inverse of :func:`grasp_from_action`, clipped to the action box."""
-    off = (np.asarray(grasp.position_m[:2]) - np.asarray(anchor_m)[:2]) / OFFSET_RANGE_M
+    off = (np.asarray(grasp.position_m[:2]) - np.asarray(anchor_m)[:2]) / offset_range_m
     yaw = float(wrap_half_turn(grasp.yaw_rad)) / (np.pi / 2.0)
     h = (float(grasp.position_m[2]) - MIN_TCP_HEIGHT_M) / (MAX_TCP_HEIGHT_M - MIN_TCP_HEIGHT_M)
     return np.clip(np.array([off[0], off[1], yaw, 2.0 * h - 1.0]), -1.0, 1.0).astype(np.float32)
@@ -144,22 +149,27 @@ def reference_axis(R_world_obj: np.ndarray) -> np.ndarray:
     raise ValueError(f"R_world_obj is not a rotation matrix: {R.tolist()}")
 
 
-def grasp_from_object_action(a: np.ndarray, frames: np.ndarray) -> Grasp:
+def grasp_from_object_action(
+    a: np.ndarray, frames: np.ndarray, offset_range_m: float = OFFSET_RANGE_M
+) -> Grasp:
     """Map an object-frame action in [-1, 1]^5 to a world grasp using the chosen frame.
 
-    ``frames`` (K, 7) are the candidate poses from :func:`object_frames`.
+    ``frames`` (K, 7) are the candidate poses from :func:`object_frames`; the offsets span
+    +-``offset_range_m``.
     """
     a = np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0)
     frames = np.asarray(frames, dtype=np.float64)
     frame = frames[mode_slot_from_action(a[0], len(frames))]
     u = reference_axis(quat_to_matrix(frame[3:]))
     v = np.array([-u[1], u[0], 0.0])
-    xy = frame[:2] + OFFSET_RANGE_M * (a[2] * u[:2] + a[3] * v[:2])
+    xy = frame[:2] + offset_range_m * (a[2] * u[:2] + a[3] * v[:2])
     yaw = float(wrap_half_turn(np.arctan2(u[1], u[0]) + a[1] * np.pi / 2.0 - np.pi / 2.0))
     return Grasp(np.array([xy[0], xy[1], _height_from_unit(float(a[4]))]), yaw, float("nan"))
 
 
-def object_action_from_grasp(grasp: Grasp, frames: np.ndarray, slot: int) -> np.ndarray:
+def object_action_from_grasp(
+    grasp: Grasp, frames: np.ndarray, slot: int, offset_range_m: float = OFFSET_RANGE_M
+) -> np.ndarray:
     """Inverse of :func:`grasp_from_object_action` for frame ``slot`` (clipped to the box)."""
     frames = np.asarray(frames, dtype=np.float64)
     frame = frames[slot]
@@ -171,8 +181,8 @@ def object_action_from_grasp(grasp: Grasp, frames: np.ndarray, slot: int) -> np.
         [
             action_from_mode_slot(slot, len(frames)),
             rel / (np.pi / 2.0),
-            float(d @ u[:2]) / OFFSET_RANGE_M,
-            float(d @ v[:2]) / OFFSET_RANGE_M,
+            float(d @ u[:2]) / offset_range_m,
+            float(d @ v[:2]) / offset_range_m,
             _unit_from_height(float(grasp.position_m[2])),
         ]
     )
@@ -203,6 +213,9 @@ class GraspEnv(PerceivedObjectEnv):
             :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
         refine_pose: refine the chosen pose by render-and-compare (see the base class).
     """
+
+    offset_range_m: float = OFFSET_RANGE_M
+    """Reach of the action's grasp-centre offsets (m)."""
 
     def __init__(
         self,
@@ -286,8 +299,8 @@ class GraspEnv(PerceivedObjectEnv):
     def grasp_from_action(self, a: np.ndarray) -> Grasp:
         """Map a clipped action in ``action_frame`` to the grasp it commands (module docstring)."""
         if self.action_frame == "object":
-            return grasp_from_object_action(a, self.object_frames())
-        return grasp_from_action(a, self.perceived_position())
+            return grasp_from_object_action(a, self.object_frames(), self.offset_range_m)
+        return grasp_from_action(a, self.perceived_position(), self.offset_range_m)
 
     def action_from_grasp(self, grasp: Grasp, slot: int = 0) -> np.ndarray:
         """Inverse of :meth:`grasp_from_action` (clipped to the action box).
@@ -295,8 +308,8 @@ class GraspEnv(PerceivedObjectEnv):
         ``slot`` is the trusted frame of the object-frame action (ignored in the world frame).
         """
         if self.action_frame == "object":
-            return object_action_from_grasp(grasp, self.object_frames(), slot)
-        return action_from_grasp(grasp, self.perceived_position())
+            return object_action_from_grasp(grasp, self.object_frames(), slot, self.offset_range_m)
+        return action_from_grasp(grasp, self.perceived_position(), self.offset_range_m)
 
     def object_frames(self) -> np.ndarray:
         """Candidate frames (K, 7) of the object-frame action, as the observation shows them."""

@@ -245,9 +245,9 @@ def _ppo_rows(
     cfg: AblationConfig, perception: str, frame: str, seed: int, out: Path
 ) -> list[dict[str, Any]]:
     """Train one PPO policy on every object, then evaluate it per object."""
-    from ambigrasp.policies.train import TrainConfig, train
+    from ambigrasp.policies.train import PolicyTrainConfig, train
 
-    tcfg = TrainConfig(
+    tcfg = PolicyTrainConfig(
         object=",".join(cfg.objects),
         perception=perception,
         checkpoint=cfg.checkpoint(perception),

@@ -46,7 +46,7 @@ from ambigrasp.envs.features import (
 )
 from ambigrasp.envs.objects import load_object
 from ambigrasp.perception.rotations import geodesic_distance, quat_to_matrix
-from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy
+from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy, robust_slot
 
 ActivePolicyName = Literal["commit", "random-look", "nbv"]
 ACTIVE_POLICIES: tuple[str, ...] = get_args(ActivePolicyName)
@@ -234,9 +234,12 @@ class ActivePolicy:
             self._lift.class_names = env.class_names
             self._lift.action_frame = "world"
             grasp = self._lift.choose(obs).grasp
-        g = env.action_from_grasp(grasp)
+        # Object frame: expressed in the mode that holds the robust pose the plan used, so the
+        # relative grasp and turn stay the same whatever the other modes are.
+        slot = robust_slot(obs, env.object_frames()) if env.action_frame == "object" else 0
+        g = env.action_from_grasp(grasp, slot)
         a[2 : 2 + len(g)] = g
-        a[-1] = env.action_from_turn(turn, slot=0)
+        a[-1] = env.action_from_turn(turn, slot=slot)
         return a
 
 
