@@ -47,6 +47,10 @@ TASK_OBJECTS: dict[str, tuple[str, ...]] = {
 MIN_HORIZONTAL_NORM = 0.85
 """A feature direction has an azimuth when its horizontal projection is at least this long
 (within ~32 deg of horizontal)."""
+TASK_REST_MIN_HORIZONTAL_NORM = 0.95
+"""``orient`` is posed on the rests whose feature lies within ~18 deg of horizontal: a rest
+near :data:`MIN_HORIZONTAL_NORM` (the bracket's second, 31 deg) would leave estimates a few
+degrees off without an azimuth."""
 UPRIGHT_COS = np.cos(np.radians(20.0))
 """The cup stands (or stands upside down) when its axis is within 20 deg of vertical."""
 PAD_HALF_WIDTH_M = 0.01  # the pads are 2 cm wide across the jaw (scene.xml)
@@ -90,8 +94,9 @@ def angle_difference(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray
 def task_stable_poses(obj: ObjectModel, task: str) -> tuple[int, ...]:
     """Indices of ``obj``'s stable poses on which ``task`` is posed.
 
-    ``lift``: all. ``orient``: those whose feature lies horizontal, so that it faces a
-    direction (a lying cylinder rolls freely, which keeps its axis horizontal); for the cup
+    ``lift``: all. ``orient``: those whose feature lies horizontal (within ~18 deg,
+    :data:`TASK_REST_MIN_HORIZONTAL_NORM`), so that it faces a direction (a lying cylinder
+    rolls freely, which keeps its axis horizontal); for the cup
     only standing on its base or its rim: lying, its round body rolls in a top-down jaw that
     closes a few millimetres off its centre, which turns the handle out of the horizontal
     (measured: every lying cup placed from an estimated pose failed so, 0 of 10, while the
@@ -111,8 +116,10 @@ def task_stable_poses(obj: ObjectModel, task: str) -> tuple[int, ...]:
         if task == "handle" or obj.name == "cup":
             if standing:
                 keep.append(k)
-        elif np.isfinite(feature_azimuth(obj.name, R)):
-            keep.append(k)
+        else:
+            d = feature_direction_world(obj.name, R)
+            if float(np.hypot(d[0], d[1])) >= TASK_REST_MIN_HORIZONTAL_NORM:
+                keep.append(k)
     if not keep:
         raise ValueError(f"{obj.name!r} has no stable pose on which task={task!r} is posed")
     return tuple(keep)

@@ -67,6 +67,8 @@ def test_task_rests():
     assert task_stable_poses(cup, "handle") == (2, 3)
     assert task_stable_poses(cup, "orient") == (2, 3)
     assert task_stable_poses(load_object("marked_cylinder"), "orient") == (0,)  # lying
+    # The bracket's rest 1 tilts its arm 31 deg: too close to losing the azimuth.
+    assert task_stable_poses(load_object("asym_bracket"), "orient") == (0, 2, 3)
     for k in task_stable_poses(cup, "orient"):
         R = np.asarray(cup.stable_poses[k])[:3, :3]
         assert np.isfinite(feature_azimuth("cup", R))
