@@ -296,19 +296,23 @@ def bench_perception(quick: bool) -> dict[str, float]:
     return out
 
 
-def _episodes_rate(env_kwargs: dict[str, Any], episodes: int, repeats: int) -> float:
-    """Env steps per second (reset + steps) of random actions on Grasp-v0."""
+def _episodes_rates(
+    arms: dict[str, dict[str, Any]], episodes: int, repeats: int, warmup: int = 1
+) -> dict[str, float]:
+    """Median env steps per second (reset + steps) of random actions on Grasp-v0 for each
+    arm (name -> env kwargs), the arms' runs interleaved (a, b, a, b, ...) so that a shared
+    machine's load slows them alike and their ratio holds."""
     import gymnasium as gym
 
-    env = gym.make("ambigrasp/Grasp-v0", **env_kwargs)
+    envs = {name: gym.make("ambigrasp/Grasp-v0", **kw) for name, kw in arms.items()}
     rng = np.random.default_rng(0)
-    counter = {"seed": 0}
+    seeds = dict.fromkeys(envs, 0)
 
-    def run() -> int:
-        steps = 0
+    def run(name: str) -> int:
+        env, steps = envs[name], 0
         for _ in range(episodes):
-            env.reset(seed=counter["seed"])
-            counter["seed"] += 1
+            env.reset(seed=seeds[name])
+            seeds[name] += 1
             done = False
             while not done:
                 _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
@@ -316,9 +320,18 @@ def _episodes_rate(env_kwargs: dict[str, Any], episodes: int, repeats: int) -> f
                 done = term or trunc
         return steps
 
-    rate = _median_rate(run, repeats)
-    env.close()
-    return rate
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    try:
+        for r in range(warmup + repeats):
+            for name in envs:
+                t0 = time.perf_counter()
+                n = run(name)
+                if r >= warmup:
+                    rates[name].append(n / (time.perf_counter() - t0))
+    finally:
+        for env in envs.values():
+            env.close()
+    return {name: float(np.median(v)) for name, v in rates.items()}
 
 
 def bench_envs(quick: bool) -> dict[str, float]:
@@ -329,18 +342,14 @@ def bench_envs(quick: bool) -> dict[str, float]:
 
     torch.set_num_threads(1)
     eps, reps = (10, 3) if quick else (30, 5)
-    out = {
-        "grasp_steps_per_s_oracle": _episodes_rate(
-            {"object": "box", "perception": "oracle"}, eps, reps
-        )
-    }
+    arms = {"oracle": {"object": "box", "perception": "oracle"}}
     if shipped_checkpoint("multi") is not None:
-        out["grasp_steps_per_s_multi"] = _episodes_rate(
-            {"object": "box", "perception": "multi"}, eps, reps
-        )
-        out["grasp_multi_over_oracle_throughput"] = (
-            out["grasp_steps_per_s_multi"] / out["grasp_steps_per_s_oracle"]
-        )
+        arms["multi"] = {"object": "box", "perception": "multi"}
+    rates = _episodes_rates(arms, eps, reps)
+    out = {"grasp_steps_per_s_oracle": rates["oracle"]}
+    if "multi" in rates:
+        out["grasp_steps_per_s_multi"] = rates["multi"]
+        out["grasp_multi_over_oracle_throughput"] = rates["multi"] / rates["oracle"]
     out.update(_bench_lift(quick))
     out["subproc2_speedup"] = _bench_subproc(quick)
     out["ppo_env_steps_per_s"] = _bench_ppo(quick)
