@@ -20,7 +20,9 @@ import numpy as np
 import ambigrasp
 
 env_id, mode, steps = sys.argv[1], sys.argv[2], int(sys.argv[3])
-v = gym.make_vec(env_id, num_envs=2, vectorization_mode=mode, object="random")
+# ActiveGrasp-v0's default task (handle) takes the cup only; its lift takes every object.
+extra = {"task": "lift"} if env_id == "ambigrasp/ActiveGrasp-v0" else {}
+v = gym.make_vec(env_id, num_envs=2, vectorization_mode=mode, object="random", **extra)
 obs, info = v.reset(seed=0)
 ended = 0
 for _ in range(steps):
