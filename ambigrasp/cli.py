@@ -609,7 +609,8 @@ def _train_policy_seeds(cfg: Any, seeds: Sequence[int], workers: int, ray: str |
                 f"{name:<18} {r['success_rate']:>8.3f} {f'[{lo:.3f}, {hi:.3f}]':>16} "
                 f"{r['seed_std']:>9.3f} {r['episodes']:>9}"
             )
-    print(f"wrote {Path(cfg.out) / SEEDS_SUMMARY_NAME}" + (f", {cfg.json}" if cfg.json else ""))
+    written = [str(Path(cfg.out) / SEEDS_SUMMARY_NAME), *summary.get("curves", [])]
+    print("wrote " + ", ".join(written + ([cfg.json] if cfg.json else [])))
     return 0
 
 
@@ -621,8 +622,13 @@ def _add_train_policy(sub: argparse._SubParsersAction) -> None:
         help="train an SB3 grasp policy (PPO/SAC, HER on goal envs), then evaluate it",
         description=(
             "Train PPO or SAC (HER with --her on goal envs such as ambigrasp/Lift-v0) with the "
-            "DeepSets pose-set extractor; TensorBoard logs, checkpoints and --resume in "
-            "<out>/<run name>/. SB3 .zip checkpoints contain pickled data: load only your own."
+            "DeepSets pose-set extractor; TensorBoard logs (success rate and perception "
+            "statistics of the recent episodes: episode/*, perception/*), checkpoints and "
+            "--resume in <out>/<run name>/, a learning curve in curve.json with --eval-freq. "
+            "Hyperparameters not given default to the RL Baselines3 Zoo file "
+            "assets/zoo/<algo>.yml's entry for --env (what `python -m rl_zoo3.train "
+            "--conf-file` trains with), else to the fallback each flag names. SB3 .zip "
+            "checkpoints contain pickled data: load only your own."
         ),
     )
     add_config_arguments(p, PolicyTrainConfig)
@@ -632,7 +638,8 @@ def _add_train_policy(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="train one run per seed (comma list, e.g. 0,1,2; replaces --seed) into "
         "<out>/seed_<S>/, then write <out>/seeds.json (every run and the success pooled over "
-        "seeds; --json gets it too)",
+        "seeds; --json gets it too) and, with --eval-freq, the seeds' learning curves in "
+        "<out>/rl_curves.{json,csv,png}",
     )
     p.add_argument(
         "--workers",

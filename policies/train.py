@@ -29,6 +29,7 @@ import argparse
 import dataclasses
 import functools
 import inspect
+import json
 import re
 import time
 import warnings
@@ -43,11 +44,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
-from tqdm import tqdm
 
 from ambigrasp.envs.grasp import ActionFrame, RewardType
 from ambigrasp.envs.perception_modes import PerceptionMode
 from ambigrasp.perception import config_flags
+from ambigrasp.policies.callbacks import EpisodeStatsCallback, EvalCurveCallback, TqdmCallback
 from ambigrasp.policies.evaluate import EvalResult, evaluate_policy
 from ambigrasp.policies.extractor import HypothesisSetExtractor, default_policy_kwargs
 from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, custom_objects
@@ -81,15 +82,75 @@ def _help(text: str, **choices: Any) -> Any:
     return {"help": text, **choices}
 
 
+HerStrategy = Literal["future", "final", "episode"]
+"""HER goal-selection strategies of ``PolicyTrainConfig.her_strategy`` (SB3's names)."""
+
+_FALLBACKS: dict[str, Any] = {
+    "total_timesteps": 20_000,
+    "n_envs": 1,
+    "learning_rate": 3e-4,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "n_steps": 256,
+    "n_epochs": 10,
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "clip_range": 0.2,
+    "buffer_size": 100_000,
+    "learning_starts": 100,
+    "tau": 0.005,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "her": False,
+    "her_goals": 4,
+    "her_strategy": "future",
+    "extractor": "auto",
+    "features_dim": 128,
+    "net_arch": "",
+}
+HYPERPARAMETERS: tuple[str, ...] = tuple(_FALLBACKS)
+"""The fields whose default (None) is the zoo file's value: ``assets/zoo/<algo>.yml``'s entry
+for ``env`` (:func:`ambigrasp.policies.zoo.zoo_hyperparameters`), else the fallback of
+:func:`fallback`. :meth:`PolicyTrainConfig.resolved` fills them in."""
+
+
+def fallback(name: str) -> Any:
+    """The value of hyperparameter ``name`` where the zoo file has no entry for the env."""
+    return _FALLBACKS[name]
+
+
+def parse_net_arch(text: str) -> list[int]:
+    """``"256,256"`` -> ``[256, 256]``; ``""`` -> ``[]`` (SB3's default network)."""
+    parts = [p.strip() for p in text.split(",")] if text.strip() else []
+    if not all(p.isdigit() and int(p) > 0 for p in parts):
+        raise ValueError(
+            f"net_arch must be a comma list of positive layer sizes (e.g. 256,256) or '' "
+            f"(SB3's default), got {text!r}"
+        )
+    return [int(p) for p in parts]
+
+
 @dataclass(frozen=True)
 class PolicyTrainConfig:
-    """Everything a policy training run depends on (also its ``--help``)."""
+    """Everything a policy training run depends on (also its ``--help``).
+
+    The hyperparameters (:data:`HYPERPARAMETERS`) default to None: the value of the zoo file
+    ``assets/zoo/<algo>.yml`` for ``env`` (what RL Baselines3 Zoo trains with), else a
+    fallback; a value given here wins. :meth:`resolved` is the config with every one filled in
+    (``train`` and ``build_model`` use it; a run's ``config.json`` records it).
+    """
 
     env: str = field(default="ambigrasp/Grasp-v0", metadata=_help("environment id"))
     algo: str = field(default="ppo", metadata=_help("algorithm", choices=sorted(ALGORITHMS)))
-    her: bool = field(
-        default=False,
-        metadata=_help("HER replay (HerReplayBuffer, 'future', 4 goals) with SAC on goal envs"),
+    her: bool | None = field(
+        default=None,
+        metadata=_help("HER replay (HerReplayBuffer) with SAC on goal envs"),
+    )
+    her_goals: int | None = field(
+        default=None, metadata=_help("HER: relabelled goals per transition (n_sampled_goal)")
+    )
+    her_strategy: HerStrategy | None = field(
+        default=None, metadata=_help("HER: goal selection strategy")
     )
     object: str = field(
         default="random", metadata=_help("object name, comma list, or 'random' (all)")
@@ -101,25 +162,42 @@ class PolicyTrainConfig:
     action_frame: ActionFrame = field(default="world", metadata=_help("Grasp-v0 action frame"))
     reward_type: RewardType = field(default="sparse", metadata=_help("env reward"))
     image_size: int = field(default=128, metadata=_help("perception image side (px)"))
-    total_timesteps: int = field(default=20_000, metadata=_help("env steps to train for"))
+    total_timesteps: int | None = field(default=None, metadata=_help("env steps to train for"))
     seed: int = field(default=0, metadata=_help("seed of the algorithm and the training envs"))
-    n_envs: int = field(default=1, metadata=_help("parallel training envs"))
+    n_envs: int | None = field(default=None, metadata=_help("parallel training envs"))
     vec_env: VecEnvName = field(default="dummy", metadata=_help("vector env class"))
-    learning_rate: float = field(default=3e-4, metadata=_help("Adam learning rate"))
-    n_steps: int = field(default=256, metadata=_help("PPO: rollout steps per env per update"))
-    batch_size: int = field(default=64, metadata=_help("minibatch size"))
-    n_epochs: int = field(default=10, metadata=_help("PPO: epochs per update"))
-    gamma: float = field(default=0.99, metadata=_help("discount factor"))
-    buffer_size: int = field(default=100_000, metadata=_help("SAC: replay buffer size"))
-    learning_starts: int = field(default=100, metadata=_help("SAC: steps before learning"))
-    extractor: ExtractorName = field(
-        default="auto",
+    learning_rate: float | None = field(default=None, metadata=_help("Adam learning rate"))
+    n_steps: int | None = field(
+        default=None, metadata=_help("PPO: rollout steps per env per update")
+    )
+    batch_size: int | None = field(default=None, metadata=_help("minibatch size"))
+    n_epochs: int | None = field(default=None, metadata=_help("PPO: epochs per update"))
+    gamma: float | None = field(default=None, metadata=_help("discount factor"))
+    gae_lambda: float | None = field(default=None, metadata=_help("PPO: GAE lambda"))
+    ent_coef: float | None = field(default=None, metadata=_help("PPO: entropy coefficient"))
+    clip_range: float | None = field(default=None, metadata=_help("PPO: clipping range"))
+    buffer_size: int | None = field(default=None, metadata=_help("SAC: replay buffer size"))
+    learning_starts: int | None = field(default=None, metadata=_help("SAC: steps before learning"))
+    tau: float | None = field(default=None, metadata=_help("SAC: target-network update rate"))
+    train_freq: int | None = field(default=None, metadata=_help("SAC: env steps per update"))
+    gradient_steps: int | None = field(
+        default=None, metadata=_help("SAC: gradient steps per update")
+    )
+    extractor: ExtractorName | None = field(
+        default=None,
         metadata=_help(
             "features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's "
             "CombinedExtractor), 'auto' (set where the observation has the pose-set keys)"
         ),
     )
-    features_dim: int = field(default=128, metadata=_help("'set' extractor output size"))
+    features_dim: int | None = field(default=None, metadata=_help("'set' extractor output size"))
+    net_arch: str | None = field(
+        default=None,
+        metadata=_help(
+            "hidden layer sizes of the policy and value / Q networks, comma list (e.g. "
+            "256,256,256); '' = SB3's default"
+        ),
+    )
     bc_episodes: int = field(
         default=0,
         metadata=_help(
@@ -145,7 +223,26 @@ class PolicyTrainConfig:
         default=20, metadata=_help("episodes per object evaluated at the end (0: none)")
     )
     eval_seed: int = field(
-        default=100_000, metadata=_help("evaluation episode i is reset with eval_seed + i")
+        default=100_000,
+        metadata=_help("evaluation episode i (final and curve) is reset with eval_seed + i"),
+    )
+    eval_freq: int = field(
+        default=0,
+        metadata=_help(
+            "learning curve: evaluate the deterministic policy every this many env steps (and "
+            "at the start and the end) on curve_episodes episodes of a separate env, into the "
+            "run's curve.json (0: no curve)"
+        ),
+    )
+    curve_episodes: int = field(
+        default=20, metadata=_help("episodes per learning-curve point (seeds eval_seed + i)")
+    )
+    stats_window: int = field(
+        default=100,
+        metadata=_help(
+            "finished training episodes the logged success rate and perception statistics "
+            "cover (TensorBoard episode/* and perception/*)"
+        ),
     )
     json: str | None = field(
         default=None, metadata=_help("also write the evaluation JSON (eval-policy format) here")
@@ -160,19 +257,43 @@ class PolicyTrainConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {list(allowed)}, got {value!r}")
+        # None: the zoo's value, checked when resolved.
         positive = ("total_timesteps", "n_envs", "n_steps", "batch_size", "n_epochs", "bc_epochs")
-        for name in (*positive, "buffer_size", "features_dim", "threads", "image_size"):
+        for name in (
+            *positive,
+            *("buffer_size", "features_dim", "threads", "image_size", "train_freq"),
+            *("gradient_steps", "her_goals", "curve_episodes", "stats_window"),
+        ):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
+            if value is not None and (not isinstance(value, int) or value < 1):
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
         for name in ("checkpoint_freq", "eval_episodes", "learning_starts", "bc_episodes"):
             value = getattr(self, name)
-            if not isinstance(value, int) or value < 0:
+            if value is not None and (not isinstance(value, int) or value < 0):
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if not isinstance(self.eval_freq, int) or self.eval_freq < 0:
+            raise ValueError(f"eval_freq must be an int >= 0 (0: no curve), got {self.eval_freq!r}")
+        for name, low, high, low_open in (
+            ("learning_rate", 0.0, None, True),
+            ("clip_range", 0.0, None, True),
+            ("tau", 0.0, 1.0, True),
+            ("gamma", 0.0, 1.0, False),
+            ("gae_lambda", 0.0, 1.0, False),
+            ("ent_coef", 0.0, None, False),
+        ):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            bad = not isinstance(value, int | float) or isinstance(value, bool)
+            bad = bad or value < low or (low_open and value == low)
+            bad = bad or (high is not None and value > high)
+            if bad:
+                span = (
+                    f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
+                )
+                raise ValueError(f"{name} must be in {span}, got {value!r}")
+        if self.net_arch is not None:
+            parse_net_arch(self.net_arch)
         if self.bc_episodes and (self.algo != "ppo" or self.env != "ambigrasp/Grasp-v0"):
             raise ValueError(
                 "bc_episodes needs algo='ppo' on ambigrasp/Grasp-v0 (the demonstrator is the "
@@ -182,6 +303,31 @@ class PolicyTrainConfig:
             raise ValueError(
                 f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}"
             )
+
+    def zoo_defaults(self) -> dict[str, Any]:
+        """The hyperparameters of ``assets/zoo/<algo>.yml``'s entry for ``env`` ({} without
+        one), as config field values."""
+        from ambigrasp.policies.zoo import zoo_hyperparameters
+
+        return zoo_hyperparameters(self.env, self.algo)
+
+    def resolved(self) -> PolicyTrainConfig:
+        """This config with every hyperparameter left None set: the zoo file's value for
+        ``env`` and ``algo``, else the fallback (:func:`fallback`). Idempotent."""
+        if all(getattr(self, n) is not None for n in HYPERPARAMETERS):
+            return self
+        zoo = self.zoo_defaults()
+        filled = {n: zoo.get(n, _FALLBACKS[n]) for n in HYPERPARAMETERS if getattr(self, n) is None}
+        return dataclasses.replace(self, **filled)
+
+    def hyperparameter_sources(self) -> dict[str, str]:
+        """Per hyperparameter, where :meth:`resolved` takes its value: ``"given"``, ``"zoo"``
+        (``assets/zoo/<algo>.yml``'s entry for ``env``) or ``"fallback"``."""
+        zoo = self.zoo_defaults()
+        return {
+            n: "given" if getattr(self, n) is not None else "zoo" if n in zoo else "fallback"
+            for n in HYPERPARAMETERS
+        }
 
     @property
     def objects(self) -> list[str]:
@@ -193,7 +339,8 @@ class PolicyTrainConfig:
         parts = [self.env.split("/")[-1], self.perception]
         if self.action_frame != "world":
             parts.append(self.action_frame)
-        parts.append(self.algo + ("-her" if self.her else ""))
+        her = self.her if self.her is not None else self.resolved().her
+        parts.append(self.algo + ("-her" if her else ""))
         parts.append(f"s{self.seed}")
         return "__".join(parts)
 
@@ -207,8 +354,34 @@ def add_config_arguments(
     parser: argparse.ArgumentParser, cls: type = PolicyTrainConfig, **options: Any
 ) -> None:
     """Add one ``--flag`` per dataclass field (help and choices from the field, see
-    :func:`ambigrasp.perception.config_flags.add_config_arguments`, which takes ``options``)."""
+    :func:`ambigrasp.perception.config_flags.add_config_arguments`, which takes ``options``).
+    For :class:`PolicyTrainConfig` the help of each hyperparameter says where its default
+    comes from (:func:`hyperparameter_default_help`)."""
     config_flags.add_config_arguments(parser, cls, **options)
+    if not (isinstance(cls, type) and issubclass(cls, PolicyTrainConfig)):
+        return
+    helps = {f.name: f.metadata["help"] for f in dataclasses.fields(cls) if "help" in f.metadata}
+    for action in parser._actions:
+        if action.dest in HYPERPARAMETERS and action.default is None:
+            text = f"{helps[action.dest]} {hyperparameter_default_help(action.dest)}"
+            action.help = text.replace("%", "%%")
+
+
+def hyperparameter_default_help(name: str) -> str:
+    """``"(default: assets/zoo/<algo>.yml's entry for --env: ...; else X)"`` for
+    hyperparameter ``name``, listing the zoo files' values."""
+    from ambigrasp.policies.zoo import zoo_env_ids, zoo_hyperparameters
+
+    found = []
+    for algo in sorted(ALGORITHMS):
+        for env_id in zoo_env_ids(algo):
+            values = zoo_hyperparameters(env_id, algo)
+            if name in values:
+                found.append(f"{algo} {env_id.split('/')[-1]} {values[name]!r}")
+    other = f"else {fallback(name)!r}"
+    if not found:
+        return f"(default: {fallback(name)!r}; the zoo files do not set it)"
+    return f"(default: assets/zoo/<algo>.yml's entry for --env: {', '.join(found)}; {other})"
 
 
 def config_from_args(
@@ -271,6 +444,8 @@ def env_kwargs(cfg: PolicyTrainConfig, object_: str | list[str] | None = None) -
 
 def make_train_env(cfg: PolicyTrainConfig) -> VecEnv:
     """The vectorised, Monitor-wrapped training env (seeded from ``cfg.seed``)."""
+    cfg = cfg.resolved()
+    assert cfg.n_envs is not None  # resolved
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
     return make_vec_env(
         cfg.env, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls, env_kwargs=env_kwargs(cfg)
@@ -282,22 +457,25 @@ def _is_goal_space(space: gym.Space) -> bool:
 
 
 def policy_kwargs(cfg: PolicyTrainConfig, observation_space: gym.Space) -> dict[str, Any]:
-    """``policy_kwargs`` for the configured features extractor."""
-    if cfg.extractor == "flatten":
-        return {}
+    """``policy_kwargs`` for the configured features extractor and network sizes."""
+    cfg = cfg.resolved()
+    kwargs: dict[str, Any] = {}
     if cfg.extractor == "set":
-        return {
-            "features_extractor_class": HypothesisSetExtractor,
-            "features_extractor_kwargs": {"features_dim": cfg.features_dim},
-        }
-    kwargs = default_policy_kwargs(observation_space)
+        kwargs["features_extractor_class"] = HypothesisSetExtractor
+    elif cfg.extractor == "auto":
+        kwargs = default_policy_kwargs(observation_space)
     if kwargs:
         kwargs["features_extractor_kwargs"] = {"features_dim": cfg.features_dim}
+    arch = parse_net_arch(cfg.net_arch or "")
+    if arch:
+        kwargs["net_arch"] = arch
     return kwargs
 
 
 def build_model(cfg: PolicyTrainConfig, env: VecEnv, tensorboard_log: str | None) -> BaseAlgorithm:
-    """A fresh PPO / SAC (/ SAC + HER) model for ``env``."""
+    """A fresh PPO / SAC (/ SAC + HER) model for ``env`` with ``cfg.resolved()``'s
+    hyperparameters."""
+    cfg = cfg.resolved()
     common: dict[str, Any] = dict(
         policy="MultiInputPolicy",
         env=env,
@@ -316,44 +494,32 @@ def build_model(cfg: PolicyTrainConfig, env: VecEnv, tensorboard_log: str | None
             f"{sorted(getattr(env.observation_space, 'spaces', {}))}"
         )
     if cfg.algo == "ppo":
-        return ALGORITHMS["ppo"](n_steps=cfg.n_steps, n_epochs=cfg.n_epochs, **common)
+        return ALGORITHMS["ppo"](
+            n_steps=cfg.n_steps,
+            n_epochs=cfg.n_epochs,
+            gae_lambda=cfg.gae_lambda,
+            ent_coef=cfg.ent_coef,
+            clip_range=cfg.clip_range,
+            **common,
+        )
     sac_kwargs: dict[str, Any] = dict(
-        buffer_size=cfg.buffer_size, learning_starts=cfg.learning_starts
+        buffer_size=cfg.buffer_size,
+        learning_starts=cfg.learning_starts,
+        tau=cfg.tau,
+        train_freq=cfg.train_freq,
+        gradient_steps=cfg.gradient_steps,
     )
     if cfg.her:
         from stable_baselines3 import HerReplayBuffer
 
         sac_kwargs["replay_buffer_class"] = HerReplayBuffer
         sac_kwargs["replay_buffer_kwargs"] = dict(
-            n_sampled_goal=4, goal_selection_strategy="future"
+            n_sampled_goal=cfg.her_goals, goal_selection_strategy=cfg.her_strategy
         )
     return ALGORITHMS["sac"](**sac_kwargs, **common)
 
 
-# --------------------------------------------------------------- callbacks
-class TqdmCallback(BaseCallback):
-    """A tqdm progress bar over the env steps (SB3's own bar needs ``rich``, not a dependency)."""
-
-    def __init__(self, total: int, initial: int = 0):
-        super().__init__()
-        self._total = total
-        self._initial = initial
-        self._bar: tqdm | None = None
-
-    def _on_training_start(self) -> None:
-        self._bar = tqdm(total=self._total, initial=self._initial, desc="train", unit="step")
-
-    def _on_step(self) -> bool:
-        if self._bar is not None:
-            self._bar.update(self.training_env.num_envs)
-        return True
-
-    def _on_training_end(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
-
-
+# -------------------------------------------------------------- checkpoints
 def latest_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
     """The newest ``checkpoints/model_<steps>_steps.zip`` of a run and its step count."""
     best: tuple[Path, int] | None = None
@@ -388,11 +554,19 @@ def _load_for_resume(cfg: PolicyTrainConfig, ckpt: Path, steps: int, env: VecEnv
 
 
 def train(cfg: PolicyTrainConfig) -> TrainResult:
-    """Train (or resume) one policy, save it, and evaluate it per object."""
+    """Train (or resume) one policy, save it, and evaluate it per object.
+
+    The hyperparameters are ``cfg.resolved()``'s (zoo defaults); ``config.json`` records them
+    with ``hyperparameter_sources``. Training logs :class:`~.callbacks.EpisodeStatsCallback`'s
+    statistics (TensorBoard when ``cfg.tensorboard``), shows a progress bar when
+    ``cfg.progress`` and, with ``cfg.eval_freq > 0``, writes the learning curve ``curve.json``.
+    """
     import torch
 
     from ambigrasp.fileio import write_json_atomic
 
+    sources = cfg.hyperparameter_sources()
+    cfg = cfg.resolved()
     torch.set_num_threads(cfg.threads)
     run_dir = cfg.run_dir
     existing = latest_checkpoint(run_dir)
@@ -402,7 +576,14 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
             "continue it or choose another --run-name / --out"
         )
     run_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(run_dir / RUN_CONFIG_NAME, dataclasses.asdict(cfg))
+    write_json_atomic(
+        run_dir / RUN_CONFIG_NAME,
+        {**dataclasses.asdict(cfg), "hyperparameter_sources": sources},
+    )
+    if cfg.progress and "zoo" in sources.values():
+        from ambigrasp.policies.zoo import zoo_path
+
+        print(f"hyperparameters: {zoo_path(cfg.algo)} [{cfg.env}] where not given")
     tb = _tensorboard_dir(cfg, run_dir)
     env = make_train_env(cfg)
     try:
@@ -420,23 +601,14 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
                 demos = collect_demonstrations(cfg)
                 bc = behaviour_clone(model, *demos, epochs=cfg.bc_epochs, seed=cfg.seed)
                 write_json_atomic(run_dir / "bc.json", bc)
-        callbacks: list[BaseCallback] = []
-        if cfg.checkpoint_freq > 0:
-            callbacks.append(
-                CheckpointCallback(
-                    save_freq=max(1, cfg.checkpoint_freq // cfg.n_envs),
-                    save_path=str(run_dir / "checkpoints"),
-                    name_prefix=_CHECKPOINT_PREFIX,
-                    save_replay_buffer=cfg.algo == "sac",
-                )
-            )
         done = int(model.num_timesteps)
-        if cfg.progress:
-            callbacks.append(TqdmCallback(cfg.total_timesteps, initial=done))
+        callbacks = training_callbacks(cfg, run_dir, done, resumed=resumed_from is not None)
         t0 = time.perf_counter()
-        if done < cfg.total_timesteps:
+        total = cfg.total_timesteps
+        assert total is not None  # resolved
+        if done < total:
             model.learn(
-                total_timesteps=cfg.total_timesteps - done,
+                total_timesteps=total - done,
                 callback=CallbackList(callbacks),
                 tb_log_name="tb",
                 reset_num_timesteps=resumed_from is None,
@@ -455,6 +627,63 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
     return TrainResult(
         run_dir, model_path, int(model.num_timesteps), resumed_from, seconds, evaluation
     )
+
+
+def training_callbacks(
+    cfg: PolicyTrainConfig, run_dir: Path, done: int = 0, resumed: bool = False
+) -> list[BaseCallback]:
+    """The callbacks of a run of ``cfg`` (resolved) in ``run_dir`` that has ``done`` steps:
+    checkpoints, episode statistics, the learning curve (``eval_freq > 0``; a resumed run
+    keeps its earlier points), the progress bar."""
+    from ambigrasp.policies.curves import CURVE_NAME
+
+    cfg = cfg.resolved()
+    n_envs = int(cfg.n_envs or 1)
+    callbacks: list[BaseCallback] = []
+    if cfg.checkpoint_freq > 0:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(1, cfg.checkpoint_freq // n_envs),
+                save_path=str(run_dir / "checkpoints"),
+                name_prefix=_CHECKPOINT_PREFIX,
+                save_replay_buffer=cfg.algo == "sac",
+            )
+        )
+    stats = EpisodeStatsCallback(cfg.stats_window)
+    callbacks.append(stats)
+    if cfg.eval_freq > 0:
+        curve_path = run_dir / CURVE_NAME
+        points: list[tuple[int, float]] = []
+        if resumed and curve_path.is_file():
+            earlier = json.loads(curve_path.read_text())
+            points = list(zip(earlier["steps"], earlier["success_rate"], strict=True))
+        callbacks.append(
+            EvalCurveCallback(
+                functools.partial(_make_eval_env, cfg),
+                curve_path,
+                eval_freq=cfg.eval_freq,
+                eval_episodes=cfg.curve_episodes,
+                eval_seed=cfg.eval_seed,
+                meta={
+                    "env": cfg.env,
+                    "algo": cfg.algo,
+                    "perception": cfg.perception,
+                    "action_frame": cfg.action_frame,
+                    "seed": cfg.seed,
+                    "object": cfg.object,
+                },
+                points=points,
+            )
+        )
+    if cfg.progress:
+        callbacks.append(
+            TqdmCallback(int(cfg.total_timesteps or 0), initial=done, stats=stats.stats)
+        )
+    return callbacks
+
+
+def _make_eval_env(cfg: PolicyTrainConfig) -> gym.Env:
+    return gym.make(cfg.env, **env_kwargs(cfg))
 
 
 # --------------------------------------------------------------- multi-seed
@@ -493,7 +722,9 @@ def train_seeds(
 
     Each run is exactly ``train-policy --seed S --run-name seed_S`` with the other fields of
     ``cfg``: same demonstrations and evaluation episodes, whichever executor trains it.
-    Returns the per-seed results (in the order of ``seeds``) and the summary.
+    With ``cfg.eval_freq > 0`` the seeds' learning curves are gathered into
+    ``<out>/rl_curves.{json,csv,png}`` (:func:`write_seed_curves`; listed in the summary's
+    ``curves``). Returns the per-seed results (in the order of ``seeds``) and the summary.
     """
     from ambigrasp.fileio import write_json_atomic
     from ambigrasp.policies.sweep import run_cells
@@ -512,6 +743,7 @@ def train_seeds(
         )
     seeds = [int(s) for s in seeds]
     in_process = workers == 1 and ray is None
+    resolved = cfg.resolved()  # what every seed trains with (train() resolves the same way)
     # A Ray task may run on another node or in another working directory: absolute paths.
     base = dataclasses.replace(
         cfg,
@@ -523,17 +755,34 @@ def train_seeds(
         seeds,
         workers=workers,
         ray=ray,
-        cpus_per_cell=cfg.threads * (cfg.n_envs if cfg.vec_env == "subproc" else 1),
+        cpus_per_cell=cfg.threads * (int(resolved.n_envs or 1) if cfg.vec_env == "subproc" else 1),
         progress=cfg.progress and not in_process,
         desc="train-policy",
         unit="seed",
         label=lambda s: f"seed {s}",
     )
-    summary = seeds_summary(cfg, seeds, results)
+    summary = seeds_summary(resolved, seeds, results)
+    if cfg.eval_freq > 0:
+        summary["curves"] = [str(p) for p in write_seed_curves(cfg, results)]
     write_json_atomic(Path(cfg.out) / SEEDS_SUMMARY_NAME, summary)
     if cfg.json:
         write_json_atomic(cfg.json, summary)
     return results, summary
+
+
+CURVES_NAME = "rl_curves.json"
+
+
+def write_seed_curves(cfg: PolicyTrainConfig, results: Sequence[TrainResult]) -> list[Path]:
+    """The seeds' learning curves gathered into ``<out>/rl_curves.{json,csv,png}``
+    (:func:`ambigrasp.policies.curves.write_curves`); returns the paths."""
+    from ambigrasp.policies.curves import default_paths, gather_curves, write_curves
+
+    payload = gather_curves(r.run_dir for r in results)
+    path = Path(cfg.out) / CURVES_NAME
+    csv_path, png_path = default_paths(path)
+    title = f"{cfg.curve_episodes} episodes per point, every {cfg.eval_freq} steps"
+    return write_curves(payload, path, csv_path, png_path, title=title)
 
 
 def seeds_summary(

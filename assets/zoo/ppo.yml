@@ -2,14 +2,17 @@
 #   python -m rl_zoo3.train --algo ppo --gym-packages ambigrasp --env ambigrasp/Grasp-v0 \
 #     --conf-file "$(python -c 'import ambigrasp.assets as a, pathlib; print(pathlib.Path(a.__file__).parent / "zoo" / "ppo.yml")')" \
 #     --env-kwargs perception:"'multi'" action_frame:"'object'"
+# These entries are also the defaults of `ambigrasp train-policy` (ambigrasp.policies.zoo).
 # Grasp-v0 episodes are one step long (a contextual bandit): gamma and GAE barely matter, and
-# short rollouts keep updates frequent. policy_kwargs is evaluated by the zoo; __import__ makes
-# the DeepSets extractor available without changing the zoo's namespace.
+# one env x 256 steps gives each update the same data as 4 envs x 64 without three more
+# renderers and estimators in the process (the ablation's PPO arms train with one env).
+# policy_kwargs is evaluated by the zoo; __import__ makes the DeepSets extractor available
+# without changing the zoo's namespace.
 ambigrasp/Grasp-v0:
   policy: 'MultiInputPolicy'
   n_timesteps: !!float 2e4
-  n_envs: 4
-  n_steps: 64
+  n_envs: 1
+  n_steps: 256
   batch_size: 64
   n_epochs: 10
   learning_rate: !!float 3e-4

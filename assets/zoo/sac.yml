@@ -1,6 +1,7 @@
 # RL Baselines3 Zoo hyperparameters for the ambigrasp ids (SAC; SAC + HER on Lift-v0).
 #   python -m rl_zoo3.train --algo sac --gym-packages ambigrasp --env ambigrasp/Grasp-v0 \
 #     --conf-file "$(python -c 'import ambigrasp.assets as a, pathlib; print(pathlib.Path(a.__file__).parent / "zoo" / "sac.yml")')"
+# These entries are also the defaults of `ambigrasp train-policy` (ambigrasp.policies.zoo).
 # policy_kwargs / replay_buffer_kwargs are evaluated by the zoo.
 ambigrasp/Grasp-v0:
   policy: 'MultiInputPolicy'

@@ -1,0 +1,218 @@
+"""train-policy's hyperparameters default to the shipped RL Zoo files: the config it builds
+and the SB3 model it builds hold the values RL Baselines3 Zoo reads from the same file.
+
+The zoo's view comes from rl_zoo3 itself (``ExperimentManager.read_hyperparameters`` and
+``_preprocess_hyperparams``) when it is installed; without it, from ``yaml.safe_load`` (what
+the zoo calls) plus ``eval`` of the strings the zoo evaluates, as the zoo does.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import pytest
+
+import ambigrasp  # noqa: F401  (registers the ids)
+from ambigrasp.cli import build_parser, main
+from ambigrasp.policies import zoo
+from ambigrasp.policies.train import (
+    HYPERPARAMETERS,
+    PolicyTrainConfig,
+    build_model,
+    config_from_args,
+    fallback,
+    make_train_env,
+    policy_kwargs,
+)
+
+# zoo keys that are config fields of the same name
+_SAME_NAME = {
+    "learning_rate", "batch_size", "gamma", "n_steps", "n_epochs", "gae_lambda", "ent_coef",
+    "clip_range", "buffer_size", "learning_starts", "tau", "train_freq", "gradient_steps",
+}  # fmt: skip
+
+
+def _zoo_view(algo: str, env_id: str) -> tuple[dict, dict, int, int]:
+    """(raw entry, entry as the zoo passes it to the algorithm, n_envs, n_timesteps)."""
+    path = zoo.zoo_path(algo)
+    try:
+        from rl_zoo3.exp_manager import ExperimentManager
+    except ImportError:
+        import yaml
+        from stable_baselines3 import HerReplayBuffer  # noqa: F401  (the zoo's eval namespace)
+
+        raw = yaml.safe_load(path.read_text())[env_id]
+        processed = {k: v for k, v in raw.items() if k not in ("n_envs", "n_timesteps")}
+        for key in ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs"):
+            if isinstance(processed.get(key), str):
+                processed[key] = eval(processed[key])  # what the zoo does with these strings
+        return dict(raw), processed, int(raw.get("n_envs", 1)), int(raw["n_timesteps"])
+    manager = ExperimentManager(argparse.Namespace(), algo, env_id, "unused", config=str(path))
+    raw, _ = manager.read_hyperparameters()
+    raw = dict(raw)
+    processed = manager._preprocess_hyperparams(dict(raw))[0]
+    return raw, processed, int(manager.n_envs), int(manager.n_timesteps)
+
+
+def _train_policy_config(*flags: str) -> PolicyTrainConfig:
+    """The config `ambigrasp train-policy FLAGS` trains with."""
+    args = build_parser().parse_args(["train-policy", *flags])
+    return config_from_args(args, PolicyTrainConfig).resolved()
+
+
+@pytest.mark.parametrize(
+    ("algo", "env_id"), [("ppo", "ambigrasp/Grasp-v0"), ("sac", "ambigrasp/Lift-v0")]
+)
+def test_train_policy_config_is_the_zoo_entry(algo, env_id):
+    cfg = _train_policy_config("--env", env_id, "--algo", algo)
+    raw, processed, n_envs, n_timesteps = _zoo_view(algo, env_id)
+    checked = {"policy", "n_envs", "n_timesteps", "policy_kwargs"}
+    assert cfg.total_timesteps == n_timesteps
+    assert cfg.n_envs == n_envs
+    for key in set(raw) & _SAME_NAME:
+        assert getattr(cfg, key) == raw[key], key
+        checked.add(key)
+    assert processed["policy"] == "MultiInputPolicy"
+    # The policy_kwargs train-policy builds are the ones the zoo evaluates.
+    assert policy_kwargs(cfg, gym.spaces.Dict({})) == processed["policy_kwargs"]
+    if "replay_buffer_class" in raw:
+        from stable_baselines3 import HerReplayBuffer
+
+        assert processed["replay_buffer_class"] is HerReplayBuffer and cfg.her is True
+        assert processed["replay_buffer_kwargs"] == {
+            "n_sampled_goal": cfg.her_goals,
+            "goal_selection_strategy": cfg.her_strategy,
+        }
+        checked |= {"replay_buffer_class", "replay_buffer_kwargs"}
+    else:
+        assert cfg.her is False
+    assert set(raw) <= checked, set(raw) - checked  # every zoo entry is honoured
+    assert all(src == "zoo" for k, src in _sources(env_id, algo).items() if k in _zoo_fields(raw))
+
+
+def _sources(env_id: str, algo: str) -> dict[str, str]:
+    return PolicyTrainConfig(env=env_id, algo=algo).hyperparameter_sources()
+
+
+def _zoo_fields(raw: dict) -> set[str]:
+    names = {"n_timesteps": "total_timesteps"}
+    return {names.get(k, k) for k in raw if names.get(k, k) in HYPERPARAMETERS}
+
+
+@pytest.mark.parametrize(
+    ("algo", "env_id"), [("ppo", "ambigrasp/Grasp-v0"), ("sac", "ambigrasp/Lift-v0")]
+)
+def test_the_model_matches_the_one_the_zoo_builds(algo, env_id):
+    """The SB3 model train-policy builds has the hyperparameters of the model the zoo builds
+    from the same entry (the replay buffer made small in both: 1e6 transitions would be
+    allocated for nothing)."""
+    from ambigrasp.policies.rl import ALGORITHMS
+
+    small = ["--buffer-size", "512"] if algo == "sac" else []
+    cfg = _train_policy_config(
+        "--env", env_id, "--algo", algo, "--object", "box", "--no-tensorboard", *small
+    )
+    _, processed, _, _ = _zoo_view(algo, env_id)
+    if algo == "sac":
+        processed["buffer_size"] = 512
+    venv = make_train_env(cfg)
+    try:
+        ours = build_model(cfg, venv, None)
+        theirs = ALGORITHMS[algo](env=venv, device="cpu", seed=0, **processed)
+        names = {
+            "ppo": ("n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "ent_coef"),
+            "sac": ("buffer_size", "learning_starts", "batch_size", "gamma", "tau", "gradient_steps"),
+        }[algo]  # fmt: skip
+        for name in names:
+            assert getattr(ours, name) == getattr(theirs, name), name
+        assert ours.lr_schedule(1.0) == pytest.approx(theirs.lr_schedule(1.0))
+        assert type(ours.policy.features_extractor) is type(theirs.policy.features_extractor)
+        assert ours.policy_kwargs == theirs.policy_kwargs
+        assert sum(p.numel() for p in ours.policy.parameters()) == sum(
+            p.numel() for p in theirs.policy.parameters()
+        )
+        if algo == "ppo":
+            assert ours.clip_range(1.0) == pytest.approx(theirs.clip_range(1.0))
+        else:
+            assert ours.train_freq == theirs.train_freq
+            assert type(ours.replay_buffer) is type(theirs.replay_buffer)
+            assert ours.replay_buffer.n_sampled_goal == theirs.replay_buffer.n_sampled_goal
+    finally:
+        venv.close()
+
+
+def test_explicit_flags_win_over_the_zoo():
+    cfg = _train_policy_config(
+        "--env", "ambigrasp/Lift-v0", "--algo", "sac", "--batch-size", "32", "--no-her",
+        "--learning-rate", "0.01", "--net-arch", "",
+    )  # fmt: skip
+    assert (cfg.batch_size, cfg.her, cfg.learning_rate, cfg.net_arch) == (32, False, 0.01, "")
+    assert (cfg.gamma, cfg.tau, cfg.learning_starts) == (0.95, 0.05, 1000)  # still the zoo's
+    raw = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", batch_size=32, her=False)
+    sources = raw.hyperparameter_sources()
+    assert sources["batch_size"] == sources["her"] == "given"
+    assert sources["gamma"] == "zoo" and sources["n_steps"] == "fallback"
+    assert raw.default_run_name() == "Lift-v0__oracle__sac__s0"  # no HER: no "-her"
+    assert PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac").default_run_name() == (
+        "Lift-v0__oracle__sac-her__s0"
+    )
+
+
+def test_an_env_without_a_zoo_entry_takes_the_fallbacks():
+    cfg = PolicyTrainConfig(env="ambigrasp/ActiveGrasp-v0", algo="ppo")
+    assert set(cfg.hyperparameter_sources().values()) == {"fallback"}
+    resolved = cfg.resolved()
+    assert all(getattr(resolved, n) == fallback(n) for n in HYPERPARAMETERS)
+    assert resolved.resolved() is resolved
+
+
+def test_help_says_where_each_default_comes_from(capsys):
+    with pytest.raises(SystemExit):
+        main(["train-policy", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "assets/zoo/<algo>.yml's entry for --env: ppo Grasp-v0 256; else 256" in text
+    assert "sac Grasp-v0 256, sac Lift-v0 256; else 64" in text  # --batch-size
+    assert "--n-steps N_STEPS PPO: rollout steps per env per update (default: assets/zoo" in text
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    helps = {a.dest: a.help for a in sub.choices["train-policy"]._actions}
+    for name in HYPERPARAMETERS:  # every one says where its default comes from
+        assert helps[name].count("(default: ") == 1, name
+        assert "(default: None)" not in helps[name], name
+
+
+@pytest.mark.parametrize(
+    ("entry", "match"),
+    [
+        ({"n_timesteps": 1e3, "normalize": True}, r"no setting for \['normalize'\]"),
+        ({"n_timesteps": 1e3, "learning_rate": "lin_3e-4"}, "schedules are not supported"),
+        ({"n_timesteps": 1e3, "n_steps": 64.5}, "n_steps must be an integer"),
+        ({"policy": "CnnPolicy"}, "policy must be 'MultiInputPolicy'"),
+        (
+            {"policy_kwargs": "dict(features_extractor_class=__import__('x').Y)"},
+            "features_extractor_class must be ambigrasp.policies.extractor",
+        ),
+        ({"policy_kwargs": "dict(net_arch=__import__('os').system('true'))"}, "cannot read"),
+        ({"policy_kwargs": "dict(net_arch=dict(pi=[64], vf=[64]))"}, "net_arch must be a list"),
+        ({"replay_buffer_class": "DictReplayBuffer"}, "must be 'HerReplayBuffer'"),
+    ],
+)
+def test_zoo_values_train_policy_cannot_honour_are_errors(monkeypatch, entry, match):
+    monkeypatch.setattr(zoo, "zoo_entry", lambda env_id, algo: dict(entry))
+    with pytest.raises(ValueError, match=match):
+        zoo.zoo_hyperparameters("ambigrasp/Grasp-v0", "ppo")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(net_arch="64,x"), "net_arch must be a comma list of positive layer sizes"),
+        (dict(tau=0.0), r"tau must be in \(0, 1\], got 0.0"),
+        (dict(her_strategy="random"), "her_strategy must be one of"),
+        (dict(eval_freq=-1), "eval_freq must be an int >= 0"),
+        (dict(curve_episodes=0), "curve_episodes must be an int >= 1, got 0"),
+    ],
+)
+def test_bad_hyperparameters_name_the_value(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PolicyTrainConfig(**kwargs)
