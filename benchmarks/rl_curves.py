@@ -1,0 +1,192 @@
+"""Learning curves of train-policy (issue 17): success rate against env steps, mean and
+min-max band over seeds, per (env, algo, perception, action frame).
+
+Each arm ``ENV:ALGO:PERCEPTION:FRAME`` is one ``ambigrasp train-policy --seeds S1,S2,...
+--eval-freq F --curve-episodes E`` (:func:`ambigrasp.policies.train.train_seeds`) into
+``OUT/<arm>/seed_<S>/``: the zoo hyperparameters (``assets/zoo/<algo>.yml``) unless ``--set``
+overrides one, and every ``F`` env steps (and at the start and the end) the deterministic
+policy on ``E`` seeded episodes of a separate env (the same scenes at every point). Then every
+``curve.json`` under ``OUT`` is gathered (:mod:`ambigrasp.policies.curves`) into ``--json``
+(``{"runs": [{"env", "algo", "perception", "action_frame", "seed", "steps", "success_rate"}]}``),
+``--csv`` (one row per point) and ``--png``. An arm whose ``OUT/<arm>/seeds.json`` exists is
+done and skipped, so an interrupted sweep continues where it stopped; ``--gather-only`` only
+gathers.
+
+The committed figures (``benchmarks/results/rl_curves.{json,csv}``, ``docs/rl_curves.png``)
+are to be produced by (one core per seed with ``--workers``)::
+
+    MUJOCO_GL=egl python benchmarks/rl_curves.py --total-timesteps 50000 --seeds 0,1,2 \\
+        --eval-freq 2500 --curve-episodes 50 --workers 2 --out runs/rl_curves
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # before numpy/torch load; the workers inherit it
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+DEFAULT_ARMS = tuple(
+    f"Grasp-v0:ppo:{perception}:{frame}"
+    for perception in ("oracle", "single", "multi")
+    for frame in ("world", "object")
+)
+"""PPO on Grasp-v0 under each perception and action frame (the ablation's grid)."""
+
+
+def parse_arm(text: str) -> dict[str, str]:
+    """``"Grasp-v0:ppo:multi:object"`` -> the config fields (the ``ambigrasp/`` prefix of the
+    env id is optional)."""
+    parts = text.split(":")
+    if len(parts) != 4 or not all(parts):
+        raise ValueError(
+            f"an arm is ENV:ALGO:PERCEPTION:FRAME (e.g. Grasp-v0:ppo:multi:object), got {text!r}"
+        )
+    env, algo, perception, frame = parts
+    env = env if "/" in env else f"ambigrasp/{env}"
+    return {"env": env, "algo": algo, "perception": perception, "action_frame": frame}
+
+
+def parse_set(items: list[str]) -> dict[str, Any]:
+    """``["n_steps=64", "object=box"]`` -> ``{"n_steps": 64, "object": "box"}`` (JSON values,
+    else strings); the names must be PolicyTrainConfig fields."""
+    from ambigrasp.policies.train import PolicyTrainConfig
+
+    fields = {f.name for f in dataclasses.fields(PolicyTrainConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields:
+            raise ValueError(
+                f"--set takes FIELD=VALUE with a PolicyTrainConfig field, got {item!r}; fields: {sorted(fields)}"
+            )
+        try:
+            out[name] = json.loads(value)
+        except json.JSONDecodeError:
+            out[name] = value
+    return out
+
+
+def arm_name(arm: dict[str, str]) -> str:
+    return "__".join(
+        (arm["env"].split("/")[-1], arm["perception"], arm["action_frame"], arm["algo"])
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--arms",
+        default=",".join(DEFAULT_ARMS),
+        help="comma list of ENV:ALGO:PERCEPTION:FRAME (default: %(default)s)",
+    )
+    p.add_argument("--seeds", default="0,1,2", help="comma list of seeds (default: %(default)s)")
+    p.add_argument(
+        "--total-timesteps",
+        type=int,
+        default=50_000,
+        help="env steps per run (default: %(default)s)",
+    )
+    p.add_argument(
+        "--eval-freq",
+        type=int,
+        default=2_500,
+        help="env steps between curve points (default: %(default)s)",
+    )
+    p.add_argument(
+        "--curve-episodes",
+        type=int,
+        default=50,
+        help="episodes per curve point (default: %(default)s)",
+    )
+    p.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=0,
+        help="final per-object evaluation episodes of each run (default: %(default)s: none)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="further PolicyTrainConfig fields of every run (repeatable)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="local processes training seeds in parallel (default: %(default)s)",
+    )
+    p.add_argument(
+        "--out", default="runs/rl_curves", help="run folders, one per arm (default: %(default)s)"
+    )
+    p.add_argument(
+        "--json", default="benchmarks/results/rl_curves.json", help="(default: %(default)s)"
+    )
+    p.add_argument(
+        "--csv", default="benchmarks/results/rl_curves.csv", help="(default: %(default)s)"
+    )
+    p.add_argument("--png", default="docs/rl_curves.png", help="(default: %(default)s)")
+    p.add_argument(
+        "--gather-only",
+        action="store_true",
+        help="train nothing: gather the curves already under --out",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = p.parse_args(argv)
+
+    from ambigrasp.policies.curves import find_curves, gather_curves, write_curves
+    from ambigrasp.policies.train import PolicyTrainConfig, train_seeds
+
+    try:
+        arms = [parse_arm(a) for a in args.arms.split(",") if a.strip()]
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        extra = parse_set(args.set)
+        out = Path(args.out)
+        if not args.gather_only:
+            for arm in arms:
+                folder = out / arm_name(arm)
+                if (folder / "seeds.json").is_file():
+                    print(f"{folder}: done, skipped")
+                    continue
+                cfg = PolicyTrainConfig(
+                    **arm,
+                    **{
+                        "total_timesteps": args.total_timesteps,
+                        "eval_freq": args.eval_freq,
+                        "curve_episodes": args.curve_episodes,
+                        "eval_episodes": args.eval_episodes,
+                        "progress": not args.quiet,
+                        "out": str(folder),
+                        **extra,
+                    },
+                )
+                print(f"{arm_name(arm)}: seeds {seeds}, {cfg.total_timesteps} steps", flush=True)
+                train_seeds(cfg, seeds, workers=args.workers)
+        paths = find_curves(out)
+        payload = gather_curves(paths)
+        episodes = sorted({json.loads(p.read_text())["eval_episodes"] for p in paths})
+        title = (
+            f"deterministic policy, {'/'.join(map(str, episodes))} episodes per point; "
+            "mean and min-max over seeds"
+        )
+        written = write_curves(payload, args.json, args.csv, args.png, title=title)
+    except ValueError as exc:
+        print(f"rl_curves: {exc}", file=sys.stderr)
+        return 2
+    print(f"{len(payload['runs'])} runs from {out}; wrote {', '.join(map(str, written))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
