@@ -27,7 +27,7 @@ def test_rl_zoo_trains_and_saves_on_grasp(tmp_path: Path, algo: str, steps: int)
         "--env", "ambigrasp/Grasp-v0",
         "--conf-file", str(ZOO / f"{algo}.yml"),
         "-n", str(steps),
-        "--hyperparams", "n_envs:1" if algo == "ppo" else "learning_starts:16",
+        "--hyperparams", "n_steps:128" if algo == "ppo" else "learning_starts:16",
         "--env-kwargs", "perception:'oracle'", "action_frame:'object'", "object:'box'",
         "--eval-freq", "-1",
         "--seed", "0",
