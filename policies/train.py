@@ -3,11 +3,15 @@
 Driven by one frozen :class:`PolicyTrainConfig` whose field docstrings (``metadata["help"]``)
 are the ``--help`` text, CleanRL style (:mod:`ambigrasp.perception.config_flags`, the convention
 of every training entry point; the closed sets are ``Literal`` types defined beside their
-owners). A run lives in ``<out>/<run name>/``:
+owners). The hyperparameters left unset take the RL Baselines3 Zoo file's values for the env
+(``assets/zoo/<algo>.yml``, :mod:`ambigrasp.policies.zoo`; :meth:`PolicyTrainConfig.resolved`).
+A run lives in ``<out>/<run name>/``:
 
-    config.json              the config (JSON), written first
+    config.json              the resolved config (JSON) + hyperparameter_sources, written first
     checkpoints/*.zip        SB3 checkpoints every ``checkpoint_freq`` steps (``--resume``)
-    tb_1/                    TensorBoard logs (``tensorboard --logdir <out>``; a resume appends)
+    tb_1/                    TensorBoard logs (``tensorboard --logdir <out>``; a resume appends):
+                             SB3's, plus episode/* and perception/* (:mod:`.callbacks`)
+    curve.json               the learning curve, with ``eval_freq > 0`` (:mod:`.curves`)
     final_model.zip          the trained policy (``eval-policy --policy`` takes it)
     eval.json                success per object, the ``eval-policy --json`` format
 
@@ -17,7 +21,7 @@ Run names encode env, perception, action frame (when not ``world``), algorithm a
 ``--seeds 0,1,2`` trains one run per seed into ``<out>/seed_<S>/`` (the same files) through
 the sweep executor (``--workers N`` local processes, or ``--ray auto|ADDRESS``: one Ray task
 per seed) and writes ``<out>/seeds.json``: every run and the success per object pooled over
-the seeds.
+the seeds; with ``eval_freq > 0`` also ``<out>/rl_curves.{json,csv,png}``, the seeds' curves.
 
 SB3 ``.zip`` checkpoints (and SAC's replay-buffer ``.pkl``) contain pickled data (SB3 stores
 some objects with cloudpickle): they are for resuming and evaluating your own runs only.
