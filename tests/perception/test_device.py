@@ -330,12 +330,16 @@ from toy import toy_config
 from ambigrasp.perception.pose_stage import PoseStageConfig
 from ambigrasp.perception.train import train
 from ambigrasp.perception.train_pose_stage import train_pose_stage
-out = sys.argv[1]
-r = train(t._estimator_cfg(2), toy_config(3), t._data(64, 1), None, out + "/est", progress=False)
-assert r["world_size"] == 2 and r["device"] == "cpu", r
-net, last = train_pose_stage(out + "/train", out + "/val", out + "/pose", t._pose_cfg(4),
-                             PoseStageConfig(**t._POSE_ARCH), log=lambda _m: None)
-assert ("val" in last) == (r["rank"] == 0), last
+out, which = sys.argv[1], sys.argv[2]
+if which == "estimator":
+    r = train(t._estimator_cfg(2), toy_config(3), t._data(64, 1), None, out + "/est",
+              progress=False)
+    assert r["world_size"] == 2 and r["device"] == "cpu", r
+else:
+    import os
+    net, last = train_pose_stage(out + "/train", out + "/val", out + "/pose", t._pose_cfg(4),
+                                 PoseStageConfig(**t._POSE_ARCH), log=lambda _m: None)
+    assert ("val" in last) == (os.environ["RANK"] == "0"), last
 """
 
 
@@ -353,14 +357,17 @@ def test_two_gloo_processes_train_as_one_process_with_the_whole_batch(
     script = tmp_path / "ddp_equivalence.py"
     script.write_text(textwrap.dedent(_DDP_SCRIPT.format(here=str(HERE))))
     env = {k: v for k, v in os.environ.items() if k not in TORCHRUN_ENV}
-    proc = subprocess.run(
-        [torchrun, "--standalone", "--nproc_per_node", "2", str(script), str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=240,
-        env={**env, "OMP_NUM_THREADS": "1"},
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    # One torchrun per trainer: a second process group in the same processes sometimes hung
+    # in DDP's parameter-shape check.
+    for which in ("estimator", "pose"):
+        proc = subprocess.run(
+            [torchrun, "--standalone", "--nproc_per_node", "2", str(script), str(tmp_path), which],
+            capture_output=True,
+            text=True,
+            timeout=240,
+            env={**env, "OMP_NUM_THREADS": "1"},
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
     assert json.loads((tmp_path / "est" / "train_config.json").read_text())["backend"] == "gloo"
 
     # Estimator: exported weights and batch-norm statistics.
