@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from quat_helpers import axis_quat
 
 from ambigrasp.envs.estimator_perception import (
     EstimatorPerceiver,
@@ -21,11 +22,6 @@ from ambigrasp.perception.poseset import analyze_hypotheses
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
 
 _K = np.array([[100.0, 0.0, 64.0], [0.0, 100.0, 64.0], [0.0, 0.0, 1.0]])
-
-
-def _axis_quat(axis: np.ndarray, angle: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
-    return np.concatenate(([np.cos(angle / 2)], np.sin(angle / 2) * axis))
 
 
 def test_support_vertices_are_the_collision_hull() -> None:
@@ -44,7 +40,7 @@ def test_place_on_support_moves_resting_poses_along_the_camera_ray_onto_the_plan
     rng = np.random.default_rng(0)
     rests = [sample_resting_pose(obj, rng, 0.05)[1] for _ in range(5)]
     q = np.stack([matrix_to_quat(R) for R in rests])
-    tipped = matrix_to_quat(rests[0] @ quat_to_matrix(_axis_quat([1.0, 0.0, 0.0], 0.7)))
+    tipped = matrix_to_quat(rests[0] @ quat_to_matrix(axis_quat([1.0, 0.0, 0.0], 0.7)))
     q = np.concatenate([q, tipped[None]])  # the last one cannot rest (tilt ~40 deg)
     assert rest_tilt_rad(obj, quat_to_matrix(tipped)) > np.deg2rad(15)
     # World-frame set: hypotheses at assorted wrong depths along rays below the camera.
@@ -85,10 +81,10 @@ def test_cluster_unambiguous_takes_the_pose_from_the_checked_mode() -> None:
         w = a[0] * b[0] - a[1:] @ b[1:]
         return np.concatenate(([w], a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])))
 
-    base = _axis_quat([0.2, 0.5, 1.0], 0.4)
-    turned = mul(_axis_quat([0.0, 0.0, 1.0], np.pi), base)
+    base = axis_quat([0.2, 0.5, 1.0], 0.4)
+    turned = mul(axis_quat([0.0, 0.0, 1.0], np.pi), base)
     rng = np.random.default_rng(1)
-    jitter = [_axis_quat(rng.normal(size=3), 0.02) for _ in range(20)]
+    jitter = [axis_quat(rng.normal(size=3), 0.02) for _ in range(20)]
 
     q = np.stack([mul(j, base) for j in jitter[:12]] + [mul(j, turned) for j in jitter[12:]])
     d = np.full(20, 0.5)
@@ -183,7 +179,7 @@ def test_photometric_mode_check_in_the_env() -> None:
         q_cam = matrix_to_quat(r_cw @ quat_to_matrix(q_w))
         t_cam = r_cw @ (np.asarray(t_w) - cam.t_world_cam)
         turns = [
-            matrix_to_quat(quat_to_matrix(_axis_quat([0, 0, 1], a)) @ quat_to_matrix(q_cam))
+            matrix_to_quat(quat_to_matrix(axis_quat([0, 0, 1], a)) @ quat_to_matrix(q_cam))
             for a in (1.5, 2.5, 3.0, 0.8, 2.0)
         ]
         quats = np.stack([turns[0], q_cam, *turns[1:]])

@@ -6,29 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from quat_helpers import about_axis, noisy
 
 from ambigrasp.perception import ambiguity as A
 from ambigrasp.perception import rotations as R
-
-
-def noisy(center: np.ndarray, n: int, sigma_rad: float, rng: np.random.Generator) -> np.ndarray:
-    """``n`` quaternions ``(n, 4)`` scattered about ``center`` by left-multiplied small rotations."""
-    return R.quat_multiply(R.quat_exp(rng.normal(scale=sigma_rad, size=(n, 3))), center)
-
-
-def about_axis(axis: list[float], angles: np.ndarray, q0: np.ndarray) -> np.ndarray:
-    """``r(theta_i, axis) * q0`` for every angle: hypotheses differing about one axis."""
-    return R.quat_multiply(R.axis_angle_to_quat(np.asarray(axis, float), np.asarray(angles)), q0)
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(12345)
-
-
-@pytest.fixture
-def q0() -> np.ndarray:
-    return R.axis_angle_to_quat(np.array([0.3, -0.5, 0.8]), 1.1)
 
 
 def test_tight_cluster_is_not_ambiguous(q0: np.ndarray, rng: np.random.Generator) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from policy_helpers import quat_z
+from quat_helpers import quat_z
 
 from ambigrasp.envs.grasp import (
     GraspEnv,
