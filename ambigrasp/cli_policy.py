@@ -66,7 +66,7 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
 def add_eval_policy(sub: argparse._SubParsersAction) -> None:
     """Register ``eval-policy`` on the ``ambigrasp`` parser's subcommands."""
     p = sub.add_parser(
-        "eval-policy", help="success rate of a policy per object, with 95% Wilson intervals"
+        "eval-policy", help="success rate of a policy per object, with 95%% Wilson intervals"
     )
     p.add_argument("--env", default="ambigrasp/Grasp-v0", help="environment id")
     p.add_argument(
