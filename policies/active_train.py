@@ -2,7 +2,8 @@
 to look, where, and how to act.
 
 Warm-started, not from scratch: the policy is first fitted by behaviour cloning to the
-``nbv`` planner's steps (looks and acts) in the episodes it wins, then fine-tuned by PPO on
+``nbv`` planner's steps (looks and acts; a look's grasp entries are the act the planner would
+take from that belief) in the episodes it wins, then fine-tuned by PPO on
 the task reward (success minus the look costs). One policy serves every (object, task) case of
 a perception mode: the training ``DummyVecEnv`` holds one env per case, the observation's
 ``task`` and ``target_direction`` keys tell them apart
@@ -96,7 +97,13 @@ def collect_demonstrations(cfg: ActivePPOConfig) -> tuple[dict[str, np.ndarray],
                 done = False
                 while not done:
                     action = expert.predict(obs, env)
-                    steps.append((obs, action))
+                    # A look's grasp entries are those of the act the expert would take now,
+                    # so that they always mean "the grasp from this belief" and a[0] alone
+                    # decides between looking and acting.
+                    target = action.copy()
+                    if action[0] > 0:
+                        target[2:] = expert.act_action(obs, env)[2:]
+                    steps.append((obs, target))
                     obs, _, term, trunc, info = env.step(action)
                     done = bool(term or trunc)
                 if info["is_success"]:
