@@ -134,3 +134,32 @@ def test_ablate_active_rows(tmp_path):
     assert "| cup | handle | oracle | 100 | 0.00 |" in markdown_table(rows, cfg)
     with pytest.raises(ValueError, match="Allowed objects"):
         ActiveAblationConfig(cases=(("cube", "orient"),))
+
+
+def test_learned_arm_trains_caches_and_acts(tmp_path):
+    from ambigrasp.policies.active_train import (
+        ActivePPOConfig,
+        evaluate_cases,
+        load_active_model,
+        train_active_ppo,
+    )
+
+    cfg = ActivePPOConfig(
+        perception="oracle", cases=(("cup", "handle"),), bc_episodes=3, bc_epochs=20, n_steps=8
+    )
+    train_active_ppo(cfg, tmp_path)
+    meta = json.loads((tmp_path / "train.json").read_text())
+    assert meta["demonstrations"]["cup/handle"] == {"episodes": 3, "won": 3}
+    assert meta["behaviour_cloning"]["demonstrations"] == 3  # oracle: one act per episode
+    assert (
+        meta["behaviour_cloning"]["action_mse"]
+        < meta["behaviour_cloning"]["action_mse_first_epoch"]
+    )
+    model = load_active_model(tmp_path, cfg)
+    assert model is not None
+    # Another config is not served from the cache.
+    assert load_active_model(tmp_path, ActivePPOConfig(perception="oracle", bc_episodes=4)) is None
+    (records,) = evaluate_cases(model, "oracle", cfg.all_cases, [11, 12])
+    assert len(records) == 2 and all(r["looks"] == 0 for r in records)
+    with pytest.raises(ValueError, match="perception must be one of"):
+        ActivePPOConfig(perception="psychic")
