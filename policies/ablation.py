@@ -39,7 +39,7 @@ import numpy as np
 from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
 from ambigrasp.policies.evaluate import run_episode, success_bars, wilson_interval
-from ambigrasp.policies.sweep import run_cells
+from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
 ACTION_FRAMES: tuple[str, ...] = ("world", "object")
@@ -308,14 +308,6 @@ def _run_unit(
     return _unit_rows(cfg, *unit, have, out)
 
 
-def _worker_init() -> None:
-    # One thread per worker: two processes on two cores, each spinning two OpenMP threads,
-    # run ~10x slower than one thread each.
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def run_ablation(
     cfg: AblationConfig,
     out: Path,
@@ -359,7 +351,7 @@ def run_ablation(
         units,
         workers=workers,
         ray=ray,
-        initializer=_worker_init,
+        initializer=single_thread_worker,
         on_result=collect,
         progress=progress,
         desc="ablate",

@@ -35,7 +35,7 @@ import numpy as np
 
 from ambigrasp.fileio import write_bytes_atomic, write_json_atomic, write_text_atomic
 from ambigrasp.policies.evaluate import success_bars, wilson_interval
-from ambigrasp.policies.sweep import run_cells
+from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
 ENV_ID = "ambigrasp/ActiveGrasp-v0"
 PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
@@ -196,12 +196,6 @@ def _key(row: dict[str, Any]) -> tuple:
     return (row["object"], row["task"], row["perception"], row["policy"], row["seed"])
 
 
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def run_active_ablation(
     cfg: ActiveAblationConfig,
     out: Path,
@@ -246,7 +240,7 @@ def run_active_ablation(
         cells,
         workers=workers,
         ray=ray,
-        initializer=_worker_init,
+        initializer=single_thread_worker,
         on_result=collect,
         progress=progress,
         desc="ablate-active",
@@ -267,7 +261,7 @@ def run_active_ablation(
             ppo_units,
             workers=min(workers, len(ppo_units)),
             ray=ray,
-            initializer=_worker_init,
+            initializer=single_thread_worker,
             on_result=collect_many,
             progress=progress,
             desc="ablate-active ppo",

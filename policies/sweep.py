@@ -26,12 +26,20 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
-__all__ = ["RAY_INSTALL_HINT", "RayNotInstalledError", "run_cells"]
+__all__ = ["RAY_INSTALL_HINT", "RayNotInstalledError", "run_cells", "single_thread_worker"]
 
 C = TypeVar("C")
 R = TypeVar("R")
 
 RAY_INSTALL_HINT = 'pip install "ambigrasp[ray]"'
+
+
+def single_thread_worker() -> None:
+    """A sweep worker's ``initializer``: one torch thread per worker (two processes on two
+    cores, each spinning two OpenMP threads, run ~10x slower than one thread each)."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 class RayNotInstalledError(ImportError):
