@@ -223,13 +223,24 @@ def add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
     helps = PoseStageTrainConfig.field_help()
     choices = {"amp": ["auto", "off", "bf16", "fp16"]}
     for name, f in PoseStageTrainConfig.__dataclass_fields__.items():
+        flag = "--" + name.replace("_", "-")
+        help_text = f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%")
+        if isinstance(f.default, bool):
+            p.add_argument(
+                flag,
+                dest=name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
+                help=help_text,
+            )
+            continue
         p.add_argument(
-            "--" + name.replace("_", "-"),
+            flag,
             dest=name,
             type=type(f.default),
             default=None,
             choices=choices.get(name),
-            help=f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%"),
+            help=help_text,
         )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")

@@ -26,7 +26,7 @@ from .anchors import batched_nms, decode_boxes, decode_centers
 from .config import ANALYSIS_FIELDS, ARCHITECTURE_FIELDS, AnalysisConfig
 from .device import resolve_device
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
-from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, to_camera
+from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, resample_slots, to_camera
 
 __all__ = [
     "PERCEPTION_THREADS",
@@ -373,8 +373,11 @@ class Estimator:
         if crops.shape[0] == 0:
             m = pc.num_hypotheses
             return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)
-        q_allo, d_enc = stage(crops, cand.class_id.to(dev))
+        q_allo, d_enc, logits = stage(crops, cand.class_id.to(dev), with_scores=True)
         q_allo, d_enc, side = q_allo.cpu(), d_enc.cpu(), side.cpu()
+        if pc.slot_scores:
+            # The M hypotheses are drawn from the slots by their learned weights.
+            q_allo, d_enc = resample_slots(q_allo, d_enc, logits.cpu())
         k = K[cand.image_index]
         quats = to_camera(k, cand.center_px, q_allo, pc.allocentric)
         prior = box_depth_prior_m(k[:, 0, 0].to(x.dtype), side, pc.size_reference_m)

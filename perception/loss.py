@@ -40,6 +40,7 @@ __all__ = [
     "meta_loss",
     "multi_hypothesis_loss",
     "rotation_angle",
+    "winner_score_loss",
 ]
 
 WTASchedule = Literal["relaxed", "annealed"]
@@ -215,6 +216,25 @@ def meta_loss(
     w_min = torch.where(single, torch.ones_like(m_eff), 1.0 - epsilon * m_eff / denom)
     w_sum = torch.where(single, torch.zeros_like(m_eff), epsilon / denom)
     return w_min * best + w_sum * summed
+
+
+def winner_score_loss(losses: torch.Tensor, logits: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the slots' score logits on the winner, the hypothesis of least loss
+    over all M (MCL with scoring): the softmax of the scores learns the probability that
+    each slot is the one nearest the truth, i.e. the mixture weights of the hypotheses.
+
+    Args:
+        losses: ``(P, M)`` per-hypothesis losses (not differentiated through).
+        logits: ``(P, M)`` score logits.
+
+    Returns:
+        ``()`` mean cross-entropy.
+    """
+    if losses.shape != logits.shape:
+        raise ValueError(
+            f"losses {tuple(losses.shape)} and logits {tuple(logits.shape)}; allowed: equal"
+        )
+    return F.cross_entropy(logits, losses.detach().argmin(dim=1))
 
 
 def encode_targets(

@@ -47,6 +47,8 @@ __all__ = [
     "crop_boxes",
     "quat_multiply_t",
     "ray_quaternions",
+    "resample_slots",
+    "slot_weights",
     "to_camera",
 ]
 
@@ -78,6 +80,11 @@ class PoseStageConfig:
     camera-frame targets, for images drawn without perspective (the unit tests' toys)."""
     depth_variance: float = 0.2
     """Variance of the encoded log-depth."""
+    slot_scores: bool = False
+    """A learned score per slot: the logit of the probability that it is the hypothesis
+    nearest the truth (a softmax over the M slots, trained on the winner; multiple choice
+    learning with scoring). The pipeline then resamples the M hypotheses by these weights
+    (:func:`resample_slots`), so slots that do not explain this view drop out."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "widths", tuple(int(w) for w in self.widths))
@@ -105,6 +112,13 @@ class PoseStageConfig:
             raise ValueError(f"allocentric={self.allocentric!r}; allowed: True or False")
         if not 1e-3 <= self.depth_variance <= 10.0:
             raise ValueError(f"depth_variance={self.depth_variance!r}; allowed: [1e-3, 10]")
+        if not isinstance(self.slot_scores, bool):
+            raise ValueError(f"slot_scores={self.slot_scores!r}; allowed: True or False")
+
+    @property
+    def outputs_per_slot(self) -> int:
+        """Predictor outputs per slot: quaternion (4), log-depth (1), score logit (0 or 1)."""
+        return 5 + int(self.slot_scores)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable dict with a format version."""
@@ -147,8 +161,9 @@ class CropPoseNet(nn.Module):
     Four stages (strided + plain 3x3 conv, BatchNorm, ReLU) take the crop to S/16, a 1x1 conv
     reduces the channels, the map is flattened (the layout of the object in the crop is what
     tells its rotation; global pooling would discard it), two fully connected layers follow,
-    and one linear predictor gives ``C x M x 5`` outputs of which the class's ``M x 5`` are
-    kept. The predictor bias starts with std 1 so that the slots start spread over SO(3).
+    and one linear predictor gives ``C x M x P`` outputs of which the class's ``M x P`` are
+    kept (P = 5, or 6 with ``slot_scores``: quaternion, log-depth, score logit). The predictor
+    bias starts with std 1 so that the slots start spread over SO(3); score logits start at 0.
     """
 
     def __init__(self, config: PoseStageConfig) -> None:
@@ -170,7 +185,8 @@ class CropPoseNet(nn.Module):
             nn.Linear(config.hidden, config.hidden),
             nn.ReLU(inplace=True),
         )
-        self.predictor = nn.Linear(config.hidden, config.num_classes * config.num_hypotheses * 5)
+        p = config.outputs_per_slot
+        self.predictor = nn.Linear(config.hidden, config.num_classes * config.num_hypotheses * p)
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
@@ -180,17 +196,53 @@ class CropPoseNet(nn.Module):
         nn.init.normal_(self.predictor.bias, std=1.0)
         with torch.no_grad():
             # Depth offsets start at the box prior.
-            self.predictor.bias.view(-1, 5)[:, 4] = 0.0
+            # Depth offsets start at the box prior, score logits at 0 (uniform weights).
+            self.predictor.bias.view(-1, p)[:, 4:] = 0.0
 
     def forward(
-        self, crops: torch.Tensor, class_id: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+        self, crops: torch.Tensor, class_id: torch.Tensor, with_scores: bool = False
+    ) -> tuple[torch.Tensor, ...]:
+        """``(q, d)``, or ``(q, d, logits)`` with ``with_scores`` (``(N, M)`` score logits;
+        zeros, i.e. uniform weights, without ``slot_scores``)."""
         cfg = self.config
         n = crops.shape[0]
         out = self.predictor(self.mlp(self.features(crops)))
-        out = out.view(n, cfg.num_classes, cfg.num_hypotheses, 5)
+        out = out.view(n, cfg.num_classes, cfg.num_hypotheses, cfg.outputs_per_slot)
         out = out[torch.arange(n, device=out.device), class_id]
-        return F.normalize(out[..., :4], dim=-1, eps=1e-8), out[..., 4]
+        q = F.normalize(out[..., :4], dim=-1, eps=1e-8)
+        if not with_scores:
+            return q, out[..., 4]
+        logits = out[..., 5] if cfg.slot_scores else torch.zeros_like(out[..., 4])
+        return q, out[..., 4], logits
+
+
+def slot_weights(logits: torch.Tensor) -> torch.Tensor:
+    """``(N, M)`` score logits -> the slots' mixture weights (softmax over M, float64)."""
+    return torch.softmax(logits.to(torch.float64), dim=-1)
+
+
+def resample_slots(
+    quaternions: torch.Tensor, depths: torch.Tensor, logits: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """M hypotheses drawn from the slots by their weights: deterministic systematic
+    resampling (positions ``(k + 1/2) / M`` on the weights' cumulative sum), so a slot of
+    weight w appears about ``w M`` times and slots below ``1 / (2M)`` may vanish.
+
+    Args:
+        quaternions: ``(N, M, 4)``; depths: ``(N, M)``; logits: ``(N, M)`` score logits.
+
+    Returns:
+        ``(N, M, 4)`` and ``(N, M)``, the drawn slots in slot order.
+    """
+    n, m = logits.shape
+    if n == 0:
+        return quaternions, depths
+    cum = torch.cumsum(slot_weights(logits), dim=-1)
+    positions = (torch.arange(m, dtype=torch.float64, device=cum.device) + 0.5) / m
+    idx = torch.searchsorted(cum, positions.expand(n, m).contiguous()).clamp(max=m - 1)
+    idx = idx.to(quaternions.device)
+    q = torch.gather(quaternions, 1, idx[..., None].expand(n, m, 4))
+    return q, torch.gather(depths, 1, idx)
 
 
 def crop_boxes(

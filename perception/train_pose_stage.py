@@ -67,13 +67,20 @@ from .device import (
     setup_distributed,
     teardown_distributed,
 )
-from .loss import WTASchedule, hypothesis_dropout_mask, meta_loss, rotation_angle
+from .loss import (
+    WTASchedule,
+    hypothesis_dropout_mask,
+    meta_loss,
+    rotation_angle,
+    winner_score_loss,
+)
 from .pose_stage import (
     CropPoseNet,
     PoseStageConfig,
     allocentric_targets,
     box_depth_prior_m,
     crop_boxes,
+    resample_slots,
     to_camera,
 )
 from .train import cosine_lr
@@ -111,6 +118,13 @@ class PoseStageTrainConfig:
     """Hypotheses dropout probability (paper: 0.5)."""
     lam: float = 3.0
     """Depth weight of Eq. 10 (paper: 3)."""
+    slot_scores: bool = True
+    """M > 1: learn a score per slot, the probability that it is the winner (the hypothesis
+    nearest the label, over all M), by cross-entropy; the pipeline resamples the hypotheses by
+    it. Without it a slot that explains other views but not this one still counts as a
+    hypothesis here (the relaxed WTA gives such slots no reason to move)."""
+    score_weight: float = 0.1
+    """Weight of the score cross-entropy beside the meta-loss."""
     box_jitter: float = 0.08
     """Crop centre and side jitter, a fraction of the box side (detector boxes are not exact)."""
     checkpoint_interval: int = 500
@@ -149,6 +163,7 @@ class PoseStageTrainConfig:
             ("epsilon_end", 0.0 <= self.epsilon_end <= 0.5, "[0, 0.5]"),
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
             ("lam", self.lam >= 0.0, ">= 0"),
+            ("score_weight", self.score_weight >= 0.0, ">= 0"),
             ("all_win_until", 0.0 <= self.all_win_until < 1.0, "[0, 1)"),
             (
                 "single_win_from",
@@ -310,10 +325,12 @@ def _inputs(
 
 
 def predict_crops(
-    net: CropPoseNet, crops: CropSet, index: np.ndarray, batch: int = 256
+    net: CropPoseNet, crops: CropSet, index: np.ndarray, batch: int = 256, resample: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame ``(N, M, 4)`` hypotheses and ``(N, M)`` depths (m) of objects ``index``
-    from crops around their ground-truth boxes (no jitter)."""
+    from crops around their ground-truth boxes (no jitter); with slot scores and
+    ``resample`` drawn by the scores as the pipeline does (``pose_stage.resample_slots``),
+    else the raw slots."""
     cfg = net.config
     qs, ds = [], []
     net.eval()
@@ -322,8 +339,10 @@ def predict_crops(
         for start in range(0, len(index), batch):
             idx = index[start : start + batch]
             x, cls, _, _ = _inputs(crops, idx, cfg, 0.0, None)
-            q_allo, d_enc = net(x.to(dev), cls.to(dev))
+            q_allo, d_enc, logits = net(x.to(dev), cls.to(dev), with_scores=True)
             q_allo, d_enc = q_allo.cpu(), d_enc.cpu()
+            if resample and cfg.slot_scores:
+                q_allo, d_enc = resample_slots(q_allo, d_enc, logits.cpu())
             K = torch.from_numpy(crops.K[crops.image[idx]])
             centers = torch.from_numpy(crops.centers_px[idx].astype(np.float32))
             qs.append(to_camera(K, centers, q_allo, cfg.allocentric).numpy())
@@ -343,6 +362,11 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
     q, d = predict_crops(net, val, index)
     stats = [collapse_stats(q[i], val.equivalents(int(i))) for i in index]
     out: dict[str, Any] = {"overall": summarize_collapse(stats, val.ambiguous)}
+    if net.config.slot_scores:
+        # The slots before resampling by their scores, for comparison.
+        q_raw, _ = predict_crops(net, val, index, resample=False)
+        raw = [collapse_stats(q_raw[i], val.equivalents(int(i))) for i in index]
+        out["overall_raw_slots"] = summarize_collapse(raw, val.ambiguous)
     rel_depth = np.abs(np.median(d, axis=1) - val.depths_m) / val.depths_m
     out["depth_rel_err_median"] = float(np.median(rel_depth))
     out["objects"] = {}
@@ -356,17 +380,28 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
 
 
 def _widened(
-    state: Mapping[str, torch.Tensor], arch: PoseStageConfig, noise: float, seed: int
+    state: Mapping[str, torch.Tensor],
+    source: PoseStageConfig,
+    arch: PoseStageConfig,
+    noise: float,
+    seed: int,
 ) -> dict[str, torch.Tensor]:
-    """An M = 1 pose stage's weights for M hypotheses: every slot a copy of the one slot
-    (so each starts as the single-hypothesis regression), the biases jittered by ``noise``."""
+    """A pose stage's weights for ``arch``: from M = 1 every slot a copy of the one slot (so
+    each starts as the single-hypothesis regression), the biases jittered by ``noise``; score
+    logits the source lacks start at 0 (uniform weights), ones ``arch`` lacks are dropped."""
     out = dict(state)
-    c, m = arch.num_classes, arch.num_hypotheses
-    w = state["predictor.weight"].view(c, 1, 5, -1).expand(c, m, 5, -1)
-    b = state["predictor.bias"].view(c, 1, 5).expand(c, m, 5).clone()
-    gen = torch.Generator().manual_seed(seed)
-    b[..., :4] += noise * torch.randn(c, m, 4, generator=gen)
-    out["predictor.weight"] = w.reshape(c * m * 5, -1).clone()
+    c, m, p = arch.num_classes, arch.num_hypotheses, arch.outputs_per_slot
+    w_src = state["predictor.weight"]
+    m_src, p_src = source.num_hypotheses, source.outputs_per_slot
+    w = torch.zeros(c, m, p, w_src.shape[1], dtype=w_src.dtype)
+    b = torch.zeros(c, m, p, dtype=w_src.dtype)
+    keep = min(p, p_src)
+    w[..., :keep, :] = w_src.view(c, m_src, p_src, -1)[..., :keep, :].expand(c, m, keep, -1)
+    b[..., :keep] = state["predictor.bias"].view(c, m_src, p_src)[..., :keep].expand(c, m, keep)
+    if m_src == 1 and m > 1:
+        gen = torch.Generator().manual_seed(seed)
+        b[..., :4] += noise * torch.randn(c, m, 4, generator=gen)
+    out["predictor.weight"] = w.reshape(c * m * p, -1)
     out["predictor.bias"] = b.reshape(-1)
     return out
 
@@ -446,7 +481,9 @@ def _train_pose_stage(
             f"train classes {train.class_names} differ from val classes {val.class_names}"
         )
     arch = arch or PoseStageConfig(
-        num_classes=len(train.class_names), num_hypotheses=cfg.num_hypotheses
+        num_classes=len(train.class_names),
+        num_hypotheses=cfg.num_hypotheses,
+        slot_scores=cfg.slot_scores and cfg.num_hypotheses > 1,
     )
     if arch.num_hypotheses != cfg.num_hypotheses:
         raise ValueError(
@@ -459,16 +496,24 @@ def _train_pose_stage(
         from .checkpoint import load_estimator
 
         source = load_estimator(cfg.init_from).pose_stage
-        widen = source is not None and source.config == dataclasses.replace(arch, num_hypotheses=1)
+        widen = (
+            source is not None
+            and dataclasses.replace(
+                source.config, num_hypotheses=arch.num_hypotheses, slot_scores=arch.slot_scores
+            )
+            == arch
+            and source.config.num_hypotheses in (1, arch.num_hypotheses)
+        )
         if source is None or (source.config != arch and not widen):
             raise ValueError(
                 f"init_from={cfg.init_from!r} has "
                 + ("no pose stage" if source is None else f"pose stage {source.config}")
-                + f"; allowed: an export whose pose stage is {arch}, or the same with M = 1"
+                + f"; allowed: an export whose pose stage is {arch}, or the same with M = 1 "
+                "or with(out) slot scores"
             )
         state = source.state_dict()
-        if widen:
-            state = _widened(state, arch, cfg.init_noise, cfg.seed)
+        if source.config != arch:
+            state = _widened(state, source.config, arch, cfg.init_noise, cfg.seed)
         net.load_state_dict(state)
     net.to(device)
     if world > 1:
@@ -556,15 +601,21 @@ def _train_pose_stage(
             t[shard].to(device, non_blocking=True) for t in (x, cls, q_t, d_t, active)
         )
         with autocast(device, amp_dtype):
-            q, d = model(x, cls)
+            q, d, logits = model(x, cls, with_scores=True)
         if amp_dtype is not None:
-            q, d = q.float(), d.float()
+            q, d, logits = q.float(), d.float(), logits.float()
         angles = rotation_angle(q, q_t[:, None, :])
         depth_err = F.smooth_l1_loss(d, d_t[:, None].expand(-1, m), reduction="none", beta=1.0)
         per_hyp = angles + cfg.lam * depth_err
         eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
         top_k = _top_k(cfg, step, m)
         loss = meta_loss(per_hyp, active, eps, cfg.wta, top_k).mean()
+        score_ce = None
+        if arch.slot_scores:
+            # The score learns which slot is nearest the label over all M (the mixture
+            # weight the pipeline resamples by), whatever the dropout mask trained.
+            score_ce = winner_score_loss(per_hyp, logits)
+            loss = loss + cfg.score_weight * score_ce
         opt.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         scaler.step(opt)
@@ -581,6 +632,7 @@ def _train_pose_stage(
                     "top_k": top_k,
                     "lr": _lr_at(cfg, step),
                     "best_angle_deg_median": float(torch.rad2deg(best).median()),
+                    **({"score_ce": float(score_ce.detach())} if score_ce is not None else {}),
                     "crops_per_s": seen / (time.perf_counter() - t0),
                 }
             )

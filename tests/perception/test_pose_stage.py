@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 from toy import TOY_CLASSES, toy_config, toy_sample
 
 from ambigrasp.perception.checkpoint import (
@@ -371,3 +372,84 @@ def test_detect_per_image_keeps_the_most_confident() -> None:
             assert t[0].score == f[0].score
     with pytest.raises(ValueError, match="per_image=0"):
         est.detect(images, K, per_image=0)
+
+
+def test_resample_slots_draws_hypotheses_by_their_weights() -> None:
+    """Systematic resampling: a slot of weight w appears about w M times, slots below
+    1 / (2M) vanish, uniform weights keep every slot once, and the draw is deterministic."""
+    from ambigrasp.perception.pose_stage import resample_slots, slot_weights
+
+    m = 10
+    q = F.normalize(torch.randn(3, m, 4, generator=torch.Generator().manual_seed(0)), dim=-1)
+    d = torch.arange(3 * m, dtype=torch.float32).view(3, m)
+    logits = torch.zeros(3, m)
+    logits[1, 2] = 50.0  # all the weight on slot 2
+    w = torch.full((m,), 1e-6)
+    w[[0, 7]] = 0.5  # half on slot 0, half on slot 7
+    logits[2] = torch.log(w)
+    np.testing.assert_allclose(slot_weights(logits).sum(-1).numpy(), 1.0, atol=1e-12)
+    qr, dr = resample_slots(q, d, logits)
+    assert qr.shape == q.shape and dr.shape == d.shape
+    torch.testing.assert_close(qr[0], q[0])  # uniform: every slot once, in order
+    torch.testing.assert_close(dr[0], d[0])
+    assert dr[1].tolist() == [d[1, 2].item()] * m
+    assert dr[2].tolist() == [d[2, 0].item()] * 5 + [d[2, 7].item()] * 5
+    torch.testing.assert_close(qr[2, 5:], q[2, 7].expand(5, 4))
+    q2, d2 = resample_slots(q, d, logits)
+    assert torch.equal(q2, qr) and torch.equal(d2, dr)
+    e_q, e_d = resample_slots(q[:0], d[:0], logits[:0])
+    assert e_q.shape == (0, m, 4) and e_d.shape == (0, m)
+
+
+def test_slot_scores_start_uniform_and_the_score_learns_the_winner(tmp_path: Path) -> None:
+    """An M = 1 stage widened to scored slots starts with uniform weights (the resampled set
+    is the raw one) and logs the score's cross-entropy; trained on which slot wins, the
+    weights become view-dependent: each view's winner gets its weight."""
+    from ambigrasp.perception.loss import winner_score_loss
+
+    _toy_shards(tmp_path / "train", 8, 0)
+    _toy_shards(tmp_path / "val", 4, 1)
+    one = _estimator_with_stage(1)
+    save_estimator(one, one.config, tmp_path / "m1", command="m1")
+    arch = PoseStageConfig(num_classes=2, num_hypotheses=4, crop_size=32, slot_scores=True)
+    assert arch.outputs_per_slot == 6
+    start = PoseStageTrainConfig(
+        num_hypotheses=4,
+        steps=2,
+        lr=1e-9,
+        init_from=str(tmp_path / "m1"),
+        val_objects=4,
+        log_interval=1,
+    )
+    net, _ = train_pose_stage(
+        tmp_path / "train", tmp_path / "val", tmp_path / "s0", start, arch, log=lambda _m: None
+    )
+    x = torch.randn(5, 3, 32, 32, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        _, _, logits = net.eval()(x, torch.tensor([0, 1, 1, 0, 1]), with_scores=True)
+    np.testing.assert_allclose(logits.numpy(), 0.0, atol=1e-4)
+    lines = [json.loads(ln) for ln in (tmp_path / "s0" / "metrics.jsonl").read_text().splitlines()]
+    ce = [r["score_ce"] for r in lines if "score_ce" in r]
+    assert ce and abs(ce[0] - math.log(4)) < 1e-3  # uniform weights over 4 slots
+    # The loss is the cross-entropy on the least-loss slot ...
+    losses = torch.tensor([[0.3, 0.1, 0.5], [0.2, 0.9, 0.05]])
+    lg = torch.tensor([[0.0, 1.0, 0.0], [2.0, 0.0, 0.0]])
+    expected = -(torch.log_softmax(lg, 1)[0, 1] + torch.log_softmax(lg, 1)[1, 2]) / 2
+    torch.testing.assert_close(winner_score_loss(losses, lg), expected)
+    with pytest.raises(ValueError, match="allowed: equal"):
+        winner_score_loss(losses, lg[:, :2])
+    # ... and trains view-dependent weights: two views, each won by its own slot.
+    views = x[:2]
+    per_hyp = torch.tensor([[0.1, 1.0, 1.0, 1.0], [1.0, 1.0, 0.1, 1.0]])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    net.train()
+    for _ in range(150):
+        _, _, lg = net(views, torch.tensor([0, 0]), with_scores=True)
+        loss = winner_score_loss(per_hyp, lg)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        _, _, lg = net.eval()(views, torch.tensor([0, 0]), with_scores=True)
+    w = torch.softmax(lg, 1)
+    assert w[0, 0] > 0.8 and w[1, 2] > 0.8, w
