@@ -11,19 +11,15 @@ import numpy as np
 import pytest
 
 from ambigrasp.envs.camera import intrinsics_from_fovy
-from ambigrasp.envs.estimator_eval import (
-    SINGLE_HYPOTHESIS_CONCENTRATION,
+from ambigrasp.envs.estimator_eval import score_view
+from ambigrasp.envs.objects import OBJECT_NAMES, load_object
+from ambigrasp.perception.evaluation import (
     ViewRecord,
     aggregate,
     ambiguity_summary,
-    mixture_log_likelihood,
     reliability_bins,
     reliability_table,
-    score_view,
-    symmetric_rotation_errors,
 )
-from ambigrasp.envs.objects import OBJECT_NAMES, load_object
-from ambigrasp.perception.bingham import normalization_constant
 from ambigrasp.perception.inference import RawDetection
 from ambigrasp.perception.poseset import analyze_hypotheses
 from ambigrasp.perception.rotations import (
@@ -134,30 +130,6 @@ def test_missed_detection_lowers_recall_and_f1() -> None:
     json.dumps(miss.to_dict(), allow_nan=False)
 
 
-def test_continuous_symmetry_error_is_exact_between_listed_steps() -> None:
-    axis = quat_to_matrix(_Q_GT) @ np.array([0.0, 0.0, 1.0])
-    listed = _Q_GT[None]
-    turned = quat_multiply(axis_angle_to_quat(axis, math.radians(3.0)), _Q_GT)
-    coarse = symmetric_rotation_errors(turned[None], listed)
-    exact = symmetric_rotation_errors(turned[None], listed, axis, math.radians(5.0))
-    assert math.degrees(coarse[0]) == pytest.approx(3.0, abs=1e-6)
-    assert exact[0] == pytest.approx(0.0, abs=1e-7)
-    # Beyond the window only the excess remains; off-axis error is untouched.
-    far = quat_multiply(axis_angle_to_quat(axis, math.radians(8.0)), _Q_GT)
-    assert math.degrees(
-        symmetric_rotation_errors(far[None], listed, axis, math.radians(5.0))[0]
-    ) == (pytest.approx(3.0, abs=1e-6))
-
-
-def test_single_hypothesis_log_likelihood_uses_fixed_concentration() -> None:
-    ps = analyze_hypotheses(_Q_GT[None], [_DEPTH_M], _CENTER, _K)
-    c = SINGLE_HYPOTHESIS_CONCENTRATION
-    expected = math.log(2.0) - math.log(normalization_constant([-c, -c, -c]))
-    assert mixture_log_likelihood(ps, _Q_GT[None]) == pytest.approx(expected, rel=1e-9)
-    other = axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), 1.0)
-    assert mixture_log_likelihood(ps, other[None]) < expected
-
-
 def test_reliability_and_ambiguity_tables() -> None:
     recs = [_record("box", _Q_GT, index=i) for i in range(4)]
     rows = reliability_table(recs, [0.5, math.inf])
@@ -191,6 +163,7 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory):
     import torch
 
     from ambigrasp.perception.checkpoint import save_estimator
+    from ambigrasp.perception.config import AnalysisConfig
     from ambigrasp.perception.model import EstimatorConfig, MultiHypothesisSSD
 
     torch.manual_seed(0)
@@ -198,7 +171,7 @@ def tiny_checkpoint(tmp_path_factory: pytest.TempPathFactory):
         num_classes=len(OBJECT_NAMES),
         class_names=OBJECT_NAMES,
         num_hypotheses=6,
-        score_threshold=0.0,
+        analysis=AnalysisConfig(score_threshold=0.0),
     )
     stem = tmp_path_factory.mktemp("ckpt") / "tiny"
     save_estimator(MultiHypothesisSSD(cfg), cfg, stem, command="test")
@@ -245,7 +218,7 @@ def test_eval_estimator_bad_checkpoint_names_the_file(tmp_path, capsys) -> None:
 
 
 def test_records_round_trip_through_json() -> None:
-    from ambigrasp.envs.estimator_eval import EvaluationResult, ViewRecord
+    from ambigrasp.envs.estimator_eval import EvaluationResult
 
     hit = _record("box", _Q_GT)
     miss = score_view(load_object("box"), _sample("box"), [], None, OBJECT_NAMES.index("box"))
@@ -402,3 +375,15 @@ def test_the_evaluation_scores_modes_as_the_envs_do() -> None:
         assert envs_scores[0] > envs_scores[2]  # the true pose fits the image best
     finally:
         env.close()
+
+
+def test_moved_names_stay_importable_from_envs() -> None:
+    """perception.evaluation and perception.calibration hold the MuJoCo-free code; the envs
+    modules they came from re-export the very same objects."""
+    from ambigrasp.envs import estimator_eval, estimator_training
+    from ambigrasp.perception import calibration, evaluation
+
+    for module, home in ((estimator_eval, evaluation), (estimator_training, calibration)):
+        for name in home.__all__:
+            assert getattr(module, name) is getattr(home, name), name
+    assert set(evaluation.__all__) <= set(estimator_eval.__all__)
