@@ -99,6 +99,7 @@ from ambigrasp.envs.grasp import GraspEnv, mode_slot_from_action
 from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.outcome import TaskOutcome
 from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import Grasp
 from ambigrasp.perception.poseset import PoseSet
@@ -307,24 +308,14 @@ class ActiveGraspEnv(GraspEnv):
         grasp = self.grasp_from_action(a[2 : 2 + self._grasp_dim])
         outcome = self.execute_task(grasp, self.turn_from_action(a))
         self._attempt += 1
-        success = bool(outcome["success"])
-        truncated = bool(outcome["diverged"])
-        reward = float(success)
+        truncated = bool(outcome.diverged)
+        reward = float(outcome.success)
         info = self._info()
-        info.update(
-            reward_success=reward,
-            reward_look=0.0,
-            is_success=success,
-            acted=True,
-            physics_diverged=truncated,
-            lift_height_m=outcome["lift_m"],
-            both_pads_contact=outcome["grasped"],
-            grasp_position_m=grasp.position_m.copy(),
-            grasp_yaw_rad=grasp.yaw_rad,
-        )
-        for key in ("held_on_handle", "feature_error_deg", "at_rest"):
-            if key in outcome:
-                info[key] = outcome[key]
+        info.update(reward_success=reward, reward_look=0.0, acted=True)
+        info.update(outcome.info())
+        if self.task == "handle":
+            info["held_on_handle"] = bool(outcome.held_on)
+        info.update(grasp_position_m=grasp.position_m.copy(), grasp_yaw_rad=grasp.yaw_rad)
         return self._observation(), reward, not truncated, truncated, info
 
     # ------------------------------------------------------------ looking
@@ -484,19 +475,22 @@ class ActiveGraspEnv(GraspEnv):
 
     def execute_task(
         self, grasp: Grasp, turn_rad: float, frame_callback: Callable[[], None] | None = None
-    ) -> dict[str, Any]:
-        """Execute the task's act with ``grasp`` (and, for ``orient``, the hand's turn)."""
+    ) -> TaskOutcome:
+        """Execute the task's act with ``grasp`` (and, for ``orient``, the hand's turn) and
+        return its predicates: ``handle`` succeeds when the cup was held on its handle
+        (``held_on``), ``orient`` as :meth:`execute_pick_and_place`, ``lift`` as
+        ``Grasp-v0``."""
         if self.task == "handle":
             out = self.execute_grasp(grasp, frame_callback, hold_geoms=self._handle_geoms)
-            held = bool(out.get("held_on", False))
-            return {**out, "success": held, "held_on_handle": held}
+            held = bool(out.held_on)
+            return dataclasses.replace(out, success=held, held_on=held)
         if self.task == "orient":
             return self.execute_pick_and_place(grasp, turn_rad, frame_callback)
         return self.execute_grasp(grasp, frame_callback)
 
     def execute_pick_and_place(
         self, grasp: Grasp, turn_rad: float, frame_callback: Callable[[], None] | None = None
-    ) -> dict[str, Any]:
+    ) -> TaskOutcome:
         """Pick with ``grasp``, rise, turn the hand by ``turn_rad`` about world z, put the
         object back down where it was picked, release, retract and let it settle; score the
         feature's azimuth against the target (module docstring)."""
@@ -555,14 +549,14 @@ class ActiveGraspEnv(GraspEnv):
             and at_rest
             and err <= np.degrees(ORIENT_TOLERANCE_RAD)
         )
-        return {
-            "success": success,
-            "lift_m": lift,
-            "grasped": bool(grasped),
-            "diverged": bool(diverged),
-            "feature_error_deg": err,
-            "at_rest": at_rest,
-        }
+        return TaskOutcome(
+            success=success,
+            lift_height_m=lift,
+            both_pads_contact=bool(grasped),
+            diverged=bool(diverged),
+            feature_error_deg=err,
+            at_rest=at_rest,
+        )
 
     # --------------------------------------------------------- scene setup
     def _stable_poses(self, name: str) -> Sequence[int] | None:

@@ -11,6 +11,10 @@ pickling. A task subclass adds its spaces, ``reset``/``step`` and reward. Hooks 
 * ``_validated_action(action)``: shape/finiteness checks, then clipping to the action box;
 * ``_init_kwargs``: set by the subclass to its constructor kwargs (used for pickling).
 
+A task's success predicates come from one typed result,
+:class:`~ambigrasp.envs.outcome.TaskOutcome` (the act's ``execute_*`` method or ``evaluate``);
+``step`` derives the reward terms, ``terminated`` and the outcome's ``info`` entries from it.
+
 World frame: origin at the centre of the table top, z up, metres. Quaternions w-x-y-z.
 """
 

@@ -42,6 +42,7 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, Literal
 
@@ -54,6 +55,7 @@ from ambigrasp.envs.base import SETTLE_S, PerceivedObjectEnv, validate_choice
 from ambigrasp.envs.base import WORKSPACE_HALF_EXTENT_M as WORKSPACE_HALF_EXTENT_M
 from ambigrasp.envs.base import resolve_objects as resolve_objects
 from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.outcome import TaskOutcome
 from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import Grasp, wrap_half_turn
 from ambigrasp.perception.rotations import quat_to_matrix
@@ -272,26 +274,22 @@ class GraspEnv(PerceivedObjectEnv):
         grasp = self.grasp_from_action(a)
         outcome = self.execute_grasp(grasp)
         self._attempt += 1
-        success = outcome["success"]
         terms = self._reward_terms(outcome)
         reward = float(sum(terms.values()))
         # MuJoCo reset the state after a divergence: end the episode as truncated, not as a
         # task outcome, and keep the (finite) observation of the last perception.
-        truncated = bool(outcome["diverged"])
-        terminated = not truncated and (success or self._attempt >= self.max_attempts)
+        truncated = bool(outcome.diverged)
+        terminated = not truncated and (outcome.success or self._attempt >= self.max_attempts)
         if not terminated and not truncated:
             self._resettle()
             self._perceive()
         info = self._info()
         info.update({f"reward_{k}": v for k, v in terms.items()})
+        info.update(outcome.info())
         info.update(
-            is_success=success,
-            lift_height_m=outcome["lift_m"],
-            both_pads_contact=outcome["grasped"],
             grasp_position_m=grasp.position_m.copy(),
             grasp_yaw_rad=grasp.yaw_rad,
             attempt=self._attempt,
-            physics_diverged=truncated,
         )
         return self._observation(), reward, terminated, truncated, info
 
@@ -321,12 +319,14 @@ class GraspEnv(PerceivedObjectEnv):
         grasp: Grasp,
         frame_callback: Callable[[], None] | None = None,
         hold_geoms: Collection[int] | None = None,
-    ) -> dict[str, Any]:
-        """Run approach, close, lift and hold with physics; report what happened.
+    ) -> TaskOutcome:
+        """Run approach, close, lift and hold with physics; return the task's predicates.
 
-        ``frame_callback`` (e.g. a video recorder) is called every 0.1 s of simulated time.
-        ``hold_geoms`` (e.g. a handle's collision geoms): also report, as ``"held_on"``,
-        whether both pads touched one of them through the whole hold and at its end.
+        Success: the object rose >= ``LIFT_SUCCESS_M`` and both pads held it through the
+        ``HOLD_S`` hold. ``frame_callback`` (e.g. a video recorder) is called every 0.1 s of
+        simulated time. ``hold_geoms`` (e.g. a handle's collision geoms): also report, as
+        ``held_on``, whether both pads touched one of them through the whole hold and at its
+        end (and the lift succeeded).
         """
         self._frame_callback = frame_callback
         sc = self.scene
@@ -338,7 +338,9 @@ class GraspEnv(PerceivedObjectEnv):
         above = hand_at + np.array([0.0, 0.0, _APPROACH_CLEARANCE_M])
         sc.teleport_gripper(above, yaw, opening_m=0.08)
         n = max(1, round(_CONTROL_DT_S / sc.model.opt.timestep))
-        failed = {"success": False, "lift_m": 0.0, "grasped": False, "diverged": True}
+        failed = TaskOutcome(
+            success=False, lift_height_m=0.0, both_pads_contact=False, diverged=True
+        )
         self._move(above, above, yaw, 0.1, n)
         self._move(above, hand_at, yaw, 0.5, n)
         sc.set_finger_target(0.0)
@@ -360,13 +362,16 @@ class GraspEnv(PerceivedObjectEnv):
             self._tick(k)
         self._frame_callback = None
         if sc.diverged():
-            return {**failed, "held_on": False}
+            return dataclasses.replace(failed, held_on=False)
         lift = float(sc.object_pose(name)[0][2] - start_z)
         success = bool(held and all(sc.pads_touching(name)) and lift >= LIFT_SUCCESS_M)
-        out = {"success": success, "lift_m": lift, "grasped": bool(grasped), "diverged": False}
-        if hold_geoms is not None:
-            out["held_on"] = bool(held_on and success)
-        return out
+        return TaskOutcome(
+            success=success,
+            lift_height_m=lift,
+            both_pads_contact=bool(grasped),
+            diverged=False,
+            held_on=bool(held_on and success) if hold_geoms is not None else None,
+        )
 
     def _move(
         self, start: np.ndarray, end: np.ndarray, yaw: float, duration_s: float, n: int
@@ -382,15 +387,15 @@ class GraspEnv(PerceivedObjectEnv):
             self._frame_callback()
 
     # ------------------------------------------------------------- reward
-    def _reward_terms(self, outcome: dict[str, Any]) -> dict[str, float]:
-        success = float(outcome["success"])
+    def _reward_terms(self, outcome: TaskOutcome) -> dict[str, float]:
+        success = float(outcome.success)
         if self.reward_type == "sparse":
             return {"success": success, "lift": 0.0, "grasp": 0.0}
-        lift_frac = float(np.clip(outcome["lift_m"] / LIFT_SUCCESS_M, 0.0, 1.0))
+        lift_frac = float(np.clip(outcome.lift_height_m / LIFT_SUCCESS_M, 0.0, 1.0))
         return {
             "success": success,
             "lift": 0.5 * lift_frac,
-            "grasp": 0.25 * float(outcome["grasped"]),
+            "grasp": 0.25 * float(outcome.both_pads_contact),
         }
 
     # --------------------------------------------------------- scene setup

@@ -44,7 +44,8 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
       (zeros x, y when nothing was detected). Every object's origin rests at most 6 cm high,
       so reaching the goal within the 2 cm threshold means a lift of >= 10 cm.
 
-Success (``info["is_success"]``): ``||achieved_goal - desired_goal|| < 0.02`` m.
+Success (``info["is_success"]``, :meth:`LiftEnv.evaluate`): ``||achieved_goal - desired_goal||
+< 0.02`` m.
 Reward (:meth:`LiftEnv.compute_reward`, vectorised over leading batch dims, for HER):
 ``sparse`` (default) = -1 until success, 0 at success (``info["reward_success"]``);
 ``dense`` = -distance in metres (``info["reward_distance"]``). Both terms are always in
@@ -63,6 +64,7 @@ from gymnasium import spaces
 from ambigrasp.envs.base import PerceivedObjectEnv
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
+from ambigrasp.envs.outcome import TaskOutcome
 from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
 from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
@@ -256,7 +258,7 @@ class LiftEnv(PerceivedObjectEnv):
         self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
         self.scene.forward()
         obs = self._observation()
-        return obs, self._step_info(obs)
+        return obs, self._step_info(self.evaluate(obs))
 
     def step(self, action: np.ndarray):
         a = self._validated_action(action)
@@ -276,15 +278,33 @@ class LiftEnv(PerceivedObjectEnv):
             self._perceive(at_rest=False)
             self._cache_perception()
         obs = self._observation()
-        info = self._step_info(obs)
+        outcome = self.evaluate(obs, diverged)
+        info = self._step_info(outcome)
         reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
         if self.reward_type == "sparse":
             info.update(reward_success=reward, reward_distance=0.0)
         else:
             info.update(reward_success=0.0, reward_distance=reward)
         # After a divergence MuJoCo has reset the state (observations stay finite): truncate.
-        info["physics_diverged"] = diverged
         return obs, reward, False, diverged, info
+
+    def evaluate(
+        self, obs: dict[str, np.ndarray] | None = None, diverged: bool | None = None
+    ) -> TaskOutcome:
+        """The task's predicates in the current state: success is the object's origin within
+        ``distance_threshold_m`` of the goal, measured on ``obs`` (default: a fresh
+        observation) as the reward is; ``diverged`` is the step's physics flag (None at
+        reset)."""
+        if obs is None:
+            obs = self._observation()
+        dist = float(goal_distance(obs["achieved_goal"], obs["desired_goal"]))
+        return TaskOutcome(
+            success=dist < self.distance_threshold_m,
+            lift_height_m=float(self._object_position()[2] - self._rest_height),
+            both_pads_contact=all(self.scene.pads_touching(self._object)),
+            diverged=diverged,
+            distance_m=dist,
+        )
 
     def compute_reward(
         self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any
@@ -371,23 +391,18 @@ class LiftEnv(PerceivedObjectEnv):
             "desired_goal": self._goal.copy(),
         }
 
-    def _step_info(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
-        t = self._object_position()
+    def _step_info(self, outcome: TaskOutcome) -> dict[str, Any]:
         q = self.scene.data.qpos[self._obj_qpos_adr + 3 : self._obj_qpos_adr + 7]
-        dist = float(goal_distance(obs["achieved_goal"], obs["desired_goal"]))
         info = {
             k: v.copy() if isinstance(v, np.ndarray) else v
             for k, v in self._perception_info.items()
         }
         info.update(
-            object_position_m=t,
+            object_position_m=self._object_position(),
             object_quat_wxyz=q / np.linalg.norm(q),
-            is_success=dist < self.distance_threshold_m,
-            distance_m=dist,
-            lift_height_m=float(t[2] - self._rest_height),
-            both_pads_contact=all(self.scene.pads_touching(self._object)),
             step=self._steps,
         )
+        info.update(outcome.info())
         return info
 
 
