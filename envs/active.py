@@ -78,7 +78,7 @@ outcome (``held_on_handle``, ``feature_error_deg``, ``at_rest``) and the reward 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import mujoco
@@ -100,7 +100,6 @@ from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
-from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import Grasp
 from ambigrasp.perception.poseset import PoseSet
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
@@ -142,52 +141,35 @@ class ActiveGraspEnv(GraspEnv):
         task: ``"handle"``, ``"orient"`` or ``"lift"``.
         object: object name, list of names, or None (every object the task is defined on);
             ``"random"`` is every object (``lift`` only).
-        perception: as ``Grasp-v0`` (a mode name, a dict of
-            :class:`~ambigrasp.envs.perception_modes.PerceptionConfig` fields, or one).
-        action_frame: ``"world"`` or ``"object"`` for the grasp part of the action.
         max_looks: looks allowed per episode (>= 0).
         look_cost: reward cost of one look (>= 0).
         num_viewpoints: viewpoints on the ring (>= 2).
         fusion_bandwidth_deg: kernel width of the multi-view fusion, degrees.
         lights_follow_camera: turn the lights with the camera on a look (module docstring).
-        The other kwargs are ``Grasp-v0``'s.
+        **kwargs: ``Grasp-v0``'s other kwargs (:class:`~ambigrasp.envs.grasp.GraspEnv`):
+            ``action_frame`` (``"world"`` or ``"object"``, for the grasp part of the action),
+            ``perception`` (a mode name, a dict of
+            :class:`~ambigrasp.envs.perception_modes.PerceptionConfig` fields, or one) and the
+            base's others; not ``max_attempts``: one act per episode.
     """
 
     offset_range_m = 0.05
     """The grasp offsets reach +-5 cm (``Grasp-v0``: 3 cm): the cup's handle pinch lies
     ~4 cm from the cup's origin, out of a 3 cm reach along the object frame's axes."""
+    _fixed_kwargs = frozenset({"max_attempts"})
 
     def __init__(
         self,
+        *,
         task: str = "handle",
         object: str | Sequence[str] | None = None,
-        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
-        checkpoint: str | None = None,
-        image_size: int = 128,
-        action_frame: str = "world",
         max_looks: int = DEFAULT_MAX_LOOKS,
         look_cost: float = DEFAULT_LOOK_COST,
         num_viewpoints: int = DEFAULT_VIEWPOINTS,
         fusion_bandwidth_deg: float = 12.0,
         lights_follow_camera: bool = True,
-        reward_type: str = "sparse",
-        randomize: bool = True,
-        ground_truth: bool = True,
-        render_mode: str | None = None,
-        render_overlay: bool = False,
-        support_plane: bool | None = None,
-        mode_check: str | None = None,
-        refine_pose: bool | None = None,
+        **kwargs: Any,
     ):
-        own = dict(
-            task=task,
-            object=object,
-            max_looks=max_looks,
-            look_cost=look_cost,
-            num_viewpoints=num_viewpoints,
-            fusion_bandwidth_deg=fusion_bandwidth_deg,
-            lights_follow_camera=lights_follow_camera,
-        )
         if task not in TASKS:
             raise ValueError(f"task must be one of {list(TASKS)}, got {task!r}")
         if object is None:
@@ -206,26 +188,8 @@ class ActiveGraspEnv(GraspEnv):
             raise ValueError(
                 f"fusion_bandwidth_deg must be in (0, 90] degrees, got {fusion_bandwidth_deg!r}"
             )
-        super().__init__(
-            object=object,
-            perception=perception,
-            checkpoint=checkpoint,
-            image_size=image_size,
-            action_frame=action_frame,
-            max_attempts=1,
-            reward_type=reward_type,
-            randomize=randomize,
-            ground_truth=ground_truth,
-            render_mode=render_mode,
-            render_overlay=render_overlay,
-            support_plane=support_plane,
-            mode_check=mode_check,
-            refine_pose=refine_pose,
-        )
+        super().__init__(object=object, max_attempts=1, **kwargs)
         self.task = validate_task(task, self.object_names)
-        kwargs: dict[str, Any] = dict(GraspEnv.__getstate__(self)["kwargs"])
-        kwargs.pop("max_attempts")
-        self._init_kwargs = {**kwargs, **own}
         self.max_looks = max_looks
         self.look_cost = float(look_cost)
         self.num_viewpoints = num_viewpoints

@@ -9,7 +9,12 @@ pickling. A task subclass adds its spaces, ``reset``/``step`` and reward. Hooks 
 * ``_perceive()``: render the perception camera and refresh ``pose_set`` (and the truth);
 * ``_info()``: the true pose, the ground-truth ambiguity and the perceived pose's errors;
 * ``_validated_action(action)``: shape/finiteness checks, then clipping to the action box;
-* ``_init_kwargs``: set by the subclass to its constructor kwargs (used for pickling).
+* ``_fixed_kwargs``: a parent's constructor kwargs that a subclass sets itself.
+
+A subclass's ``__init__`` declares only its own kwargs and forwards the rest (``**kwargs``) to
+its parent; the accepted kwargs are the union along that chain (:meth:`init_kwarg_defaults`),
+checked before any constructor runs, and recorded with their defaults for pickling, so a new
+base kwarg is one edit (here).
 
 A task's success predicates come from one typed result,
 :class:`~ambigrasp.envs.outcome.TaskOutcome` (the act's ``execute_*`` method or ``evaluate``);
@@ -20,8 +25,9 @@ World frame: origin at the centre of the table top, z up, metres. Quaternions w-
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import gymnasium as gym
 import numpy as np
@@ -107,9 +113,62 @@ class PerceivedObjectEnv(gym.Env):
         "render_modes": ["rgb_array"],
         "render_fps": 10,
     }
+    _fixed_kwargs: ClassVar[frozenset[str]] = frozenset()
+    """Kwargs of a parent's constructor that this class sets itself (callers may not)."""
     _init_kwargs: dict[str, Any]
     _pose_set: PoseSet | None
     _truth: ViewGroundTruth | None
+
+    __signature__: ClassVar[inspect.Signature]
+    """Every accepted kwarg (keyword-only, with its default), so ``inspect.signature(cls)``
+    (``policies.train.env_kwargs``, ``help``) shows the whole chain, not ``**kwargs``."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.__signature__ = inspect.Signature(
+            [p.replace(kind=p.KEYWORD_ONLY) for p in cls._init_parameters()]
+        )
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Self:
+        # Check the kwargs against the whole constructor chain and record them (defaults
+        # filled in) before any __init__ runs: pickling re-runs the constructor with them.
+        if args:
+            raise TypeError(
+                f"{cls.__name__}() takes keyword arguments only, got {len(args)} positional "
+                f"argument(s) {args!r}"
+            )
+        defaults = cls.init_kwarg_defaults()
+        for key in kwargs:
+            if key not in defaults:
+                raise TypeError(
+                    f"{cls.__name__}() got an unexpected keyword argument {key!r}; allowed: "
+                    f"{sorted(defaults)}"
+                )
+        env = super().__new__(cls)
+        env._init_kwargs = {**defaults, **kwargs}
+        return env
+
+    @classmethod
+    def init_kwarg_defaults(cls) -> dict[str, Any]:
+        """Every kwarg the constructor accepts, with its default: each ``__init__``'s own
+        parameters, from this class up through the parents it forwards ``**kwargs`` to (a
+        subclass's default wins), less :attr:`_fixed_kwargs`."""
+        return {p.name: p.default for p in cls._init_parameters()}
+
+    @classmethod
+    def _init_parameters(cls) -> list[inspect.Parameter]:
+        seen: dict[str, inspect.Parameter] = {}
+        for klass in cls.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            params = inspect.signature(init).parameters.values()
+            for p in params:
+                if p.name != "self" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+                    seen.setdefault(p.name, p)
+            if klass is PerceivedObjectEnv or not any(p.kind is p.VAR_KEYWORD for p in params):
+                break
+        return [p for name, p in seen.items() if name not in cls._fixed_kwargs]
 
     def __init__(
         self,
@@ -231,6 +290,7 @@ class PerceivedObjectEnv(gym.Env):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # Pickling re-runs the constructor with the env's own kwargs (the subclass's).
+        self._init_kwargs = dict(state["kwargs"])
         type(self).__init__(self, **state["kwargs"])
         self.np_random.bit_generator.state = state["rng_state"]
 
@@ -353,3 +413,8 @@ class PerceivedObjectEnv(gym.Env):
 
     def true_rotation(self) -> np.ndarray:
         return quat_to_matrix(self.scene.object_pose(self._object)[1])
+
+
+PerceivedObjectEnv.__signature__ = inspect.Signature(
+    [p.replace(kind=p.KEYWORD_ONLY) for p in PerceivedObjectEnv._init_parameters()]
+)

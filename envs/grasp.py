@@ -43,7 +43,7 @@ Each term is reported in ``info`` as ``reward_<name>``; the terms sum to the rew
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Collection, Mapping, Sequence
+from collections.abc import Callable, Collection
 from typing import Any, Literal
 
 import numpy as np
@@ -56,7 +56,6 @@ from ambigrasp.envs.base import WORKSPACE_HALF_EXTENT_M as WORKSPACE_HALF_EXTENT
 from ambigrasp.envs.base import resolve_objects as resolve_objects
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
-from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import Grasp, wrap_half_turn
 from ambigrasp.perception.rotations import quat_to_matrix
 
@@ -195,66 +194,22 @@ class GraspEnv(PerceivedObjectEnv):
     """One grasp attempt per episode on an object seen through a perception mode.
 
     Args:
-        object: object name, list of names, or "random" (every object in the library).
-        perception: "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
-        checkpoint: estimator checkpoint path for single/multi (default: the shipped one).
-        image_size: side of the square perception image in pixels (64..256).
         action_frame: "world" or "object" (see the module docstring).
         max_attempts: grasp attempts per episode (re-perceiving after each miss).
-        reward_type: "sparse" or "dense".
-        randomize: domain randomisation of lights, table, camera pose and colours.
-        ground_truth: compute the per-view ambiguity ground truth for ``info`` (costs a few
-            segmentation renders for the cup and marked cylinder).
-        render_mode: None or "rgb_array" (a 256 px view from the overview camera).
-        render_overlay: draw the perceived hypotheses (thin axes), the robust pose (thick) and
-            the true pose (white) on the rendered frames.
-        support_plane: place single/multi pose estimates on the table top (the object is at
-            rest whenever this env perceives); False keeps the network's depth.
-        mode_check: None (default: the checkpoint's own calibrated mode check and
-            ambiguity test), "contour" (the paper's check) or "photometric" (see
-            :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
-        refine_pose: refine the chosen pose by render-and-compare (see the base class).
+        **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
+            ``perception``, ``image_size``, ``reward_type``, ...; the reward types are in the
+            module docstring; the object is at rest whenever this env perceives, so
+            ``support_plane`` always applies).
     """
 
     offset_range_m: float = OFFSET_RANGE_M
     """Reach of the action's grasp-centre offsets (m)."""
 
-    def __init__(
-        self,
-        object: str | Sequence[str] = "random",
-        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
-        checkpoint: str | None = None,
-        image_size: int = 128,
-        action_frame: str = "world",
-        max_attempts: int = 1,
-        reward_type: str = "sparse",
-        randomize: bool = True,
-        ground_truth: bool = True,
-        render_mode: str | None = None,
-        render_overlay: bool = False,
-        support_plane: bool | None = None,
-        mode_check: str | None = None,
-        refine_pose: bool | None = None,
-    ):
-        base = dict(
-            object=object,
-            perception=perception,
-            checkpoint=checkpoint,
-            image_size=image_size,
-            reward_type=reward_type,
-            randomize=randomize,
-            ground_truth=ground_truth,
-            render_mode=render_mode,
-            render_overlay=render_overlay,
-            support_plane=support_plane,
-            mode_check=mode_check,
-            refine_pose=refine_pose,
-        )
-        self._init_kwargs = dict(base, action_frame=action_frame, max_attempts=max_attempts)
+    def __init__(self, *, action_frame: str = "world", max_attempts: int = 1, **kwargs: Any):
         validate_choice("action_frame", action_frame, ["world", "object"])
         if not isinstance(max_attempts, int) or max_attempts < 1:
             raise ValueError(f"max_attempts must be an int >= 1, got {max_attempts!r}")
-        super().__init__(**base)
+        super().__init__(**kwargs)
         self.action_frame = action_frame
         self.max_attempts = max_attempts
         self.observation_space = observation_space(self.class_names)

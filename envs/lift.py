@@ -54,7 +54,7 @@ Reward (:meth:`LiftEnv.compute_reward`, vectorised over leading batch dims, for 
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import mujoco
@@ -65,7 +65,6 @@ from ambigrasp.envs.base import PerceivedObjectEnv
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
-from ambigrasp.envs.perception_modes import PerceptionConfig
 from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
 from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
 from ambigrasp.perception.rotations import quat_to_matrix
@@ -152,56 +151,16 @@ class LiftEnv(PerceivedObjectEnv):
     """Lift the perceived object to a goal 18 cm above the table by end-effector control.
 
     Args:
-        object: object name, list of names, or "random" (every object in the library).
-        perception: "oracle" (true pose), "single" (M = 1 estimator) or "multi" (M = 30).
-        checkpoint: estimator checkpoint path for single/multi (default: the shipped one).
-        image_size: side of the square perception image in pixels (64..256).
-        reward_type: "sparse" (-1/0) or "dense" (-distance), see the module docstring.
         perception_interval: re-perceive after every k-th step (0: at reset only).
-        randomize: domain randomisation of lights, table, camera pose and colours.
-        ground_truth: compute the per-view ambiguity ground truth for ``info``.
-        render_mode: None or "rgb_array" (a 256 px view from the overview camera).
-        render_overlay: draw the perceived hypotheses and the true pose on rendered frames.
-        support_plane: place single/multi pose estimates on the table top when perceiving at
-            reset (the object is at rest then; the periodic perceptions of
-            ``perception_interval`` keep the network's depth, as the object may be in the hand).
-        mode_check: None (default: the checkpoint's own calibrated mode check and
-            ambiguity test), "contour" (the paper's check) or "photometric" (see
-            :class:`~ambigrasp.envs.base.PerceivedObjectEnv`).
-        refine_pose: refine the chosen pose by render-and-compare (see the base class).
+        **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
+            ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
+            -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
+            applies to the perception at reset (the object is at rest then); the periodic
+            perceptions of ``perception_interval`` keep the network's depth, as the object may
+            be in the hand.
     """
 
-    def __init__(
-        self,
-        object: str | Sequence[str] = "random",
-        perception: str | Mapping[str, Any] | PerceptionConfig = "oracle",
-        checkpoint: str | None = None,
-        image_size: int = 128,
-        reward_type: str = "sparse",
-        perception_interval: int = 0,
-        randomize: bool = True,
-        ground_truth: bool = True,
-        render_mode: str | None = None,
-        render_overlay: bool = False,
-        support_plane: bool | None = None,
-        mode_check: str | None = None,
-        refine_pose: bool | None = None,
-    ):
-        base = dict(
-            object=object,
-            perception=perception,
-            checkpoint=checkpoint,
-            image_size=image_size,
-            reward_type=reward_type,
-            randomize=randomize,
-            ground_truth=ground_truth,
-            render_mode=render_mode,
-            render_overlay=render_overlay,
-            support_plane=support_plane,
-            mode_check=mode_check,
-            refine_pose=refine_pose,
-        )
-        self._init_kwargs = dict(base, perception_interval=perception_interval)
+    def __init__(self, *, perception_interval: int = 0, **kwargs: Any):
         if (
             not isinstance(perception_interval, int)
             or isinstance(perception_interval, bool)
@@ -211,7 +170,7 @@ class LiftEnv(PerceivedObjectEnv):
                 f"perception_interval must be an int >= 0 (0: reset only), "
                 f"got {perception_interval!r}"
             )
-        super().__init__(**base)
+        super().__init__(**kwargs)
         self.perception_interval = perception_interval
         self.distance_threshold_m = DISTANCE_THRESHOLD_M
         low, high = _vector_bounds(self.class_names)
