@@ -103,7 +103,7 @@ def run_demo(
             grasp = env.grasp_from_action(action)
             outcome = env.execute_grasp(grasp, frame_callback=_recorder(frames, viewer, env))
             record.update(
-                success=bool(outcome["success"]), lift_height_m=round(float(outcome["lift_m"]), 4)
+                success=bool(outcome.success), lift_height_m=round(float(outcome.lift_height_m), 4)
             )
             if frames:
                 _save_gif(out_dir / f"{name}_grasp.gif", frames)
