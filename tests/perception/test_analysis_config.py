@@ -36,11 +36,16 @@ def _value(v: Any) -> Any:
 
 
 @pytest.mark.parametrize("name", ["multi", "single"])
-def test_shipped_flat_checkpoint_loads_to_the_same_config_and_weights(name: str) -> None:
+def test_shipped_checkpoint_loads_to_the_same_config_and_weights(name: str) -> None:
     stem = SHIPPED / name
     doc = json.loads(stem.with_suffix(".json").read_text())
-    flat = doc["config"]
-    assert flat["config_version"] == 1 and "analysis" not in flat  # the shipped form: flat
+    flat = dict(doc["config"])
+    if flat["config_version"] == 2:  # written by this version: the analysis part nested
+        analysis = flat.pop("analysis")
+        assert set(analysis) == set(ANALYSIS_FIELDS) and not set(ANALYSIS_FIELDS) & set(flat)
+        flat.update(analysis)
+    else:
+        assert flat["config_version"] == 1 and "analysis" not in flat  # the older form: flat
     est = load_estimator(stem)
     cfg = est.config
     for key, value in flat.items():
