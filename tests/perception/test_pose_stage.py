@@ -453,3 +453,44 @@ def test_slot_scores_start_uniform_and_the_score_learns_the_winner(tmp_path: Pat
         _, _, lg = net.eval()(views, torch.tensor([0, 0]), with_scores=True)
     w = torch.softmax(lg, 1)
     assert w[0, 0] > 0.8 and w[1, 2] > 0.8, w
+
+
+def test_detect_draws_the_hypotheses_of_a_scored_stage_by_its_scores(tmp_path: Path) -> None:
+    """The pipeline's pose set is the slots drawn by their scores: a stage whose scores put
+    all the weight on one slot gives M copies of that slot's hypothesis, the same stage
+    without scores its M distinct slots; the scored stage survives a checkpoint round trip."""
+    torch.manual_seed(0)
+    model = MultiHypothesisSSD(toy_config(2, score_threshold=0.0, max_detections=3)).eval()
+    cfg = PoseStageConfig(num_classes=len(TOY_CLASSES), num_hypotheses=4, crop_size=32)
+    plain = CropPoseNet(cfg).eval()
+    scored = CropPoseNet(dataclasses.replace(cfg, slot_scores=True)).eval()
+    with torch.no_grad():
+        w, b = (
+            scored.predictor.weight.view(-1, 4, 6, cfg.hidden),
+            scored.predictor.bias.view(-1, 4, 6),
+        )
+        w[..., :5, :] = plain.predictor.weight.view(-1, 4, 5, cfg.hidden)
+        b[..., :5] = plain.predictor.bias.view(-1, 4, 5)
+        w[..., 5, :] = 0.0
+        b[..., 5] = torch.tensor([0.0, 0.0, 40.0, 0.0])  # slot 2 takes all the weight
+    scored.load_state_dict(
+        {
+            **plain.state_dict(),
+            **{k: v for k, v in scored.state_dict().items() if k.startswith("predictor.")},
+        }
+    )
+    sample = toy_sample(np.random.default_rng(1))
+    raw = Estimator(model, pose_stage=plain).detect(sample["image"], sample["K"])[0]
+    est = Estimator(model, pose_stage=scored)
+    drawn = est.detect(sample["image"], sample["K"])[0]
+    assert raw and len(drawn) == len(raw)
+    for r, d in zip(raw, drawn, strict=True):
+        assert np.abs(r.quaternions @ r.quaternions.T).min() < 0.999  # distinct slots
+        for k in range(4):
+            np.testing.assert_allclose(np.abs(d.quaternions[k] @ r.quaternions[2]), 1.0, atol=1e-5)
+        np.testing.assert_allclose(d.depths_m, r.depths_m[2], rtol=1e-5)
+    save_estimator(est, est.config, tmp_path / "s", command="test")
+    back = load_estimator(tmp_path / "s")
+    assert back.pose_stage is not None and back.pose_stage.config.slot_scores
+    again = back.detect(sample["image"], sample["K"])[0]
+    np.testing.assert_allclose(again[0].depths_m, drawn[0].depths_m, rtol=1e-2)  # float16
