@@ -101,6 +101,7 @@ from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
 from ambigrasp.envs.planner import Grasp
+from ambigrasp.envs.scene_poser import ScenePoser
 from ambigrasp.perception.poseset import PoseSet
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
 
@@ -199,6 +200,7 @@ class ActiveGraspEnv(GraspEnv):
         self._nominal_light_dir = m.light_dir.copy()
         self._first_lights = (m.light_pos.copy(), m.light_dir.copy())
         self._grasp_dim = 5 if self.action_frame == "object" else 4
+        self._poser: ScenePoser | None = None  # predicted_view's scratch scene, made on first use
         self.action_space = spaces.Box(-1.0, 1.0, (3 + self._grasp_dim,), dtype=np.float32)
         base = dict(observation_space(self.class_names).spaces)
         n = num_viewpoints
@@ -378,32 +380,20 @@ class ActiveGraspEnv(GraspEnv):
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 7:
             raise ValueError(f"poses must be (K, 7) position + quaternion, got {poses.shape}")
-        model = sc.model
-        saved = (model.cam_pos[sc.camera_id].copy(), model.cam_quat[sc.camera_id].copy())
-        d = mujoco.MjData(model)
-        d.qpos[:] = sc.data.qpos
-        d.mocap_pos[:] = sc.data.mocap_pos
-        d.mocap_quat[:] = sc.data.mocap_quat
+        if self._poser is None:
+            self._poser = ScenePoser(sc, self.renderer)
+        poser = self._poser
         h = sc.handles[name]
-        obj = sc.objects[name]
-        all_geoms = list(h.visual_geom_ids.values())
-        feat = [h.visual_geom_ids[p] for p in obj.feature_parts]
+        all_geoms = poser.geom_ids(name)
+        feat = [h.visual_geom_ids[p] for p in sc.objects[name].feature_parts]
         pos, quat = viewpoint_pose(*self._first_cam, view, self.num_viewpoints)
         sils, feats = [], []
-        try:
-            model.cam_pos[sc.camera_id] = pos
-            model.cam_quat[sc.camera_id] = quat
+        with poser.camera_at(pos, quat):
             for p in poses:
-                d.qpos[h.qpos_adr : h.qpos_adr + 3] = p[:3]
-                d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = p[3:] / np.linalg.norm(p[3:])
-                mujoco.mj_kinematics(model, d)
-                mujoco.mj_camlight(model, d)
-                seg = self.renderer.segmentation(d)
+                # One segmentation render gives both masks.
+                seg = poser.segmentation(poser.place(name, p[3:] / np.linalg.norm(p[3:]), p[:3]))
                 sils.append(np.isin(seg, all_geoms))
                 feats.append(np.isin(seg, feat) if feat else np.zeros(seg.shape, dtype=bool))
-        finally:
-            model.cam_pos[sc.camera_id], model.cam_quat[sc.camera_id] = saved
-            mujoco.mj_camlight(model, sc.data)
         return np.stack(sils), np.stack(feats)
 
     # ------------------------------------------------------------- acting

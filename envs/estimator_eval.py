@@ -45,13 +45,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from ambigrasp.envs.camera import CameraPose
 from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
 from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
+from ambigrasp.envs.scene_poser import ScenePoser
 from ambigrasp.perception.ambiguity import singular_values
 from ambigrasp.perception.collapse import VALID_TOLERANCE_DEG, collapse_stats
 
@@ -80,14 +80,8 @@ from ambigrasp.perception.inference import Estimator, RawDetection
 from ambigrasp.perception.metrics import add, adi, detection_f1, vss
 from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backproject
-from ambigrasp.perception.refine import REFINE_MARGIN_PX, refine_pose
-from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import (
-    ContourVerifier,
-    appearance_agreement,
-    box_region,
-    photometric_check,
-)
+from ambigrasp.perception.rotations import quat_to_matrix
+from ambigrasp.perception.verify import ContourVerifier
 
 __all__ = [
     "ADD_THRESHOLD",
@@ -252,88 +246,50 @@ def _single_gt_index(sample: Mapping[str, Any], class_id: int) -> int:
 
 # ------------------------------------------------------------------------- rendering views
 class PoseRenderer:
-    """Renders one object alone at camera-frame poses in the sampler's current scene.
+    """Renders one object at camera-frame poses in the sampler's current scene.
 
-    The approach of :meth:`EstimatorPerceiver.render_scores`: a scratch ``MjData`` copies the
-    scene state (so camera jitter, lights and colours are the sample's), the object is moved to
-    the pose, and the sampler's renderer draws it. The scene itself is never touched.
+    Placement, renders and refinement are the envs' own (:class:`ScenePoser`, which
+    :class:`~ambigrasp.envs.estimator_perception.EstimatorPerceiver` uses too): a scratch
+    ``MjData`` copies the scene state (so camera jitter, lights and colours are the sample's),
+    the object is moved to the pose, and the sampler's renderer draws it. The scene itself is
+    never touched.
     """
 
     def __init__(self, sampler: SceneSampler):
-        from ambigrasp.envs.estimator_perception import movable_geom_groups
-
         self.scene = sampler.scene
         self.renderer = sampler.renderer
-        self._data = mujoco.MjData(self.scene.model)
-        # The contour check's silhouettes are drawn as the envs draw them (without the table).
-        self._silhouette_groups = movable_geom_groups(self.scene.model, self.renderer.option)
-
-    def _place(self, name: str, q_cam: np.ndarray, t_cam: np.ndarray, cam: CameraPose) -> None:
-        sc, d, m = self.scene, self._data, self.scene.model
-        mujoco.mj_resetData(m, d)
-        d.qpos[:] = sc.data.qpos
-        d.mocap_pos[:] = sc.data.mocap_pos
-        d.mocap_quat[:] = sc.data.mocap_quat
-        h = sc.handles[name]
-        d.qpos[h.qpos_adr : h.qpos_adr + 3] = cam.R_world_cam @ np.asarray(t_cam) + cam.t_world_cam
-        R_w = cam.R_world_cam @ quat_to_matrix(np.asarray(q_cam, dtype=np.float64))
-        d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = matrix_to_quat(R_w)
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_camlight(m, d)
+        self.poser = ScenePoser(self.scene, self.renderer)
 
     def mask(self, name: str, q_cam: np.ndarray, t_cam: np.ndarray, cam: CameraPose) -> np.ndarray:
         """Boolean ``(H, W)`` silhouette of ``name`` (visible parts) at the pose."""
-        self._place(name, q_cam, t_cam, cam)
-        ids = list(self.scene.handles[name].visual_geom_ids.values())
-        return np.isin(self.renderer.segmentation(self._data), ids)
+        return self.poser.silhouette(name, self.poser.place_in_camera(name, q_cam, t_cam, cam))
 
     def edge_scores(
         self, image: np.ndarray, cam: CameraPose, name: str, quats: np.ndarray, ts: np.ndarray
     ) -> np.ndarray:
         """Edge agreement of ``image`` with the silhouette at each pose: the envs' contour
-        check, ``edge_score(image, mask, mask)`` (``perception.verify.ContourVerifier``)."""
-        ids = list(self.scene.handles[name].visual_geom_ids.values())
+        check, ``edge_score(image, mask, mask)`` (``perception.verify.ContourVerifier``), on
+        silhouettes drawn as the envs draw them (without the table), full-image."""
+        q_world, t_world = self.poser.world_poses(cam, quats, ts)
         verifier = ContourVerifier(image)
         scores = np.zeros(len(quats))
-        for k, (q, t) in enumerate(zip(quats, ts, strict=True)):
-            self._place(name, q, t, cam)
-            mask = self.renderer.silhouette(self._data, ids, self._silhouette_groups)
-            scores[k] = verifier.score(mask)
+        for k, (q, t) in enumerate(zip(q_world, t_world, strict=True)):
+            state = self.poser.place(name, q, t)
+            scores[k] = verifier.score(self.poser.silhouette(name, state, movable_only=True))
         return scores
 
     def photometric_check(
         self, image: np.ndarray, cam: CameraPose, name: str, quats: np.ndarray, ts: np.ndarray
     ) -> ModeCheck:
-        """The photometric mode check (:func:`~ambigrasp.perception.verify.photometric_check`):
-        the scene rendered with the object at each pose, scored against ``image``, and the
-        renders' agreement with each other (the render-equivalence ambiguity test)."""
-        ids = list(self.scene.handles[name].visual_geom_ids.values())
-        renders, masks = [], []
-        for q, t in zip(quats, ts, strict=True):
-            self._place(name, q, t, cam)
-            renders.append(self.renderer.rgb(self._data))
-            masks.append(np.isin(self.renderer.segmentation(self._data), ids))
-        scores, similarity = photometric_check(image, np.stack(renders), np.stack(masks))
-        return ModeCheck(scores, similarity)
+        """The photometric mode check (:meth:`ScenePoser.photometric_check`): the scene
+        rendered with the object at each pose, scored against ``image``, and the renders'
+        agreement with each other (the render-equivalence ambiguity test)."""
+        return self.poser.photometric_check(image, name, *self.poser.world_poses(cam, quats, ts))
 
     def refine(self, image: np.ndarray, cam: CameraPose, name: str, pose_set: PoseSet) -> PoseSet:
         """``pose_set`` (camera frame) with its robust pose refined by render-and-compare
-        (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
-        ``image`` with the scene rendered at each candidate pose, over the box around the
-        starting pose's silhouette grown by ``perception.refine.REFINE_MARGIN_PX``."""
-        ids = list(self.scene.handles[name].visual_geom_ids.values())
-        self._place(name, pose_set.rotation, pose_set.translation_m, cam)
-        start = np.isin(self.renderer.segmentation(self._data), ids)
-        if not start.any():
-            return pose_set  # the pose is out of view: nothing to compare
-        region = box_region(start[None], REFINE_MARGIN_PX)
-
-        def score(q: np.ndarray, t: np.ndarray) -> float:
-            self._place(name, q, t, cam)
-            return appearance_agreement(image, self.renderer.rgb(self._data), region)
-
-        out = refine_pose(score, pose_set.rotation, pose_set.translation_m)
-        return pose_set.refined(out.rotation, out.translation_m)
+        (:meth:`ScenePoser.refine`, the envs' refinement)."""
+        return self.poser.refine(image, cam, name, pose_set)
 
     def scorer(self, image: np.ndarray, cam: CameraPose, name: str, kind: str) -> ModeScorer:
         """The mode check ``kind`` (``EstimatorConfig.mode_check``) of ``name`` in ``image``."""

@@ -12,24 +12,23 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 
-from ambigrasp.envs.camera import CameraPose, project
+from ambigrasp.envs.camera import CameraPose
 from ambigrasp.envs.objects import ObjectModel, load_object
 from ambigrasp.envs.planner import REST_TILT_TOLERANCE_RAD, rest_tilt_rad
+
+# The scene placement and its renders live in scene_poser (shared with the evaluation);
+# ModeSilhouette and movable_geom_groups stay importable from here.
+from ambigrasp.envs.scene_poser import ModeSilhouette as ModeSilhouette
+from ambigrasp.envs.scene_poser import ScenePoser
+from ambigrasp.envs.scene_poser import movable_geom_groups as movable_geom_groups
 from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet
-from ambigrasp.perception.refine import REFINE_MARGIN_PX, refine_pose
-from ambigrasp.perception.rotations import _qmul, matrix_to_quat, quat_to_matrix
-from ambigrasp.perception.verify import (
-    ContourVerifier,
-    appearance_agreement,
-    box_region,
-    photometric_check,
-)
+from ambigrasp.perception.rotations import quat_to_matrix
+from ambigrasp.perception.verify import ContourVerifier
 
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
@@ -50,15 +49,6 @@ margin, the observed gradients there need one more pixel, and one guards the rou
 DetectFn = Callable[[np.ndarray, np.ndarray], "list[RawDetection]"]
 """``(image (H, W, 3) uint8, K (3, 3)) -> detections``, most confident first: what
 :meth:`EstimatorPerceiver.detect` returns, from another place (a batched detection service)."""
-
-
-class ModeSilhouette(NamedTuple):
-    """One candidate pose's silhouette, drawn in a window of the perception image."""
-
-    window: tuple[int, int, int, int]
-    """``(r0, c0, r1, c1)``: rows ``r0:r1`` and columns ``c0:c1`` of the image."""
-    mask: np.ndarray
-    """``(r1 - r0, c1 - c0)`` bool; the silhouette never reaches beyond the window."""
 
 
 def shipped_checkpoint(kind: str) -> Path | None:
@@ -145,16 +135,6 @@ def place_on_support(
     )
 
 
-def movable_geom_groups(model: mujoco.MjModel, option: mujoco.MjvOption) -> tuple[int, ...] | None:
-    """The shown geom groups that hold a geom of a non-world body (robot, objects), or None
-    (draw everything shown) when a world-body geom shares one of them anyway."""
-    shown = {g for g in range(len(option.geomgroup)) if option.geomgroup[g]}
-    movable = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i] != 0}
-    world = {int(model.geom_group[i]) for i in range(model.ngeom) if model.geom_bodyid[i] == 0}
-    groups = movable & shown
-    return None if groups & world else tuple(sorted(groups))
-
-
 class EstimatorPerceiver:
     """Runs a checkpointed estimator on an env's perception image and picks the target.
 
@@ -220,11 +200,8 @@ class EstimatorPerceiver:
         self.max_verified_modes = max_verified_modes
         self.checkpoint = checkpoint
         self._detect_fn: DetectFn | None = None
-        self._scratch = mujoco.MjData(env.scene.model)
-        self._silhouette_groups = movable_geom_groups(env.scene.model, env.renderer.option)
-        self._hull_points: dict[str, tuple[list[int], np.ndarray, np.ndarray]] = {}
-        self._mode_datas: list[mujoco.MjData] = []  # one state per verified mode
-        self._cam_quat: tuple[bytes, np.ndarray] | None = None
+        self.poser = ScenePoser(env.scene, env.renderer)
+        """Places and renders the candidate poses in scratch copies of the env's scene."""
         missing = [n for n in env.class_names if n not in estimator.class_names]
         if missing:
             raise ValueError(f"the estimator does not know the env's objects {missing}")
@@ -350,81 +327,21 @@ class EstimatorPerceiver:
 
         return score
 
-    def _place_modes(
-        self, cam: CameraPose, quats_cam: np.ndarray, translations_cam: np.ndarray
-    ) -> tuple[int, np.ndarray, np.ndarray]:
-        """Copy the scene into the scratch data; :meth:`_mode_poses`."""
-        self._copy_scene()
-        return self._mode_poses(cam, quats_cam, translations_cam)
-
     def _mode_poses(
         self, cam: CameraPose, quats_cam: np.ndarray, translations_cam: np.ndarray
     ) -> tuple[int, np.ndarray, np.ndarray]:
-        """The world poses of the first ``max_verified_modes`` modes (``q_w = q_world_cam *
-        q_cam``, ``t_w = R t + c``) and their number."""
+        """The world poses of the first ``max_verified_modes`` modes and their number."""
         n = min(len(quats_cam), self.max_verified_modes)
-        q_world = _qmul(self._camera_quat(cam)[None], np.asarray(quats_cam[:n]))
-        t_world = np.asarray(translations_cam[:n]) @ cam.R_world_cam.T + cam.t_world_cam
+        q_world, t_world = self.poser.world_poses(cam, quats_cam[:n], translations_cam[:n])
         return n, q_world, t_world
-
-    def _camera_quat(self, cam: CameraPose) -> np.ndarray:
-        """``q_world_cam`` of ``cam``; the camera stays put for an episode (and the mode
-        check asks once per perception), so the last one is kept."""
-        key = cam.R_world_cam.tobytes()
-        if self._cam_quat is None or self._cam_quat[0] != key:
-            self._cam_quat = (key, matrix_to_quat(cam.R_world_cam))
-        return self._cam_quat[1]
-
-    def _copy_scene(self, data: mujoco.MjData | None = None) -> None:
-        """Copy the env's scene state into ``data`` (default: the scratch data)."""
-        sc, d = self.env.scene, self._scratch if data is None else data
-        mujoco.mj_resetData(sc.model, d)
-        d.qpos[:] = sc.data.qpos
-        d.mocap_pos[:] = sc.data.mocap_pos
-        d.mocap_quat[:] = sc.data.mocap_quat
-
-    def _move(
-        self,
-        name: str,
-        q_world: np.ndarray,
-        t_world: np.ndarray,
-        data: mujoco.MjData | None = None,
-    ) -> None:
-        """Put ``name`` at the world pose in ``data`` (default: the scratch data) and update
-        its kinematics and cameras."""
-        sc, d = self.env.scene, self._scratch if data is None else data
-        h = sc.handles[name]
-        d.qpos[h.qpos_adr : h.qpos_adr + 3] = t_world
-        d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = q_world
-        mujoco.mj_kinematics(sc.model, d)
-        mujoco.mj_camlight(sc.model, d)
 
     def refine_pose(
         self, image: np.ndarray, cam: CameraPose, name: str, pose_set: PoseSet
     ) -> PoseSet:
         """The camera-frame ``pose_set`` with its robust pose refined by render-and-compare
-        (:func:`~ambigrasp.perception.refine.refine_pose`): the photometric agreement of
-        ``image`` with the whole scene rendered at each candidate pose, over the box around
-        the starting silhouette grown by ``REFINE_MARGIN_PX`` (as the evaluation does)."""
-        self._copy_scene()
-        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
-        q_world_cam = matrix_to_quat(cam.R_world_cam)
-
-        def place(q: np.ndarray, t: np.ndarray) -> None:
-            self._move(name, _qmul(q_world_cam, q), cam.R_world_cam @ t + cam.t_world_cam)
-
-        place(pose_set.rotation, pose_set.translation_m)
-        start = self.env.renderer.silhouette(self._scratch, geoms)
-        if not start.any():
-            return pose_set
-        region = box_region(start[None], REFINE_MARGIN_PX)
-
-        def score(q: np.ndarray, t: np.ndarray) -> float:
-            place(q, t)
-            return appearance_agreement(image, self.env.renderer.rgb(self._scratch), region)
-
-        out = refine_pose(score, pose_set.rotation, pose_set.translation_m)
-        return pose_set.refined(out.rotation, out.translation_m)
+        (:meth:`ScenePoser.refine <ambigrasp.envs.scene_poser.ScenePoser.refine>`, the
+        evaluation's refinement too)."""
+        return self.poser.refine(image, cam, name, pose_set)
 
     def photometric_scores(
         self,
@@ -439,16 +356,10 @@ class EstimatorPerceiver:
         and against each other (:func:`~ambigrasp.perception.verify.photometric_check`). The
         other modes score -1 and have NaN similarity, so they are never chosen nor called
         equivalent."""
-        n, q_world, t_world = self._place_modes(cam, quats_cam, translations_cam)
-        geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
-        renders, masks = [], []
-        for k in range(n):
-            self._move(name, q_world[k], t_world[k])
-            renders.append(self.env.renderer.rgb(self._scratch))
-            masks.append(self.env.renderer.silhouette(self._scratch, geoms))
+        n, q_world, t_world = self._mode_poses(cam, quats_cam, translations_cam)
         scores = np.full(len(quats_cam), -1.0)
         similarity = np.full((len(quats_cam), len(quats_cam)), np.nan)
-        s, sim = photometric_check(image, np.stack(renders), np.stack(masks))
+        s, sim = self.poser.photometric_check(image, name, q_world, t_world)
         scores[:n] = s
         similarity[:n, :n] = sim
         return ModeCheck(scores, similarity)
@@ -487,18 +398,8 @@ class EstimatorPerceiver:
         without the table when it never occludes, see :meth:`render_scores`) at each of the
         first ``max_verified_modes`` camera-frame poses, each in the window of the image
         that its bounding box projects to, grown by :data:`SILHOUETTE_MARGIN_PX`."""
-        n, q_world, t_world = self._mode_poses(cam, quats_cam, translations_cam)
-        geoms, points, owner = self._object_points(name)
-        while len(self._mode_datas) < n:
-            self._mode_datas.append(mujoco.MjData(self.env.scene.model))
-        datas = self._mode_datas[:n]
-        for k, d in enumerate(datas):
-            self._copy_scene(d)
-            self._move(name, q_world[k], t_world[k], d)
-        windows = self._projected_windows(datas, geoms, points, owner) if n else []
-        # One state per mode: the renderer draws them all before it waits for the pixels.
-        masks = self.env.renderer.silhouette_windows(datas, geoms, windows, self._silhouette_groups)
-        return [ModeSilhouette(w, m) for w, m in zip(windows, masks, strict=True)]
+        _, q_world, t_world = self._mode_poses(cam, quats_cam, translations_cam)
+        return self.poser.windowed_silhouettes(name, q_world, t_world, SILHOUETTE_MARGIN_PX)
 
     def contour_scores(
         self, image: np.ndarray, silhouettes: Sequence[ModeSilhouette], num_modes: int
@@ -534,64 +435,6 @@ class EstimatorPerceiver:
             region[wr0 - r0 : wr1 - r0, wc0 - c0 : wc1 - c0] = s.mask
             scores[k] = verifier.score(region)
         return scores
-
-    def _object_points(self, name: str) -> tuple[list[int], np.ndarray, np.ndarray]:
-        """The visual geoms of ``name``, ``(P, 3)`` points in their frames whose convex hull
-        holds each geom (a mesh's vertices, else its bounding box's corners) and ``(P,)``
-        the index into the geoms of each point's geom (cached)."""
-        if name not in self._hull_points:
-            model = self.env.scene.model
-            geoms = list(self.env.scene.handles[name].visual_geom_ids.values())
-            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-            points, owner = [], []
-            for i, g in enumerate(geoms):
-                mesh = int(model.geom_dataid[g])
-                if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and mesh >= 0:
-                    a = int(model.mesh_vertadr[mesh])
-                    pts = np.asarray(model.mesh_vert[a : a + model.mesh_vertnum[mesh]], float)
-                else:
-                    aabb = np.asarray(model.geom_aabb[g], dtype=np.float64)
-                    pts = aabb[:3] + signs * aabb[3:]
-                points.append(pts)
-                owner.append(np.full(len(pts), i))
-            self._hull_points[name] = (geoms, np.concatenate(points), np.concatenate(owner))
-        return self._hull_points[name]
-
-    def _projected_windows(
-        self,
-        datas: Sequence[mujoco.MjData],
-        geoms: list[int],
-        points: np.ndarray,
-        owner: np.ndarray,
-    ) -> list[tuple[int, int, int, int]]:
-        """Per state in ``datas``, the image window ``(r0, c0, r1, c1)`` that holds the
-        projection of its geoms ``geoms`` (``points`` of geom ``owner`` in its frame), grown
-        by :data:`SILHOUETTE_MARGIN_PX` and clipped to the image; the whole image when a point
-        is not in front of the camera. A pixel is drawn when its centre is covered, and every
-        covered centre lies within the projected points' bounds."""
-        renderer = self.env.renderer
-        h, w = renderer.height, renderer.width
-        n = len(datas)
-        R = np.array([d.geom_xmat[geoms] for d in datas]).reshape(n, -1, 3, 3)[:, owner]
-        t = np.array([d.geom_xpos[geoms] for d in datas])[:, owner]
-        world = t + np.einsum("npij,pj->npi", R, points)
-        # The camera is the world's: the modes move the object only.
-        p_cam = renderer.camera_pose(datas[0]).world_to_cam(world)
-        front = np.all(p_cam[..., 2] > 1e-6, axis=1)
-        p_cam[~front] = (0.0, 0.0, 1.0)
-        uv = project(renderer.K, p_cam)
-        lo = np.floor(uv.min(axis=1)).astype(int) - SILHOUETTE_MARGIN_PX
-        hi = np.ceil(uv.max(axis=1)).astype(int) + 1 + SILHOUETTE_MARGIN_PX
-        out = []
-        for k in range(n):
-            if not front[k]:
-                out.append((0, 0, h, w))
-                continue
-            (c0, r0), (c1, r1) = lo[k].tolist(), hi[k].tolist()
-            out.append(
-                (min(max(r0, 0), h), min(max(c0, 0), w), min(max(r1, 0), h), min(max(c1, 0), w))
-            )
-        return out
 
     def close(self) -> None:
         """Nothing to release: the renderer belongs to the env."""

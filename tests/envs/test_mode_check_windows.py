@@ -1,6 +1,7 @@
 """The mode check's silhouettes drawn in windows around each candidate's projected bounds
-(``SceneRenderer.silhouette_windows``, ``EstimatorPerceiver.mode_silhouettes`` and
-``contour_scores``): the same pixels and scores as full-image renders."""
+(``SceneRenderer.silhouette_windows``, ``ScenePoser.windowed_silhouettes``,
+``EstimatorPerceiver.mode_silhouettes`` and ``contour_scores``): the same pixels and scores
+as full-image renders."""
 
 from __future__ import annotations
 
@@ -35,14 +36,13 @@ def _candidates(env: GraspEnv, rng: np.random.Generator, n: int = 4):
 
 def _full_silhouettes(env: GraspEnv, cam, name: str, quats, ts) -> list[np.ndarray]:
     """Full-image silhouettes, one render per pose (the check before windows)."""
-    p = env._perceiver
-    n, q_world, t_world = p._place_modes(cam, quats, ts)
-    geoms = list(env.scene.handles[name].visual_geom_ids.values())
-    out = []
-    for k in range(n):
-        p._move(name, q_world[k], t_world[k])
-        out.append(env.renderer.silhouette(p._scratch, geoms, p._silhouette_groups))
-    return out
+    poser = env._perceiver.poser
+    n = min(len(quats), env._perceiver.max_verified_modes)
+    q_world, t_world = poser.world_poses(cam, quats[:n], ts[:n])
+    return [
+        poser.silhouette(name, poser.place(name, q, t), movable_only=True)
+        for q, t in zip(q_world, t_world, strict=True)
+    ]
 
 
 def test_windows_hold_the_full_silhouettes_and_score_as_full_renders(env: GraspEnv) -> None:
