@@ -377,6 +377,54 @@ def test_the_evaluation_scores_modes_as_the_envs_do() -> None:
         env.close()
 
 
+@pytest.mark.parametrize("check", ["photometric", "contour"])
+def test_perceiver_and_evaluation_give_the_same_mode_scores_and_poses(check: str) -> None:
+    """The same view and detection through the envs' perceiver and through the evaluation's
+    scorer and refinement (both on ScenePoser): identical mode scores, modes and poses, bit
+    for bit, on views of several modes (every mode scored on both sides)."""
+    from types import SimpleNamespace
+
+    from ambigrasp.envs.estimator_eval import PoseRenderer
+    from ambigrasp.envs.estimator_perception import EstimatorPerceiver
+    from ambigrasp.envs.grasp import GraspEnv
+
+    env = GraspEnv(object="random", perception="multi", mode_check=check)
+    try:
+        assert env._perceiver is not None
+        # The evaluation scores every mode; the envs the 4 heaviest unless told otherwise.
+        perceiver = EstimatorPerceiver(
+            env._perceiver.estimator, env, max_verified_modes=64, mode_check=check
+        )
+        view = PoseRenderer(SimpleNamespace(scene=env.scene, renderer=env.renderer))
+        modes = []
+        for seed in (3, 6):
+            env.reset(seed=seed)
+            image, K = env.last_image, env.renderer.K
+            cam = env.renderer.camera_pose(env.scene.data)
+            det = max(perceiver.detect(image, K), key=lambda d: d.score)
+            name = perceiver.estimator.class_names[det.class_id]
+            envs_ps = perceiver.perceive(image, K, cam, name)  # world frame, no table placement
+            eval_cam = perceiver.estimator.analyze(det, K, view.scorer(image, cam, name, check))
+            eval_ps = eval_cam.transformed(cam.T_world_cam)
+            assert envs_ps is not None
+            modes.append(envs_ps.num_modes)
+            for f in ("mode_scores", "modes", "mode_translations_m", "rotation", "translation_m"):
+                np.testing.assert_array_equal(getattr(envs_ps, f), getattr(eval_ps, f), err_msg=f)
+            assert envs_ps.best_mode == eval_ps.best_mode
+            assert envs_ps.equivalent_modes == eval_ps.equivalent_modes
+            assert envs_ps.ambiguous == eval_ps.ambiguous
+            assert np.all((envs_ps.mode_scores >= 0.0) & (envs_ps.mode_scores <= 1.0))
+        assert max(modes) > 4  # more modes than the envs' default 4 are scored (6 and 19 here)
+        if check == "photometric":  # one refinement: the same render-and-compare search
+            refined_envs = perceiver.refine_pose(image, cam, name, eval_cam)
+            refined_eval = view.refine(image, cam, name, eval_cam)
+            np.testing.assert_array_equal(refined_envs.rotation, refined_eval.rotation)
+            np.testing.assert_array_equal(refined_envs.translation_m, refined_eval.translation_m)
+            assert not np.array_equal(refined_eval.translation_m, eval_cam.translation_m)
+    finally:
+        env.close()
+
+
 def test_moved_names_stay_importable_from_envs() -> None:
     """perception.evaluation and perception.calibration hold the MuJoCo-free code; the envs
     modules they came from re-export the very same objects."""
