@@ -388,7 +388,9 @@ def test_perceiver_and_evaluation_give_the_same_mode_scores_and_poses(check: str
     from ambigrasp.envs.estimator_perception import EstimatorPerceiver
     from ambigrasp.envs.grasp import GraspEnv
 
-    env = GraspEnv(object="random", perception="multi", mode_check=check)
+    # The cube: every view has many modes (23-26 with the shipped multi), so the comparison
+    # covers more modes than the envs' default 4 whatever the checkpoint's collapse elsewhere.
+    env = GraspEnv(object="cube", perception="multi", mode_check=check)
     try:
         assert env._perceiver is not None
         # The evaluation scores every mode; the envs the 4 heaviest unless told otherwise.
@@ -397,7 +399,7 @@ def test_perceiver_and_evaluation_give_the_same_mode_scores_and_poses(check: str
         )
         view = PoseRenderer(SimpleNamespace(scene=env.scene, renderer=env.renderer))
         modes = []
-        for seed in (3, 6):
+        for seed in (0, 1):
             env.reset(seed=seed)
             image, K = env.last_image, env.renderer.K
             cam = env.renderer.camera_pose(env.scene.data)
@@ -414,7 +416,7 @@ def test_perceiver_and_evaluation_give_the_same_mode_scores_and_poses(check: str
             assert envs_ps.equivalent_modes == eval_ps.equivalent_modes
             assert envs_ps.ambiguous == eval_ps.ambiguous
             assert np.all((envs_ps.mode_scores >= 0.0) & (envs_ps.mode_scores <= 1.0))
-        assert max(modes) > 4  # more modes than the envs' default 4 are scored (6 and 19 here)
+        assert max(modes) > 4  # more modes than the envs' default 4 are scored
         if check == "photometric":  # one refinement: the same render-and-compare search
             refined_envs = perceiver.refine_pose(image, cam, name, eval_cam)
             refined_eval = view.refine(image, cam, name, eval_cam)

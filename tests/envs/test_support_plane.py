@@ -139,8 +139,9 @@ def test_mode_scores_reach_the_observation() -> None:
     by slot as the modes; the rest of the slots, and oracle perception, carry 0."""
     from ambigrasp.envs.observation import pose_set_observation
 
-    env = GraspEnv(object="box", perception="multi", randomize=False)
-    oracle = GraspEnv(object="box", randomize=False)
+    # The cube: more modes than the 4 the mode check verifies (the box has exactly its 4).
+    env = GraspEnv(object="cube", perception="multi", randomize=False)
+    oracle = GraspEnv(object="cube", randomize=False)
     try:
         obs, _ = env.reset(seed=0)
         ps = env._pose_set

@@ -76,7 +76,9 @@ def test_in_process_and_pool_keep_cell_order(tmp_path):
         on_result=lambda i, _r: finished.append(i),
     )
     assert pooled == SQUARES
-    assert sorted(finished) == VALUES and finished.index(1) < finished.index(0)
+    # Cell 0 completes only after cell 1 ran beside it (else TimeoutError); the order in which
+    # the callbacks then arrive depends on polling and load, so only the set is checked.
+    assert sorted(finished) == VALUES
 
 
 def test_ray_keeps_cell_order_and_matches_local(ray_instance, tmp_path):
@@ -90,7 +92,9 @@ def test_ray_keeps_cell_order_and_matches_local(ray_instance, tmp_path):
         on_result=lambda i, _r: finished.append(i),
     )
     assert got == SQUARES == run_cells(_square, VALUES, progress=False)
-    assert sorted(finished) == VALUES and finished.index(1) < finished.index(0)
+    # Cell 0 completes only after cell 1 ran beside it (else TimeoutError); the order in which
+    # the callbacks then arrive depends on polling and load, so only the set is checked.
+    assert sorted(finished) == VALUES
     assert ray_instance.is_initialized()  # a connection it did not open is left open
     assert run_cells(_square, [], ray="auto", progress=False) == []
 
