@@ -204,6 +204,7 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
 
 def add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
     """Register ``train-pose-stage`` on the ``ambigrasp`` parser's subcommands."""
+    from ambigrasp.perception.config_flags import add_config_arguments
     from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig
 
     p = sub.add_parser(
@@ -220,28 +221,9 @@ def add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
         help="estimator whose detector (boxes, classes, projected centres) the export keeps",
     )
     p.add_argument("--export", default=None, help="write detector + pose stage to this stem")
-    helps = PoseStageTrainConfig.field_help()
-    choices = {"amp": ["auto", "off", "bf16", "fp16"]}
-    for name, f in PoseStageTrainConfig.__dataclass_fields__.items():
-        flag = "--" + name.replace("_", "-")
-        help_text = f"{helps.get(name, '')} (default: {f.default})".replace("%", "%%")
-        if isinstance(f.default, bool):
-            p.add_argument(
-                flag,
-                dest=name,
-                action=argparse.BooleanOptionalAction,
-                default=None,
-                help=help_text,
-            )
-            continue
-        p.add_argument(
-            flag,
-            dest=name,
-            type=type(f.default),
-            default=None,
-            choices=choices.get(name),
-            help=help_text,
-        )
+    add_config_arguments(
+        p.add_argument_group("training (PoseStageTrainConfig)"), PoseStageTrainConfig
+    )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_train_pose_stage)
