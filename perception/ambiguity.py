@@ -74,50 +74,82 @@ def is_ambiguous(q: ArrayLike, threshold: float = DEFAULT_AMBIGUITY_THRESHOLD) -
     return bool(singular_values(q)[1] > threshold)
 
 
+HALF_TURN_RAD = np.deg2rad(150.0)
+"""``ambiguity_axis`` and ``equivalence_axis``: relative rotations at least this large count as
+half turns (flips)."""
+
+ARC_MIN_RAD = np.deg2rad(20.0)
+"""``ambiguity_axis``: turns between hypotheses must spread at least this much about one axis
+(RMS-equivalent: a mean ``sin^2(angle / 2)`` along it of ``sin^2(10 deg)``) to count as an arc;
+below it they are estimation noise, and the half turns carry the ambiguity (two-fold sets)."""
+
+
 def ambiguity_axis(q: ArrayLike) -> FloatArray:
     """Unit axis ``(3,)`` about which the hypotheses ``q (M, 4)`` differ.
 
     Expressed in the frame the quaternions are expressed in: if ``q_i = r(theta_i, s) * q_0``
     (left multiplication, any angles ``theta_i``: a continuous arc, or discrete modes such as two
-    poses 180 deg apart), the result is ``+-s``. The sign is fixed so that the largest component
-    is positive.
+    poses 180 deg apart), the result is ``+-s``, also when the object may in addition be turned
+    end over end (a plain cylinder: a second arc ``r(theta, s) f q_0`` with ``f`` a half turn
+    about an axis orthogonal to ``s``). The sign is fixed so that the largest component is
+    positive; with no spread at all (identical hypotheses, or ``M = 1``) it returns
+    ``(0, 0, 1)``.
 
-    Method (the seed paper's Sec. 3.4 formulation made precise): take the reference ``q_ref``
-    = the dominant eigenvector of the scatter matrix (the chordal mean; for such a family every
-    point of this eigen-plane lies on the great circle ``{r(theta, s) q_0}``); the relative
-    rotations ``r_i = q_i * q_ref^-1`` are then all rotations about ``s``, so their imaginary
-    parts ``v_i = sin(alpha_i / 2) s`` are parallel to ``s``. ``s`` is the dominant eigenvector of
-    ``sum_i v_i v_i^T`` (a sign-invariant SVD of the stacked ``v_i``), i.e. the ``s`` that
-    minimises ``sum_i |v_i x s|^2``. The paper instead stacks the *absolute* rotation axes
-    ``a_i`` and solves ``min ||A^T s||_2`` (``s`` orthogonal to every ``a_i``); that holds only
-    for its camera-orbit scenario, whereas the relative rotations make the statement exact for
-    any ``q_0``. For noisy or unambiguous sets this returns the main direction of spread; with
-    no spread at all (identical hypotheses) it returns ``(0, 0, 1)``.
+    Method (the seed paper's Sec. 3.4 formulation made precise): any two hypotheses differ by a
+    relative rotation ``r_ij = q_j q_i^-1`` whose imaginary part is ``v_ij = sin(alpha_ij / 2)
+    a_ij``. Within an arc about ``s`` every ``a_ij`` is ``s``; between the arc and its flipped
+    copy ``r_ij`` is a half turn about an axis orthogonal to ``s``. So the pairs are split at
+    :data:`HALF_TURN_RAD`: if the turns (smaller relative rotations) spread along one direction
+    by at least :data:`ARC_MIN_RAD` (the top eigenvalue of the mean ``v v^T`` over turns), that
+    direction is the axis (``v`` unnormalised, so that pairs of near-identical hypotheses, whose
+    axes are noise, weigh ``sin^2`` of their small angle); otherwise the ambiguity is a set of
+    half turns (two modes 180 deg apart) and the axis is the dominant direction of their unit
+    axes. The paper instead stacks the *absolute* rotation axes and solves ``min ||A^T s||``,
+    which holds only for its camera-orbit scenario. Measuring relative to one reference (the
+    scatter's dominant eigenvector) is exact for one arc but fails on the flipped pair: its
+    two arcs span orthogonal planes of R^4, the scatter is isotropic, the reference arbitrary
+    and the flips' axes dominate (57.6 deg mean axis error on the shipped ``multi``'s cylinder
+    test views, 3.4 deg with the pairs).
     """
-    arr = validate_quaternion_set(q)
-    _, vecs = scatter_eigh(arr)
-    return axis_from_reference(arr, vecs[:, 0])
+    return axis_from_pairs(validate_quaternion_set(q))
 
 
-def axis_from_reference(q: FloatArray, ref: FloatArray) -> FloatArray:
-    """The ``ambiguity_axis`` computation for validated ``q (M, 4)`` and reference ``ref (4,)``."""
-    rel = _qmul(q, _conj(ref)[None, :])
+def _pairwise_relative(poses: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Imaginary parts ``(P, 3)`` and angles ``(P,)`` of ``q_j q_i^-1`` over pairs ``i < j``."""
+    i, j = np.triu_indices(len(poses), k=1)
+    rel = _qmul(poses[j], _conj(poses[i]))
     v = rel[:, 1:]
-    scatter = v.T @ v
-    if np.trace(scatter) <= 1e-24:
-        return _DEGENERATE_AXIS.copy()
+    angle = 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(rel[:, 0]))
+    return v, angle
+
+
+def _dominant_axis(scatter: FloatArray) -> FloatArray:
+    """Dominant eigenvector of a ``(3, 3)`` scatter, largest component positive."""
     _, vecs = np.linalg.eigh(scatter)
     axis = vecs[:, -1]
     return axis * np.copysign(1.0, axis[np.argmax(np.abs(axis))])
 
 
+def axis_from_pairs(q: FloatArray) -> FloatArray:
+    """The ``ambiguity_axis`` computation for a validated ``q (M, 4)``."""
+    if q.shape[0] < 2:
+        return _DEGENERATE_AXIS.copy()
+    v, angle = _pairwise_relative(q)
+    turns = angle < HALF_TURN_RAD
+    halves = ~turns & (angle > 0.0)
+    if turns.any():
+        scatter = v[turns].T @ v[turns] / int(turns.sum())
+        if np.linalg.eigvalsh(scatter)[-1] >= np.sin(ARC_MIN_RAD / 2.0) ** 2 or not halves.any():
+            if np.trace(scatter) <= 1e-24:
+                return _DEGENERATE_AXIS.copy()
+            return _dominant_axis(scatter)
+    a = v[halves] / np.linalg.norm(v[halves], axis=1, keepdims=True)
+    return _dominant_axis(a.T @ a)
+
+
 def upper_hemisphere_set(q: ArrayLike) -> FloatArray:
     """Validated ``(M, 4)`` hypothesis set mapped to ``w >= 0`` (the paper's first step, Sec. 3.4)."""
     return _upper(validate_quaternion_set(q))
-
-
-HALF_TURN_RAD = np.deg2rad(150.0)
-"""``equivalence_axis``: relative rotations at least this large count as half turns (flips)."""
 
 
 def equivalence_axis(reference: ArrayLike, equivalents: ArrayLike) -> FloatArray:
@@ -137,12 +169,8 @@ def equivalence_axis(reference: ArrayLike, equivalents: ArrayLike) -> FloatArray
     """
     ref = validate_quaternion_set(np.reshape(reference, (1, 4)), "reference")
     eq = validate_quaternion_set(equivalents, "equivalents")
-    poses = np.concatenate([ref, eq])
-    i, j = np.triu_indices(len(poses), k=1)
-    rel = _qmul(poses[j], _conj(poses[i]))
-    v = rel[:, 1:]
+    v, angle = _pairwise_relative(np.concatenate([ref, eq]))
     norm = np.linalg.norm(v, axis=1)
-    angle = 2.0 * np.arctan2(norm, np.abs(rel[:, 0]))
     keep = norm > 1e-9
     if not keep.any():
         return _DEGENERATE_AXIS.copy()
@@ -150,6 +178,4 @@ def equivalence_axis(reference: ArrayLike, equivalents: ArrayLike) -> FloatArray
     if turns.any():
         keep = turns
     a = v[keep] / norm[keep, None]
-    _, vecs = np.linalg.eigh(a.T @ a)
-    axis = vecs[:, -1]
-    return axis * np.copysign(1.0, axis[np.argmax(np.abs(axis))])
+    return _dominant_axis(a.T @ a)

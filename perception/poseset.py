@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .ambiguity import (
     DEFAULT_AMBIGUITY_THRESHOLD,
-    axis_from_reference,
+    axis_from_pairs,
     equivalence_axis,
     scatter_eigh,
 )
@@ -513,7 +513,7 @@ def _analyze_rotations(
     vals, vecs = scatter_eigh(q)
     sv = np.sqrt(vals)
     ambiguous = bool(sv[1] > threshold)
-    axis = axis_from_reference(q, vecs[:, 0])
+    axis = axis_from_pairs(q)
     ones = np.ones(m)
     equivalent: tuple[int, ...] = ()
     if ambiguous or cluster_unambiguous or render_test:

@@ -55,6 +55,36 @@ def test_axis_of_arc_and_four_modes(
     assert abs(A.ambiguity_axis(noisy_arc) @ s) > 0.99
 
 
+@pytest.mark.parametrize("axis", [[0, 0, 1], [0.3, -0.5, 0.8]])
+def test_axis_of_an_arc_with_its_end_over_end_flip(
+    q0: np.ndarray, axis: list[float], rng: np.random.Generator
+) -> None:
+    """A plain cylinder's hypotheses: a full turn about s plus the flipped copy (a half turn
+    about an axis orthogonal to s). The two arcs span orthogonal planes of R^4, so the scatter
+    is isotropic and a single reference point is arbitrary; the pairwise turns still give s."""
+    s = np.asarray(axis) / np.linalg.norm(axis)
+    ortho = np.cross(s, [1.0, 0.0, 0.0] if abs(s[0]) < 0.9 else [0.0, 1.0, 0.0])
+    flip = R.axis_angle_to_quat(ortho / np.linalg.norm(ortho), np.pi)
+    arc = about_axis(s, rng.uniform(-np.pi, np.pi, 15), q0)
+    flipped = about_axis(s, rng.uniform(-np.pi, np.pi, 15), R.quat_multiply(flip, q0))
+    q = np.concatenate([arc, flipped])
+    assert A.singular_values(q)[1] > 0.45  # near-isotropic: sigma ~ (1/2, 1/2, 1/2, 1/2)
+    assert abs(A.ambiguity_axis(q) @ s) > np.cos(np.deg2rad(1.0))
+    noisy_q = R.quat_multiply(R.quat_exp(rng.normal(scale=0.05, size=(30, 3))), q)
+    assert abs(A.ambiguity_axis(noisy_q) @ s) > np.cos(np.deg2rad(8.0))
+
+
+def test_axis_of_two_noisy_modes_half_a_turn_apart(
+    q0: np.ndarray, rng: np.random.Generator
+) -> None:
+    """Two modes 180 deg about s with a few degrees of noise: the turns within a mode are
+    noise (below ARC_MIN_RAD), so the half turns between the modes give the axis."""
+    s = np.array([0.6, 0.0, 0.8])
+    two = about_axis(s, np.repeat([0.0, np.pi], 15), q0)
+    q = R.quat_multiply(R.quat_exp(rng.normal(scale=0.04, size=(30, 3))), two)
+    assert abs(A.ambiguity_axis(q) @ s) > np.cos(np.deg2rad(5.0))
+
+
 def test_axis_degenerate_and_threshold_validation(q0: np.ndarray) -> None:
     np.testing.assert_array_equal(A.ambiguity_axis(np.tile(q0, (5, 1))), [0, 0, 1])
     with pytest.raises(ValueError, match="threshold"):
