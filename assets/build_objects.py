@@ -1,4 +1,4 @@
-"""Deterministic generator of the ambigrasp object library (``assets/objects/<name>/``).
+"""Asset build tool: the deterministic generator of the object library (``assets/objects/``).
 
 Every object is composed from primitives built here with numpy (boxes, surfaces of revolution,
 convex hulls, a torus segment), so the output depends on no random state and no mesh
@@ -11,7 +11,10 @@ transforms (``x' = R x + t``); the BOP ``models_info.json`` lists the *visual* o
 ``object.json`` ``shape_symmetries_*`` fields list those of the shape ignoring feature parts
 (the cup's handle, the marked cylinder's mark).
 
-Run ``python -m ambigrasp.envs.object_library [--out DIR] [--check]``.
+Run ``python -m ambigrasp.assets.build_objects [--out DIR] [--check]``. It lives beside the
+files it builds (``assets/objects/<name>/``): the envs only read them
+(:func:`ambigrasp.envs.objects.load_object`), so the specifications here are needed to build
+the assets, never to run an environment.
 
 The module is longer than most because it is the library's single source: primitives, the
 eight specifications, mass properties, resting poses and the fixed-format writers live together
@@ -838,7 +841,7 @@ def compare(out_dir: Path) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: regenerate the library, or ``--check`` it against the committed files."""
     parser = argparse.ArgumentParser(
-        prog="python -m ambigrasp.envs.object_library", description=__doc__.splitlines()[0]
+        prog="python -m ambigrasp.assets.build_objects", description=__doc__.splitlines()[0]
     )
     parser.add_argument("--out", type=Path, default=assets_dir(), help="output folder")
     parser.add_argument(

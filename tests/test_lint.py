@@ -23,10 +23,11 @@ def test_ruff(args):
 
 
 def test_mypy_reports_no_error():
-    """mypy (configured in pyproject.toml) on the package's four folders."""
+    """mypy (configured in pyproject.toml) on the package's folders (assets/ holds the object
+    library's build tool)."""
     pytest.importorskip("mypy", reason="mypy is not installed (pip install -e '.[dev]')")
     r = subprocess.run(
-        [sys.executable, "-m", "mypy", "ambigrasp", "envs", "perception", "policies"],
+        [sys.executable, "-m", "mypy", "ambigrasp", "envs", "perception", "policies", "assets"],
         cwd=ROOT,
         capture_output=True,
         text=True,

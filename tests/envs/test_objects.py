@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import importlib
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
-from ambigrasp.envs import object_library
+from ambigrasp.assets import build_objects
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, assets_dir, load_object
 
 _SURFACE_TOL_M = 5e-4  # polygonal circles deviate <= 0.03 mm; a wrong turn moves points by cm
@@ -81,16 +84,45 @@ _RX_HALF_PI = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1
 
 
 def test_regeneration_matches_committed_files(tmp_path):
-    object_library.generate(tmp_path)
+    build_objects.generate(tmp_path)
     for name in OBJECT_NAMES:
         fresh = {p.name: p.read_bytes() for p in (tmp_path / name).iterdir()}
         committed = {p.name: p.read_bytes() for p in (assets_dir() / name).iterdir()}
         assert sorted(fresh) == sorted(committed), name
         for fname, data in fresh.items():
             assert committed[fname] == data, f"{name}/{fname} differs from its regeneration"
-    assert object_library.main(["--check", "--out", str(tmp_path)]) == 0
+    assert build_objects.main(["--check", "--out", str(tmp_path)]) == 0
     (tmp_path / "cube" / "points.npy").write_bytes(b"tampered")
-    assert object_library.main(["--check", "--out", str(tmp_path)]) == 1
+    assert build_objects.main(["--check", "--out", str(tmp_path)]) == 1
+
+
+def test_old_module_path_still_works_and_warns():
+    old = importlib.import_module("ambigrasp.envs.object_library")
+    for name in ("generate", "compare", "main", "build_all", "ObjectSpec", "box_mesh"):
+        with pytest.warns(
+            DeprecationWarning, match=rf"use ambigrasp\.assets\.build_objects\.{name}"
+        ):
+            assert getattr(old, name) is getattr(build_objects, name)
+    with pytest.warns(DeprecationWarning, match="build_objects.generate"):
+        from ambigrasp.envs.object_library import generate
+    assert generate is build_objects.generate
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = old.nope
+    assert "generate" in dir(old)
+
+
+def test_old_module_path_still_runs_as_a_script():
+    r = subprocess.run(
+        [sys.executable, "-m", "ambigrasp.envs.object_library", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "usage: python -m ambigrasp.assets.build_objects" in r.stdout
+    assert (
+        "DeprecationWarning" in r.stderr and "python -m ambigrasp.assets.build_objects" in r.stderr
+    )
 
 
 def test_names_and_unknown_name():
