@@ -50,10 +50,15 @@ Reward (:meth:`LiftEnv.compute_reward`, vectorised over leading batch dims, for 
 ``sparse`` (default) = -1 until success, 0 at success (``info["reward_success"]``);
 ``dense`` = -distance in metres (``info["reward_distance"]``). Both terms are always in
 ``info``; the inactive one is 0, and they sum to the reward.
+
+A scripted controller that reads only the observation is a policy:
+:func:`ambigrasp.policies.scripted.scripted_lift_action`.
 """
 
 from __future__ import annotations
 
+import importlib
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -62,12 +67,11 @@ import numpy as np
 from gymnasium import spaces
 
 from ambigrasp.envs.base import PerceivedObjectEnv
-from ambigrasp.envs.objects import OBJECT_NAMES, load_object
+from ambigrasp.envs.objects import OBJECT_NAMES
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
-from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
+from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M
 from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
-from ambigrasp.perception.rotations import quat_to_matrix
 
 CONTROL_DT_S = 0.04  # physics time per env step (25 Hz)
 EPISODE_STEPS = 50  # the registered time limit (2 s)
@@ -365,49 +369,15 @@ class LiftEnv(PerceivedObjectEnv):
         return info
 
 
-def scripted_lift_action(
-    obs: dict[str, np.ndarray], class_names: Sequence[str] = OBJECT_NAMES
-) -> np.ndarray:
-    """A closed-loop scripted controller for one (unbatched) Lift-v0 observation.
-
-    Reads only the observation: plans a top-down grasp (:func:`plan_top_down_grasp`) from the
-    perceived robust pose, funnels the open hand down onto it while turning to the grasp yaw,
-    closes, and once the jaw has stopped on the object carries it to ``desired_goal``.
-    Stateless, so it can be called from any step of an episode.
-    """
-    o = split_observation(obs["observation"])
-    tcp = np.asarray(o["tcp_position_m"], dtype=np.float64)
-    opening = float(o["finger_opening_m"][0])
-    yaw = float(np.arctan2(o["yaw_sin_cos"][0], o["yaw_sin_cos"][1]))
-    act = np.zeros(5, dtype=np.float32)
-    if o["detection"][0] < 0.5:
-        act[4] = -1.0
-        return act
-    pose = np.asarray(o["pose"], dtype=np.float64)
-    name = class_names[int(np.argmax(o["object_class"]))]
-    grasp = plan_top_down_grasp(load_object(name), quat_to_matrix(pose[3:]), pose[:3])
-    width = grasp.width_m if np.isfinite(grasp.width_m) else MAX_OPENING_M - 0.005
-    g = np.asarray(grasp.position_m, dtype=np.float64)
-    yaw_err = float(wrap_half_turn(grasp.yaw_rad - yaw))
-    if abs(yaw + yaw_err) > np.pi / 2:  # the hand yaw is limited to [-pi/2, pi/2]
-        yaw_err = grasp.yaw_rad - yaw
-    xy_err = float(np.linalg.norm(g[:2] - tcp[:2]))
-    dz = float(tcp[2] - g[2])
-    if opening < width + 0.005:
-        # The jaw stopped on the object: carry it, keeping the grasp offset, at <= 1 cm/step.
-        target = np.asarray(obs["desired_goal"], dtype=np.float64) + (g - pose[:3])
-        act[:3] = np.clip((target - tcp) / MAX_STEP_M, -0.5, 0.5)
-        act[4] = 1.0
-        return act
-    near = xy_err < 0.01 and abs(yaw_err) < 0.1 and dz < 0.01
-    aligned = xy_err < 0.005 and abs(yaw_err) < 0.05 and dz < 0.006
-    if aligned or (near and opening < MAX_OPENING_M - 0.005):
-        act[:3] = np.clip((g - tcp) / MAX_STEP_M, -1.0, 1.0)
-        act[4] = 1.0
-        return act
-    # Funnel: the further from the grasp in x, y and yaw, the higher the hand hovers.
-    hover = g + np.array([0.0, 0.0, min(3.0 * xy_err + 0.3 * abs(yaw_err), 0.12)])
-    act[:3] = np.clip((hover - tcp) / MAX_STEP_M, -1.0, 1.0)
-    act[3] = float(np.clip(yaw_err / MAX_YAW_STEP_RAD, -1.0, 1.0))
-    act[4] = -1.0
-    return act
+def __getattr__(name: str) -> Any:
+    # scripted_lift_action moved to the policies (deprecated here for one release). envs may
+    # not import policies: the old spelling reaches up only when it is read, never at import.
+    if name == "scripted_lift_action":
+        warnings.warn(
+            "ambigrasp.envs.lift.scripted_lift_action is deprecated: the scripted controller is "
+            "a policy; use ambigrasp.policies.scripted.scripted_lift_action",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return importlib.import_module("ambigrasp.policies.scripted").scripted_lift_action
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,5 @@
-"""Non-learned grasp policies: the scripted planner fed by a perception mode.
+"""Non-learned policies: the scripted grasp planner fed by a perception mode, and the scripted
+closed-loop controller of ``ambigrasp/Lift-v0`` (:func:`scripted_lift_action`).
 
 ``ScriptedGraspPolicy`` reads the observation only (never the simulator), so fed oracle
 perception it proves the objects, gripper and physics are graspable, and fed estimated
@@ -14,6 +15,7 @@ Both policies speak either action frame of ``ambigrasp/Grasp-v0`` (``action_fram
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -25,6 +27,7 @@ from ambigrasp.envs.grasp import (
     object_action_from_grasp,
     object_frames,
 )
+from ambigrasp.envs.lift import MAX_OPENING_M, MAX_STEP_M, MAX_YAW_STEP_RAD, split_observation
 from ambigrasp.envs.objects import OBJECT_NAMES, ObjectModel, load_object
 from ambigrasp.envs.planner import (
     REST_TILT_TOLERANCE_RAD,
@@ -244,3 +247,51 @@ class AmbiguityAwareGraspPolicy:
         pose = np.asarray(obs["pose"], dtype=np.float64)
         frames = object_frames(obs["modes"], obs["mode_weights"], pose[:3])
         return _to_action(choice.grasp, choice.slot, frames, obs, self.action_frame)
+
+
+def scripted_lift_action(
+    obs: dict[str, np.ndarray], class_names: Sequence[str] = OBJECT_NAMES
+) -> np.ndarray:
+    """A closed-loop scripted controller for one (unbatched) Lift-v0 observation.
+
+    Reads only the observation: plans a top-down grasp (:func:`plan_top_down_grasp`) from the
+    perceived robust pose, funnels the open hand down onto it while turning to the grasp yaw,
+    closes, and once the jaw has stopped on the object carries it to ``desired_goal``.
+    Stateless, so it can be called from any step of an episode.
+    """
+    o = split_observation(obs["observation"])
+    tcp = np.asarray(o["tcp_position_m"], dtype=np.float64)
+    opening = float(o["finger_opening_m"][0])
+    yaw = float(np.arctan2(o["yaw_sin_cos"][0], o["yaw_sin_cos"][1]))
+    act = np.zeros(5, dtype=np.float32)
+    if o["detection"][0] < 0.5:
+        act[4] = -1.0
+        return act
+    pose = np.asarray(o["pose"], dtype=np.float64)
+    name = class_names[int(np.argmax(o["object_class"]))]
+    grasp = plan_top_down_grasp(load_object(name), quat_to_matrix(pose[3:]), pose[:3])
+    width = grasp.width_m if np.isfinite(grasp.width_m) else MAX_OPENING_M - 0.005
+    g = np.asarray(grasp.position_m, dtype=np.float64)
+    yaw_err = float(wrap_half_turn(grasp.yaw_rad - yaw))
+    if abs(yaw + yaw_err) > np.pi / 2:  # the hand yaw is limited to [-pi/2, pi/2]
+        yaw_err = grasp.yaw_rad - yaw
+    xy_err = float(np.linalg.norm(g[:2] - tcp[:2]))
+    dz = float(tcp[2] - g[2])
+    if opening < width + 0.005:
+        # The jaw stopped on the object: carry it, keeping the grasp offset, at <= 1 cm/step.
+        target = np.asarray(obs["desired_goal"], dtype=np.float64) + (g - pose[:3])
+        act[:3] = np.clip((target - tcp) / MAX_STEP_M, -0.5, 0.5)
+        act[4] = 1.0
+        return act
+    near = xy_err < 0.01 and abs(yaw_err) < 0.1 and dz < 0.01
+    aligned = xy_err < 0.005 and abs(yaw_err) < 0.05 and dz < 0.006
+    if aligned or (near and opening < MAX_OPENING_M - 0.005):
+        act[:3] = np.clip((g - tcp) / MAX_STEP_M, -1.0, 1.0)
+        act[4] = 1.0
+        return act
+    # Funnel: the further from the grasp in x, y and yaw, the higher the hand hovers.
+    hover = g + np.array([0.0, 0.0, min(3.0 * xy_err + 0.3 * abs(yaw_err), 0.12)])
+    act[:3] = np.clip((hover - tcp) / MAX_STEP_M, -1.0, 1.0)
+    act[3] = float(np.clip(yaw_err / MAX_YAW_STEP_RAD, -1.0, 1.0))
+    act[4] = -1.0
+    return act

@@ -17,10 +17,10 @@ from ambigrasp.envs.lift import (
     OBSERVATION_DIM,
     OBSERVATION_LAYOUT,
     LiftEnv,
-    scripted_lift_action,
     split_observation,
 )
 from ambigrasp.envs.objects import OBJECT_NAMES
+from ambigrasp.policies.scripted import scripted_lift_action
 
 
 @pytest.fixture(scope="module")
@@ -57,6 +57,19 @@ def test_scripted_controller_lifts_and_episode_truncates(obj):
         assert wins >= 4
     finally:
         env.close()
+
+
+def test_old_controller_spelling_still_works_and_warns():
+    with pytest.warns(
+        DeprecationWarning, match=r"use ambigrasp\.policies\.scripted\.scripted_lift_action"
+    ):
+        old = lift.scripted_lift_action
+    assert old is scripted_lift_action
+    with pytest.warns(DeprecationWarning, match="scripted_lift_action is deprecated"):
+        from ambigrasp.envs.lift import scripted_lift_action as imported
+    assert imported is scripted_lift_action
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = lift.nope
 
 
 def test_random_actions_rarely_succeed():
