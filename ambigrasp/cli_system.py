@@ -10,7 +10,7 @@ from ambigrasp.fileio import write_json_atomic
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from ambigrasp.policies.demo import run_demo
+    from ambigrasp.demo import run_demo
 
     return run_demo(
         out_dir=Path(args.out),
@@ -47,7 +47,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ambigrasp.policies.benchmark import format_table, run_bench, write_csv
+    from ambigrasp.bench import format_table, run_bench, write_csv
 
     result = run_bench(quick=args.quick)
     m = result["machine"]

@@ -10,36 +10,19 @@ from __future__ import annotations
 
 import sys
 import warnings
-from typing import Any
 
+from ambigrasp._deprecation import moved_module
 from ambigrasp.assets import build_objects as _build_objects
 
-_NEW = "ambigrasp.assets.build_objects"
+_WHY = "the object-library build tool moved beside the assets"
 
-
-def _warn(old: str, new: str, stacklevel: int) -> None:
-    warnings.warn(
-        f"{old} is deprecated: the object-library build tool moved beside the assets; use {new}",
-        DeprecationWarning,
-        stacklevel=stacklevel,
-    )
-
-
-def __getattr__(name: str) -> Any:
-    if name.startswith("__"):
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    try:
-        value = getattr(_build_objects, name)
-    except AttributeError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    _warn(f"ambigrasp.envs.object_library.{name}", f"{_NEW}.{name}", stacklevel=3)
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(n for n in vars(_build_objects) if not n.startswith("__"))
-
+__getattr__, __dir__ = moved_module(__name__, _build_objects, _WHY)
 
 if __name__ == "__main__":
-    _warn("python -m ambigrasp.envs.object_library", f"python -m {_NEW}", stacklevel=2)
+    warnings.warn(
+        f"python -m ambigrasp.envs.object_library is deprecated: {_WHY}; use python -m "
+        "ambigrasp.assets.build_objects",
+        DeprecationWarning,
+        stacklevel=1,
+    )
     sys.exit(_build_objects.main())

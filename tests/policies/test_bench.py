@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from ambigrasp.policies import benchmark as B
+from ambigrasp import bench as B
 
 REQUIRED = (
     "render_fps_64",
@@ -102,3 +102,21 @@ def test_perception_figures_are_measured_on_the_shipped_estimators() -> None:
     assert fig["perception_ms_per_frame"] > fig["estimator_ms_m30"]
     # The photometric check adds an RGB render per verified mode to the contour check's work.
     assert fig["estimator_algorithm1_photometric_ms_m30"] > fig["estimator_ms_m30"]
+
+
+def test_old_module_path_still_works_and_warns() -> None:
+    import ambigrasp.policies.benchmark as old
+
+    for name in ("run_bench", "format_table", "write_csv", "TARGETS", "bench_perception"):
+        with pytest.warns(DeprecationWarning, match=rf"use ambigrasp\.bench\.{name}$"):
+            assert getattr(old, name) is getattr(B, name)
+    with pytest.warns(
+        DeprecationWarning, match=r"ambigrasp\.policies\.benchmark\.run_bench is dep"
+    ):
+        from ambigrasp.policies.benchmark import run_bench
+    assert run_bench is B.run_bench
+    with pytest.raises(
+        AttributeError, match=r"'ambigrasp\.policies\.benchmark' has no attribute 'x'"
+    ):
+        _ = old.x
+    assert "run_bench" in dir(old)

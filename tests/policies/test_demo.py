@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
+from ambigrasp import demo
 from ambigrasp.cli import main
 
 
@@ -32,3 +35,13 @@ def test_demo_writes_its_pictures_and_summary(tmp_path) -> None:
     argv[-1] = str(tmp_path / "c.json")
     assert main([*argv, "--mode-check", "photometric"]) == 0
     assert json.loads((tmp_path / "c.json").read_text())["mode_check"] == "photometric"
+
+
+def test_old_module_path_still_works_and_warns() -> None:
+    import ambigrasp.policies.demo as old
+
+    for name in ("run_demo", "default_perception"):
+        with pytest.warns(DeprecationWarning, match=rf"use ambigrasp\.demo\.{name}$"):
+            assert getattr(old, name) is getattr(demo, name)
+    with pytest.raises(AttributeError, match=r"'ambigrasp\.policies\.demo' has no attribute 'x'"):
+        _ = old.x
