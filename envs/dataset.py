@@ -19,7 +19,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,9 @@ from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+
+if TYPE_CHECKING:  # perception.data imports torch; the sampler itself does not need it
+    from ambigrasp.perception.data import Sample
 
 SPLIT_IDS: dict[str, int] = {"train": 0, "val": 1, "test": 2}
 DATASET_WORKSPACE_HALF_EXTENT_M = 0.09
@@ -94,12 +97,15 @@ class SceneSampler:
         self._cam_id = self.scene.camera_id
         self._cam_pos0 = self.scene.model.cam_pos[self._cam_id].copy()
 
-    def sample(self, seed: int, split: str, index: int) -> dict[str, Any]:
+    def sample(self, seed: int, split: str, index: int) -> Sample:
+        """Sample ``index`` of ``split`` ("train", "val" or "test") of dataset ``seed``; its
+        keys, dtypes and shapes are :class:`~ambigrasp.perception.data.Sample`'s (the
+        evaluation-only ones with ``DatasetConfig.ground_truth``)."""
         if split not in SPLIT_IDS:
             raise ValueError(f"split must be one of {list(SPLIT_IDS)}, got {split!r}")
         return self(np.random.default_rng([seed, SPLIT_IDS[split], index]))
 
-    def __call__(self, rng: np.random.Generator) -> dict[str, Any]:
+    def __call__(self, rng: np.random.Generator) -> Sample:
         cfg = self.config
         sc = self.scene
         while True:
@@ -137,7 +143,7 @@ class SceneSampler:
         sc.forward()
         return sc.max_penetration(list(names)) < 0.004
 
-    def _label(self, names: Sequence[str]) -> dict[str, Any]:
+    def _label(self, names: Sequence[str]) -> Sample:
         sc = self.scene
         image = self.renderer.rgb(sc.data)
         seg = self.renderer.segmentation(sc.data)
@@ -173,7 +179,7 @@ class SceneSampler:
                 extra["eq"].append(eq_cam)
         n = len(cols["classes"])
         size = self.config.image_size
-        sample: dict[str, Any] = {
+        sample: Sample = {
             "image": image,
             "K": K,
             "boxes": np.asarray(cols["boxes"], np.float32).reshape(n, 4),

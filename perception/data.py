@@ -1,6 +1,6 @@
 """Training samples, shards on disk, on-the-fly datasets, augmentation and collation.
 
-A *sample* is a dict (one image and its objects):
+A *sample* is a dict (one image and its objects), typed as :class:`Sample`:
 
 ========================  ======================  ==============================================
 key                       dtype, shape            meaning
@@ -39,7 +39,7 @@ import tempfile
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, TypedDict, cast
 
 import numpy as np
 import torch
@@ -51,6 +51,8 @@ __all__ = [
     "FORMAT_VERSION",
     "Batch",
     "OnTheFlyDataset",
+    "Sample",
+    "SampleSequence",
     "ShardDataset",
     "augment_image",
     "collate",
@@ -63,7 +65,55 @@ __all__ = [
 FORMAT_VERSION = 1
 META_FILE = "meta.json"
 
-Sample = dict[str, Any]
+
+class _SampleRequired(TypedDict):
+    image: np.ndarray
+    """uint8 (H, W, 3) RGB."""
+    K: np.ndarray
+    """float64 (3, 3) OpenCV intrinsics (x right, y down, z forward)."""
+    boxes: np.ndarray
+    """float32 (N, 4) visible 2-D boxes, xyxy pixels."""
+    classes: np.ndarray
+    """int64 (N,) class index in [0, C)."""
+    quaternions: np.ndarray
+    """float32 (N, 4) unit w-x-y-z, rotation object -> camera (one per object)."""
+    depths_m: np.ndarray
+    """float32 (N,) z of the object origin in the camera, metres."""
+    centers_px: np.ndarray
+    """float32 (N, 2) projection of the object origin, pixels."""
+
+
+class Sample(_SampleRequired, total=False):
+    """One image and its N objects (the module's contract; shapes and dtypes in its table):
+    ``image``, ``K``, ``boxes``, ``classes``, ``quaternions``, ``depths_m``, ``centers_px``
+    always; ``ambiguous``, ``axes``, ``masks``, ``equivalent_quaternions`` and
+    ``equivalent_offsets`` in evaluation data only (rendered with ground truth).
+
+    Written by :class:`ambigrasp.envs.dataset.SceneSampler` and :func:`read_shard`, read by
+    :func:`write_shard`, :func:`collate`, training and calibration. A plain dict at run time.
+    (Two classes, so that ``Sample.__optional_keys__`` is right at run time too.)
+    """
+
+    ambiguous: np.ndarray
+    """bool (N,) ground-truth ambiguity label (evaluation data only)."""
+    axes: np.ndarray
+    """float32 (N, 3) ambiguity axis, camera frame (evaluation data only)."""
+    masks: np.ndarray
+    """bool (N, H, W) visible masks (evaluation data only)."""
+    equivalent_quaternions: np.ndarray
+    """float32 (E, 4) every pose equivalent to the ground truth, objects concatenated."""
+    equivalent_offsets: np.ndarray
+    """int64 (N + 1,): object i owns rows [off[i], off[i+1]) of ``equivalent_quaternions``."""
+
+
+class SampleSequence(Protocol):
+    """What calibration indexes: ``len(data)`` samples, ``data[i]`` each (a list of samples,
+    :class:`ShardDataset` or :class:`OnTheFlyDataset`)."""
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int, /) -> Sample: ...
+
 
 _REQUIRED: dict[str, tuple[Any, int | None]] = {
     # key: (dtype, trailing shape after N, or None for the per-image keys)
@@ -190,6 +240,8 @@ def write_shard(
 
 
 def _flatten(samples: Sequence[Sample], num_classes: int, where: str) -> dict[str, np.ndarray]:
+    # The loops below read keys by name from the tables; a Mapping view allows it.
+    by_key: Sequence[Mapping[str, Any]] = samples
     counts = [len(s["classes"]) for s in samples]
     out: dict[str, np.ndarray] = {
         "images": np.stack([s["image"] for s in samples]).astype(np.uint8),
@@ -198,7 +250,7 @@ def _flatten(samples: Sequence[Sample], num_classes: int, where: str) -> dict[st
     }
     for key, (dtype, trail) in _REQUIRED.items():
         shape: tuple[int, ...] = (0,) if not trail else (0, trail)
-        parts = [np.asarray(s[key], dtype=dtype).reshape((-1, *shape[1:])) for s in samples]
+        parts = [np.asarray(s[key], dtype=dtype).reshape((-1, *shape[1:])) for s in by_key]
         out[key] = np.concatenate(parts) if parts else np.zeros(shape, dtype)
     if out["classes"].size and (out["classes"].min() < 0 or out["classes"].max() >= num_classes):
         raise ValueError(
@@ -206,11 +258,11 @@ def _flatten(samples: Sequence[Sample], num_classes: int, where: str) -> dict[st
             f"{where!r}; allowed: [0, {num_classes}) for the {num_classes} class_names"
         )
     for key, dtype in _OPTIONAL_PER_OBJECT.items():
-        present = [key in s for s in samples]
+        present = [key in s for s in by_key]
         if any(present) and not all(present):
             raise ValueError(f"{key!r} is in some samples of shard {where!r} but not all")
         if all(present):
-            out[key] = np.concatenate([np.asarray(s[key], dtype=dtype) for s in samples])
+            out[key] = np.concatenate([np.asarray(s[key], dtype=dtype) for s in by_key])
     present = ["equivalent_quaternions" in s for s in samples]
     if any(present) and not all(present):
         raise ValueError(f"'equivalent_quaternions' is in some samples of {where!r} but not all")
@@ -288,15 +340,16 @@ def _unflatten(data: dict[str, np.ndarray]) -> list[Sample]:
     samples: list[Sample] = []
     for i in range(data["images"].shape[0]):
         a, b = int(off[i]), int(off[i + 1])
-        s: Sample = {"image": data["images"][i], "K": data["K"][i]}
+        fields: dict[str, np.ndarray] = {"image": data["images"][i], "K": data["K"][i]}
         for key in (*_REQUIRED, *_OPTIONAL_PER_OBJECT):
             if key in data:
-                s[key] = data[key][a:b]
+                fields[key] = data[key][a:b]
         if eq_off is not None:
             local = eq_off[a : b + 1]
-            s["equivalent_quaternions"] = data["equivalent_quaternions"][local[0] : local[-1]]
-            s["equivalent_offsets"] = local - local[0]
-        samples.append(s)
+            fields["equivalent_quaternions"] = data["equivalent_quaternions"][local[0] : local[-1]]
+            fields["equivalent_offsets"] = local - local[0]
+        # The keys are Sample's by construction (_REQUIRED, _OPTIONAL_PER_OBJECT, the two above).
+        samples.append(cast(Sample, fields))
     return samples
 
 

@@ -310,9 +310,9 @@ class _StepBatches(Dataset[Batch]):
 
     def __getitem__(self, step: int) -> Batch:
         base = step * self.batch_size * self.world + self.rank * self.batch_size
-        samples = []
+        samples: list[Sample] = []
         for i in range(self.batch_size):
-            s = dict(self.data[self._index(base + i)])
+            s: Sample = {**self.data[self._index(base + i)]}  # a copy: the data stays as is
             if self.augment:
                 rng = np.random.default_rng([self.seed, 2, step, self.rank * self.batch_size + i])
                 s["image"] = augment_image(np.asarray(s["image"]), rng)

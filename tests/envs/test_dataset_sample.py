@@ -1,0 +1,68 @@
+"""The dataset's samples are ``perception.data.Sample``: its keys, dtypes and shapes."""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+import pytest
+
+from ambigrasp.envs.dataset import DatasetConfig, SceneSampler
+from ambigrasp.perception import data
+from ambigrasp.perception.data import Sample, read_shard, validate_sample, write_shard
+
+# key: (dtype, shape with N objects, H = W = image side, E equivalent poses)
+_DOCUMENTED = {
+    "image": (np.uint8, ("H", "W", 3)),
+    "K": (np.float64, (3, 3)),
+    "boxes": (np.float32, ("N", 4)),
+    "classes": (np.int64, ("N",)),
+    "quaternions": (np.float32, ("N", 4)),
+    "depths_m": (np.float32, ("N",)),
+    "centers_px": (np.float32, ("N", 2)),
+    "ambiguous": (np.bool_, ("N",)),
+    "axes": (np.float32, ("N", 3)),
+    "masks": (np.bool_, ("N", "H", "W")),
+    "equivalent_quaternions": (np.float32, ("E", 4)),
+    "equivalent_offsets": (np.int64, ("N+1",)),
+}
+
+
+def _check(sample: Sample, size: int) -> None:
+    n = len(sample["classes"])
+    e = len(sample.get("equivalent_quaternions", ()))
+    dims = {"H": size, "W": size, "N": n, "E": e, "N+1": n + 1}
+    for key, value in sample.items():
+        dtype, shape = _DOCUMENTED[key]
+        assert value.dtype == dtype, key
+        assert value.shape == tuple(dims.get(d, d) for d in shape), key
+
+
+@pytest.mark.parametrize("ground_truth", [False, True])
+def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_truth):
+    assert set(Sample.__required_keys__) | set(Sample.__optional_keys__) == set(_DOCUMENTED)
+    assert set(typing.get_type_hints(Sample)) == set(_DOCUMENTED)
+    # read_shard builds its samples from these tables (and casts them to Sample).
+    tables = {*data._REQUIRED, *data._OPTIONAL_PER_OBJECT}
+    assert tables | {"image", "K", "equivalent_quaternions", "equivalent_offsets"} == set(
+        _DOCUMENTED
+    )
+    sampler = SceneSampler(DatasetConfig(image_size=64, max_objects=3, ground_truth=ground_truth))
+    try:
+        samples = [sampler.sample(0, "val", i) for i in range(3)]
+    finally:
+        sampler.close()
+    want = set(Sample.__required_keys__) | (
+        set(Sample.__optional_keys__) if ground_truth else set()
+    )
+    for s in samples:
+        assert set(s) == want
+        validate_sample(s, 64)
+        _check(s, 64)
+    write_shard(tmp_path / "s.npz", samples, {"class_names": list(sampler.class_names)})
+    back, _ = read_shard(tmp_path / "s.npz")
+    for s, b in zip(samples, back, strict=True):
+        assert set(b) == set(s)
+        _check(b, 64)
+        for key in s:
+            np.testing.assert_array_equal(b[key], s[key])
