@@ -24,11 +24,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from collections.abc import Sequence
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
 from ambigrasp.envs.estimator_perception import EstimatorPerceiver
+
+if TYPE_CHECKING:
+    from ambigrasp.perception.config import EstimatorConfig
+    from ambigrasp.perception.inference import Estimator, RawDetection
 
 __all__ = [
     "Connection",
@@ -62,7 +66,7 @@ class DetectorSpec:
     """The estimator checkpoint (stem) the perceiver's networks were loaded from."""
     device: str
     """Where the perceiver's networks run (the service runs its copy there)."""
-    config: Any
+    config: EstimatorConfig
     """The perceiver's detector :class:`~ambigrasp.perception.model.EstimatorConfig`."""
     digest: str
     """:func:`weights_digest` of the perceiver's networks."""
@@ -89,7 +93,7 @@ class DetectionFailed(NamedTuple):
     error: BaseException
 
 
-def weights_digest(estimator: Any) -> str:
+def weights_digest(estimator: Estimator) -> str:
     """SHA-256 over the parameters and buffers of ``estimator``'s networks (the detector and
     the crop pose stage), in state-dict order: equal digests, equal networks."""
     h = hashlib.sha256()
@@ -139,7 +143,7 @@ class DetectionClient:
         self.conn = conn
         self.spec = spec
 
-    def __call__(self, image: np.ndarray, K: np.ndarray) -> list[Any]:
+    def __call__(self, image: np.ndarray, K: np.ndarray) -> list[RawDetection]:
         self.conn.send(DetectionRequest(self.spec, np.asarray(image), np.asarray(K, np.float64)))
         reply = self.conn.recv()
         if isinstance(reply, DetectionFailed):
@@ -173,14 +177,14 @@ class DetectionService:
     """
 
     def __init__(self) -> None:
-        self._loaded: dict[tuple[str, str], Any] = {}
-        self._detectors: dict[str, Any] = {}
+        self._loaded: dict[tuple[str, str], Estimator] = {}
+        self._detectors: dict[str, Estimator] = {}
         self.batches = 0
         """Forward passes run so far."""
         self.images = 0
         """Images detected in so far."""
 
-    def detector(self, spec: DetectorSpec) -> Any:
+    def detector(self, spec: DetectorSpec) -> Estimator:
         """The estimator that detects for ``spec`` (loaded on first use).
 
         Raises:
@@ -208,11 +212,13 @@ class DetectionService:
         self._detectors[spec.key] = det
         return det
 
-    def serve(self, requests: Sequence[DetectionRequest]) -> list[list[Any] | DetectionFailed]:
+    def serve(
+        self, requests: Sequence[DetectionRequest]
+    ) -> list[list[RawDetection] | DetectionFailed]:
         """The most confident detection of each request's image (a list, empty if nothing
         was detected; ``EstimatorPerceiver.detect``'s answer), or :class:`DetectionFailed`
         for the requests whose detector could not be built; one forward pass per detector."""
-        out: list[list[Any] | DetectionFailed] = [[] for _ in requests]
+        out: list[list[RawDetection] | DetectionFailed] = [[] for _ in requests]
         groups: dict[str, list[int]] = {}
         for i, r in enumerate(requests):
             groups.setdefault(r.spec.key, []).append(i)

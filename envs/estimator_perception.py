@@ -33,7 +33,7 @@ from ambigrasp.perception.verify import ContourVerifier
 if TYPE_CHECKING:
     from ambigrasp.envs.grasp import GraspEnv
     from ambigrasp.envs.perception_modes import PerceptionConfig
-    from ambigrasp.perception.inference import RawDetection
+    from ambigrasp.perception.inference import Estimator, RawDetection
 
 DEFAULT_MIN_SCORE = 0.1
 """Lowest detection confidence the env's perception accepts for its single target."""
@@ -161,7 +161,7 @@ class EstimatorPerceiver:
 
     def __init__(
         self,
-        estimator: Any,
+        estimator: Estimator,
         env: GraspEnv,
         verify_modes: bool = True,
         max_verified_modes: int = 4,
@@ -288,7 +288,7 @@ class EstimatorPerceiver:
         return place_on_support(ps, load_object(name), support_z, cam.t_world_cam)
 
     @property
-    def detector(self) -> Any:
+    def detector(self) -> Estimator:
         """The estimator that detects (the analysis estimator with the lower ``min_score``)."""
         return self._detector
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import numpy as np
 
@@ -31,6 +31,13 @@ from ambigrasp.perception.checkpoint import load_estimator, save_estimator
 from ambigrasp.perception.config import DEFAULT_POSE_HIDDEN, EstimatorConfig
 from ambigrasp.perception.data import OnTheFlyDataset, ShardDataset
 from ambigrasp.perception.train import EstimatorTrainConfig, train
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from ambigrasp.perception.data import SampleSequence
+    from ambigrasp.perception.inference import Estimator
+    from ambigrasp.perception.poseset import ModeScorer
 
 VAL_SEED_OFFSET = 1_000_003  # on-the-fly validation scenes never coincide with training ones
 
@@ -91,7 +98,7 @@ def scene_estimator_config(
 
 
 def render_equivalence_statistics(
-    estimator: Any, views_per_object: int, seed: int = 0
+    estimator: Estimator, views_per_object: int, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The render-equivalence statistic (``poseset.equivalence_statistic``) of the top
     detection in ``views_per_object`` validation-split views of each object the estimator
@@ -106,10 +113,10 @@ def render_equivalence_statistics(
     for name in est.class_names:
         if name not in OBJECT_NAMES:
             continue
-        seen: list[Any] = []
+        seen: list[object] = []
 
-        def hook(scorer: Any, seen: list[Any] = seen) -> Any:
-            def recorded(modes: np.ndarray, translations: np.ndarray) -> Any:
+        def hook(scorer: ModeScorer, seen: list[object] = seen) -> ModeScorer:
+            def recorded(modes: np.ndarray, translations: np.ndarray) -> ArrayLike | ModeCheck:
                 out = scorer(modes, translations)
                 seen.append(out)
                 return out
@@ -133,7 +140,7 @@ def render_equivalence_statistics(
 
 
 def calibrate_render_test(
-    estimator: Any, views_per_object: int, seed: int = 0
+    estimator: Estimator, views_per_object: int, seed: int = 0
 ) -> tuple[EstimatorConfig, dict[str, Any]]:
     """Switch an estimator to the photometric mode check and the render-equivalence
     ambiguity test, with ``equivalence_threshold`` set to the value of best balanced accuracy
@@ -175,7 +182,7 @@ def calibrate_render_test(
 
 def calibrate_checkpoint(
     stem: str | Path,
-    data: Any,
+    data: SampleSequence,
     limit: int,
     command: str | None = None,
     ambiguity_test: CalibrationTest = "pca",
@@ -246,13 +253,13 @@ def run_training(
     run = EstimatorRun() if run is None else run
     samplers: list[SceneSampler] = []
     if run.data:
-        train_data: Any = ShardDataset(run.data)
+        train_data: ShardDataset | OnTheFlyDataset = ShardDataset(run.data)
     else:
         sampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size))
         samplers.append(sampler)
         train_data = OnTheFlyDataset(sampler, run.on_the_fly_images, train_cfg.seed)
     if run.val:
-        val_data: Any = ShardDataset(run.val)
+        val_data: ShardDataset | OnTheFlyDataset = ShardDataset(run.val)
     else:
         vsampler = SceneSampler(DatasetConfig(image_size=est_cfg.image_size, ground_truth=True))
         samplers.append(vsampler)

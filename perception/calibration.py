@@ -10,13 +10,17 @@ names and adds the render-test calibration that needs the scene).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ambigrasp.perception.ambiguity import singular_values
 from ambigrasp.perception.clustering import mean_shift
 from ambigrasp.perception.config import EstimatorConfig
+
+if TYPE_CHECKING:  # both import torch; calibration's own figures do not need it
+    from ambigrasp.perception.data import SampleSequence
+    from ambigrasp.perception.inference import Estimator
 
 __all__ = [
     "SPLIT_LIMIT",
@@ -61,7 +65,7 @@ def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, 
 
 
 def ambiguity_statistics(
-    estimator: Any, data: Any, limit: int
+    estimator: Estimator, data: SampleSequence, limit: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each ground-truth object's matched detection (IoU >= 0.5) in the first ``limit``
     samples: sigma_2 of its hypotheses, its true ambiguity label, and its number of
@@ -91,7 +95,9 @@ def ambiguity_statistics(
     return np.asarray(sig), np.asarray(lab, dtype=bool), np.asarray(modes, dtype=np.int64)
 
 
-def calibrate(estimator: Any, data: Any, limit: int) -> tuple[EstimatorConfig, dict[str, Any]]:
+def calibrate(
+    estimator: Estimator, data: SampleSequence, limit: int
+) -> tuple[EstimatorConfig, dict[str, Any]]:
     """Calibrate Algorithm 1 on labelled validation renders; returns the new config and the
     figures that set it (recorded in the checkpoint's metrics).
 

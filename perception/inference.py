@@ -15,8 +15,8 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import warnings
-from collections.abc import Callable, Iterator, Sequence
-from typing import Any, NamedTuple
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import torch
@@ -27,6 +27,9 @@ from .config import ANALYSIS_FIELDS, ARCHITECTURE_FIELDS, AnalysisConfig
 from .device import resolve_device
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
 from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, resample_slots, to_camera
+
+if TYPE_CHECKING:  # analyze() imports poseset where it runs
+    from .poseset import ModeScorer, PoseSet
 
 __all__ = [
     "PERCEPTION_THREADS",
@@ -387,8 +390,8 @@ class Estimator:
         self,
         detection: RawDetection,
         K: np.ndarray,
-        mode_scorer: Callable[..., Any] | None = None,
-    ) -> Any:
+        mode_scorer: ModeScorer | None = None,
+    ) -> PoseSet:
         """Algorithm 1's pose-set analysis (``poseset.analyze_hypotheses``) of one detection
         with this estimator's threshold, bandwidth, ``cluster_unambiguous`` and ambiguity
         test; camera frame."""
@@ -415,8 +418,8 @@ class Estimator:
         self,
         images: np.ndarray,
         K: np.ndarray,
-        mode_scorer: Callable[..., Any] | Sequence[Callable[..., Any] | None] | None = None,
-    ) -> list[list[Any]]:
+        mode_scorer: ModeScorer | Sequence[ModeScorer | None] | None = None,
+    ) -> list[list[PoseSet]]:
         """Detections analysed into pose sets (Algorithm 1).
 
         Args:
@@ -434,7 +437,7 @@ class Estimator:
         b = batch.shape[0]
         k = self._intrinsics(K, b).numpy()
         if mode_scorer is None or callable(mode_scorer):
-            scorers: Sequence[Callable[..., Any] | None] = [mode_scorer] * b
+            scorers: Sequence[ModeScorer | None] = [mode_scorer] * b
         else:
             scorers = list(mode_scorer)
             if len(scorers) != b:
@@ -442,7 +445,7 @@ class Estimator:
                     f"mode_scorer has {len(scorers)} entries; allowed: one callable, or one "
                     f"per image ({b})"
                 )
-        results: list[list[Any]] = []
+        results: list[list[PoseSet]] = []
         for i, dets in enumerate(self.detect(batch, k)):
             results.append([self.analyze(d, k[i], scorers[i]) for d in dets])
         return results
