@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import gymnasium as gym
 import numpy as np
@@ -164,9 +164,30 @@ def check_checkpoints(cfg: AblationConfig) -> None:
 
 
 # -------------------------------------------------------------------- rows
+class AblationRow(TypedDict):
+    """One result row: an entry of the JSON's ``results`` (a plain dict, written as is)."""
+
+    object: str
+    perception: str
+    action_frame: str
+    policy: str
+    seed: int
+    """The ablation seed (its episodes: :func:`episode_seeds`)."""
+    success_rate: float
+    """successes / episodes."""
+    episodes: int
+    successes: int
+    ci95: list[float]
+    """[low, high] 95% Wilson interval of the success rate."""
+
+
+RowKey = tuple[str, str, str, str, int]
+"""(object, perception, action_frame, policy, seed): what identifies a row."""
+
+
 def make_row(
     object_: str, perception: str, frame: str, policy: str, seed: int, successes: int, n: int
-) -> dict[str, Any]:
+) -> AblationRow:
     """One result row (the JSON schema of ``results``)."""
     lo, hi = wilson_interval(successes, n)
     return {
@@ -182,11 +203,11 @@ def make_row(
     }
 
 
-def _key(row: dict[str, Any]) -> tuple:
+def _key(row: AblationRow) -> RowKey:
     return (row["object"], row["perception"], row["action_frame"], row["policy"], row["seed"])
 
 
-def pooled(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str, str], tuple[int, int]]:
+def pooled(rows: Sequence[AblationRow]) -> dict[tuple[str, str, str, str], tuple[int, int]]:
     """(successes, episodes) per (object, perception, frame, policy), summed over seeds."""
     out: dict[tuple[str, str, str, str], tuple[int, int]] = {}
     for r in rows:
@@ -210,7 +231,7 @@ def _make_env(cfg: AblationConfig, object_: str | list[str], perception: str, fr
 
 def _scripted_rows(
     cfg: AblationConfig, object_: str, perception: str, frame: str, seed: int, todo: set[str]
-) -> list[dict[str, Any]]:
+) -> list[AblationRow]:
     """Run the scripted arms in ``todo`` on one (object, perception, frame, seed)."""
     from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy, ScriptedGraspPolicy
 
@@ -243,7 +264,7 @@ def _scripted_rows(
 
 def _ppo_rows(
     cfg: AblationConfig, perception: str, frame: str, seed: int, out: Path
-) -> list[dict[str, Any]]:
+) -> list[AblationRow]:
     """Train one PPO policy on every object, then evaluate it per object."""
     from ambigrasp.policies.train import PolicyTrainConfig, train
 
@@ -284,11 +305,16 @@ def _ppo_rows(
 
 
 def _unit_rows(
-    cfg: AblationConfig, perception: str, frame: str, seed: int, have: frozenset, out: Path
-) -> list[dict[str, Any]]:
+    cfg: AblationConfig,
+    perception: str,
+    frame: str,
+    seed: int,
+    have: frozenset[RowKey],
+    out: Path,
+) -> list[AblationRow]:
     """Every missing row of one (perception, frame, seed) unit: the scripted arms per object,
     then the PPO arm (one policy trained on all objects, evaluated per object)."""
-    rows: list[dict[str, Any]] = []
+    rows: list[AblationRow] = []
     scripted = [p for p in cfg.policies if p != "ppo"]
     for object_ in cfg.objects:
         todo = {p for p in scripted if (object_, perception, frame, p, seed) not in have}
@@ -302,8 +328,8 @@ def _unit_rows(
 
 
 def _run_unit(
-    unit: tuple[str, str, int], *, cfg: AblationConfig, have: frozenset, out: Path
-) -> list[dict[str, Any]]:
+    unit: tuple[str, str, int], *, cfg: AblationConfig, have: frozenset[RowKey], out: Path
+) -> list[AblationRow]:
     """One sweep cell: the unit (perception, frame, seed) carries its seed."""
     return _unit_rows(cfg, *unit, have, out)
 
@@ -312,7 +338,7 @@ def run_ablation(
     cfg: AblationConfig,
     out: Path,
     json_path: Path,
-    previous: Sequence[dict[str, Any]] = (),
+    previous: Sequence[AblationRow] = (),
     progress: bool = True,
     workers: int = 1,
     ray: str | None = None,
@@ -328,7 +354,7 @@ def run_ablation(
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
     check_checkpoints(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = list(previous)
+    rows: list[AblationRow] = list(previous)
     have = frozenset(_key(r) for r in rows)
     t0 = time.perf_counter()
     units = [
@@ -338,7 +364,7 @@ def run_ablation(
         for seed in cfg.seeds
     ]
 
-    def collect(_index: int, new: list[dict[str, Any]]) -> None:
+    def collect(_index: int, new: list[AblationRow]) -> None:
         nonlocal rows
         keys = {_key(n) for n in new}
         rows = [r for r in rows if _key(r) not in keys] + new
@@ -365,20 +391,19 @@ def run_ablation(
 
 
 def _write_json(
-    path: Path, cfg: AblationConfig, rows: list[dict[str, Any]], seconds: float, complete: bool
+    path: Path, cfg: AblationConfig, rows: list[AblationRow], seconds: float, complete: bool
 ) -> dict[str, Any]:
     from ambigrasp.fileio import write_json_atomic
 
-    order = {
-        "object": list(cfg.objects),
-        "perception": list(PERCEPTIONS),
-        "action_frame": list(ACTION_FRAMES),
-        "policy": list(POLICIES),
-    }
+    def rank(values: Sequence[str], value: str) -> int:
+        return values.index(value) if value in values else len(values)
 
-    def sort_key(r: dict[str, Any]) -> tuple:
+    def sort_key(r: AblationRow) -> tuple[int, int, int, int, int]:
         return (
-            *(order[k].index(r[k]) if r[k] in order[k] else len(order[k]) for k in order),
+            rank(cfg.objects, r["object"]),
+            rank(PERCEPTIONS, r["perception"]),
+            rank(ACTION_FRAMES, r["action_frame"]),
+            rank(POLICIES, r["policy"]),
             r["seed"],
         )
 
@@ -399,7 +424,7 @@ def _cell(s: int, n: int) -> str:
     return f"{100 * s / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
 
 
-def markdown_table(rows: Sequence[dict[str, Any]], cfg: AblationConfig) -> str:
+def markdown_table(rows: Sequence[AblationRow], cfg: AblationConfig) -> str:
     """Success rate [95% Wilson CI] in percent, pooled over seeds, one row per arm."""
     pool = pooled(rows)
     n_seeds = len({r["seed"] for r in rows})
@@ -427,7 +452,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], cfg: AblationConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_ablation(rows: Sequence[dict[str, Any]], cfg: AblationConfig, path: Path) -> None:
+def plot_ablation(rows: Sequence[AblationRow], cfg: AblationConfig, path: Path) -> None:
     """Bars of the pooled success rate per arm with Wilson-interval error bars (PNG)."""
     import io
 

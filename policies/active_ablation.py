@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -113,17 +113,45 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [base + i for i in range(episodes)]
 
 
-def _rate_fields(prefix: str, successes: int, n: int) -> dict[str, Any]:
-    if n == 0:
-        return {f"{prefix}episodes": 0, f"{prefix}successes": 0, f"{prefix}success_rate": None}
-    return {
-        f"{prefix}episodes": n,
-        f"{prefix}successes": successes,
-        f"{prefix}success_rate": successes / n,
-    }
+class ActiveAblationRow(TypedDict):
+    """One result row: an entry of the JSON's ``results`` (a plain dict, written as is). The
+    ``hidden_*`` figures count the episodes whose first view hides what the task needs, the
+    ``shown_*`` ones the rest; a rate over no episode is None."""
+
+    object: str
+    task: str
+    perception: str
+    policy: str
+    seed: int
+    success_rate: float
+    mean_looks: float
+    """Extra views per episode."""
+    episodes: int
+    successes: int
+    ci95: list[float]
+    """[low, high] 95% Wilson interval of the success rate."""
+    looked_share: float
+    """Share of the episodes with at least one extra view."""
+    diverged: int
+    """Episodes whose physics diverged."""
+    hidden_episodes: int
+    hidden_successes: int
+    hidden_success_rate: float | None
+    hidden_mean_looks: float | None
+    shown_episodes: int
+    shown_successes: int
+    shown_success_rate: float | None
 
 
-def run_cell(cell: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
+RowKey = tuple[str, str, str, str, int]
+"""(object, task, perception, policy, seed): what identifies a row."""
+
+
+def _rate(successes: int, n: int) -> float | None:
+    return successes / n if n else None
+
+
+def run_cell(cell: tuple[str, str, str, str, int, int]) -> ActiveAblationRow:
     """One (object, task, perception, policy, seed, episodes) cell: its result row."""
     from ambigrasp.envs.active import ActiveGraspEnv
     from ambigrasp.policies.active import ActivePolicy, run_episode
@@ -140,13 +168,15 @@ def run_cell(cell: tuple[str, str, str, str, int, int]) -> dict[str, Any]:
 
 def _episodes_row(
     obj: str, task: str, perception: str, policy: str, seed: int, eps: list[dict[str, Any]]
-) -> dict[str, Any]:
+) -> ActiveAblationRow:
     n = len(eps)
     succ = sum(bool(e["success"]) for e in eps)
     hidden = [e for e in eps if e["first_view_hides_task"]]
     shown = [e for e in eps if not e["first_view_hides_task"]]
+    hidden_succ = sum(bool(e["success"]) for e in hidden)
+    shown_succ = sum(bool(e["success"]) for e in shown)
     lo, hi = wilson_interval(succ, n)
-    row: dict[str, Any] = {
+    return {
         "object": obj,
         "task": task,
         "perception": perception,
@@ -159,16 +189,19 @@ def _episodes_row(
         "ci95": [lo, hi],
         "looked_share": float(np.mean([e["looks"] > 0 for e in eps])),
         "diverged": sum(bool(e["diverged"]) for e in eps),
+        "hidden_episodes": len(hidden),
+        "hidden_successes": hidden_succ,
+        "hidden_success_rate": _rate(hidden_succ, len(hidden)),
+        "hidden_mean_looks": float(np.mean([e["looks"] for e in hidden])) if hidden else None,
+        "shown_episodes": len(shown),
+        "shown_successes": shown_succ,
+        "shown_success_rate": _rate(shown_succ, len(shown)),
     }
-    row.update(_rate_fields("hidden_", sum(bool(e["success"]) for e in hidden), len(hidden)))
-    row["hidden_mean_looks"] = float(np.mean([e["looks"] for e in hidden])) if hidden else None
-    row.update(_rate_fields("shown_", sum(bool(e["success"]) for e in shown), len(shown)))
-    return row
 
 
 def run_ppo_unit(
     unit: tuple[str, int, int, tuple[tuple[str, str], ...]], *, out: Path, ppo: dict[str, Any]
-) -> list[dict[str, Any]]:
+) -> list[ActiveAblationRow]:
     """The learned arm of one perception: train (or reuse) one policy on every case, then
     evaluate it per case on the ablation's episode seeds."""
     from ambigrasp.policies.active_train import (
@@ -192,7 +225,7 @@ def run_ppo_unit(
     ]
 
 
-def _key(row: dict[str, Any]) -> tuple:
+def _key(row: ActiveAblationRow) -> RowKey:
     return (row["object"], row["task"], row["perception"], row["policy"], row["seed"])
 
 
@@ -200,7 +233,7 @@ def run_active_ablation(
     cfg: ActiveAblationConfig,
     out: Path,
     json_path: Path,
-    previous: Sequence[dict[str, Any]] = (),
+    previous: Sequence[ActiveAblationRow] = (),
     progress: bool = True,
     workers: int = 1,
     ray: str | None = None,
@@ -214,7 +247,7 @@ def run_active_ablation(
         AblationConfig(preset=cfg.preset, objects=("cup",), perceptions=cfg.perceptions)
     )
     out.mkdir(parents=True, exist_ok=True)
-    rows = list(previous)
+    rows: list[ActiveAblationRow] = list(previous)
     have = {_key(r) for r in rows}
     cells = [
         (obj, task, perception, policy, cfg.seed, cfg.episodes)
@@ -231,7 +264,7 @@ def run_active_ablation(
     ]
     t0 = time.perf_counter()
 
-    def collect(_index: int, row: dict[str, Any]) -> None:
+    def collect(_index: int, row: ActiveAblationRow) -> None:
         rows.append(row)
         _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
 
@@ -250,7 +283,7 @@ def run_active_ablation(
     if ppo_units:
         done = {_key(r) for r in rows}
 
-        def collect_many(_index: int, new: list[dict[str, Any]]) -> None:
+        def collect_many(_index: int, new: list[ActiveAblationRow]) -> None:
             rows.extend(r for r in new if _key(r) not in done)
             _write_json(json_path, cfg, rows, time.perf_counter() - t0, complete=False)
 
@@ -277,13 +310,13 @@ def run_active_ablation(
 def _write_json(
     path: Path,
     cfg: ActiveAblationConfig,
-    rows: list[dict[str, Any]],
+    rows: list[ActiveAblationRow],
     seconds: float,
     complete: bool,
 ) -> dict[str, Any]:
     cases = list(cfg.cases)
 
-    def order(r: dict[str, Any]) -> tuple:
+    def order(r: ActiveAblationRow) -> tuple[int, int, int, int]:
         case = (r["object"], r["task"])
         return (
             cases.index(case) if case in cases else len(cases),
@@ -307,7 +340,7 @@ def _pct(x: float | None) -> str:
     return "—" if x is None else f"{100 * x:.0f}"
 
 
-def markdown_table(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig) -> str:
+def markdown_table(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig) -> str:
     """Per (object, task, perception): each policy's success %, looks per episode, and the
     success % on the episodes whose first view hides what the task needs."""
     by = {(r["object"], r["task"], r["perception"], r["policy"]): r for r in rows}
@@ -338,7 +371,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig) ->
     return "\n".join(lines) + "\n"
 
 
-def plot_active(rows: Sequence[dict[str, Any]], cfg: ActiveAblationConfig, path: Path) -> None:
+def plot_active(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig, path: Path) -> None:
     """Success per policy and perception for every (object, task), with Wilson intervals."""
     import io
 

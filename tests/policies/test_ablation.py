@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import typing
+from pathlib import Path
 
 import pytest
 
@@ -153,3 +155,39 @@ def test_parallel_workers_give_the_same_rows(tmp_path):
     assert len(serial["results"]) == 4  # 2 frames x 2 seeds
     with pytest.raises(ValueError, match="workers must be an int >= 1, got 0"):
         ablation.run_ablation(cfg, tmp_path / "c", tmp_path / "c.json", workers=0)
+
+
+def _schema(row_type) -> dict:
+    return typing.get_type_hints(row_type)
+
+
+def test_rows_are_their_typed_dicts_in_the_committed_json_order():
+    from ambigrasp.policies.active_ablation import ActiveAblationRow, _episodes_row
+
+    assert set(_schema(ablation.AblationRow)) == ROW_KEYS
+    row = ablation.make_row("box", "multi", "object", "ppo", 2, 3, 4)
+    assert list(row) == list(_schema(ablation.AblationRow))  # the JSON's key order
+    assert row["success_rate"] == 0.75 and row["successes"] == 3 and row["episodes"] == 4
+    lo, hi = row["ci95"]
+    assert isinstance(row["ci95"], list) and 0.0 < lo < 0.75 < hi < 1.0
+    eps = [
+        {"success": True, "first_view_hides_task": False, "looks": 0, "diverged": False},
+        {"success": False, "first_view_hides_task": False, "looks": 2, "diverged": True},
+    ]
+    active = _episodes_row("cup", "handle", "multi", "nbv", 0, eps)
+    assert list(active) == list(_schema(ActiveAblationRow))
+    assert active["hidden_episodes"] == 0 and active["hidden_successes"] == 0
+    assert active["hidden_success_rate"] is None and active["hidden_mean_looks"] is None
+    assert active["shown_success_rate"] == 0.5 and active["mean_looks"] == 1.0
+    assert active["looked_share"] == 0.5 and active["diverged"] == 1
+    hidden = {"success": True, "first_view_hides_task": True, "looks": 3, "diverged": False}
+    active = _episodes_row("cup", "handle", "multi", "nbv", 0, [*eps, hidden])
+    assert active["hidden_success_rate"] == 1.0 and active["hidden_mean_looks"] == 3.0
+    # The published results have exactly these keys, in this order.
+    results = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+    for name, row_type in (
+        ("ablation_full.json", ablation.AblationRow),
+        ("ablation_active_full.json", ActiveAblationRow),
+    ):
+        rows = json.loads((results / name).read_text())["results"]
+        assert rows and all(list(r) == list(_schema(row_type)) for r in rows), name
