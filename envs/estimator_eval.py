@@ -145,6 +145,7 @@ def score_view(
     class_id: int,
     index: int = 0,
     masks: tuple[np.ndarray, np.ndarray] | None = None,
+    density_concentration: float | None = None,
 ) -> ViewRecord:
     """Metrics of one single-object view.
 
@@ -159,6 +160,9 @@ def score_view(
         index: the sample index (recorded).
         masks: ``(mask_estimated, mask_true)`` boolean ``(H, W)`` renders for VSS; None while
             ``pose_set`` is None (VSS 0) or to skip VSS (NaN).
+        density_concentration: the mixture density's concentration cap for the log-likelihood
+            (the checkpoint's ``AnalysisConfig.density_concentration_of(class_id)``; None:
+            uncalibrated, see :func:`mode_mixture`).
     """
     j = _single_gt_index(sample, class_id)
     boxes = np.array([d.box_xyxy for d in detections]).reshape(-1, 4)
@@ -224,7 +228,7 @@ def score_view(
         axis_err_deg=axis_err,
         best_hyp_rot_err_deg=math.degrees(float(hyp.min())),
         spread_deg=math.degrees(float(hyp.mean())),
-        log_likelihood=mixture_log_likelihood(pose_set, eq),
+        log_likelihood=mixture_log_likelihood(pose_set, eq, density_concentration),
         rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
         num_modes=pose_set.num_modes,
         mode_score=float(pose_set.mode_scores[pose_set.best_mode]),
@@ -333,6 +337,7 @@ def iterate_views(
     obj = load_object(name)
     class_id = estimator.class_names.index(name)
     cfg = estimator.config
+    density_conc = cfg.analysis.density_concentration_of(class_id)
     sampler = SceneSampler(
         DatasetConfig(objects=(name,), image_size=cfg.image_size, max_objects=1, ground_truth=True)
     )
@@ -360,7 +365,7 @@ def iterate_views(
                     view.mask(name, ps.rotation, ps.translation_m, cam),
                     view.mask(name, s["quaternions"][j], t_gt, cam),
                 )
-            rec = score_view(obj, s, dets, ps, class_id, int(i), masks)
+            rec = score_view(obj, s, dets, ps, class_id, int(i), masks, density_conc)
             yield AnalysedView(s, dets, ps, rec)
     finally:
         sampler.close()

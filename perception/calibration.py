@@ -10,6 +10,7 @@ names and adds the render-test calibration that needs the scene).
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -20,14 +21,17 @@ from ambigrasp.perception.config import EstimatorConfig
 
 if TYPE_CHECKING:  # both import torch; calibration's own figures do not need it
     from ambigrasp.perception.data import SampleSequence
-    from ambigrasp.perception.inference import Estimator
+    from ambigrasp.perception.inference import Estimator, RawDetection
 
 __all__ = [
+    "DENSITY_CONCENTRATIONS",
     "SPLIT_LIMIT",
     "THRESHOLD_FLOOR",
     "ambiguity_statistics",
     "calibrate",
+    "calibrate_density",
     "calibrate_threshold",
+    "density_log_likelihoods",
 ]
 
 
@@ -64,16 +68,23 @@ def calibrate_threshold(sigma2: np.ndarray, labels: np.ndarray) -> tuple[float, 
     return best_t, best_acc
 
 
-def ambiguity_statistics(
+DENSITY_CONCENTRATIONS: tuple[float, ...] = (
+    *(100.0 * 2.0**k for k in range(-6, 3)),  # 1.5625, 3.125, ..., 100, 200, 400
+    900.0,
+)
+"""Candidates of ``AnalysisConfig.density_concentration``: a doubling grid of ``|z|`` from
+1.5625 (nearly uniform: what a single hypothesis on a symmetric object deserves) through 100
+(the fixed M = 1 value before calibration) to the fit's floor, 900 (about 2 deg of rotation
+std per axis)."""
+
+
+def _matched_detections(
     estimator: Estimator, data: SampleSequence, limit: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each ground-truth object's matched detection (IoU >= 0.5) in the first ``limit``
-    samples: sigma_2 of its hypotheses, its true ambiguity label, and its number of
-    mean-shift modes (the estimator's bandwidth)."""
+) -> Iterator[tuple[Mapping[str, Any], int, RawDetection]]:
+    """``(sample, object index j, detection)`` for each ground-truth object of the first
+    ``limit`` samples with a detection of its class at IoU >= 0.5 (the best-overlapping one)."""
     from ambigrasp.perception.metrics import iou  # scipy: imported when calibrating only
 
-    sig, lab, modes = [], [], []
-    bandwidth = estimator.config.analysis.meanshift_bandwidth
     for i in range(min(limit, len(data))):
         s = data[i]
         if "ambiguous" not in s:
@@ -87,11 +98,84 @@ def ambiguity_statistics(
                 continue
             ious = [float(iou(np.asarray(d.box_xyxy), s["boxes"][j])) for d in same]
             k = int(np.argmax(ious))
-            if ious[k] < 0.5:
-                continue
-            sig.append(float(singular_values(same[k].quaternions)[1]))
-            lab.append(bool(s["ambiguous"][j]))
-            modes.append(len(mean_shift(same[k].quaternions, bandwidth)[0]))
+            if ious[k] >= 0.5:
+                yield s, j, same[k]
+
+
+def density_log_likelihoods(
+    estimator: Estimator,
+    data: SampleSequence,
+    limit: int,
+    concentrations: Sequence[float] = DENSITY_CONCENTRATIONS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Class ids ``(N,)`` and log-likelihoods ``(N, len(concentrations))``: for each matched
+    detection (as in :func:`ambiguity_statistics`) analysed by the estimator (no mode check:
+    the mixture's modes do not depend on it), the mean log-density on SO(3) of the object's
+    equivalent true rotations under the pose set's mixture with each concentration cap
+    (:func:`~.evaluation.mixture_log_likelihoods`)."""
+    from ambigrasp.perception.evaluation import mixture_log_likelihoods
+
+    classes, logs = [], []
+    for s, j, det in _matched_detections(estimator, data, limit):
+        if "equivalent_quaternions" not in s:
+            raise ValueError(
+                "validation data lacks the equivalent true rotations (render val/test splits "
+                "with ground truth)"
+            )
+        a, b = (int(x) for x in s["equivalent_offsets"][j : j + 2])
+        eq = np.asarray(s["equivalent_quaternions"][a:b], dtype=np.float64)
+        eq = eq / np.linalg.norm(eq, axis=1, keepdims=True)
+        pose_set = estimator.analyze(det, s["K"])
+        classes.append(det.class_id)
+        logs.append(mixture_log_likelihoods(pose_set, eq, list(concentrations)))
+    shape = (len(logs), len(concentrations))
+    return np.asarray(classes, dtype=np.int64), np.asarray(logs, dtype=np.float64).reshape(shape)
+
+
+def calibrate_density(
+    class_ids: np.ndarray,
+    log_likelihoods: np.ndarray,
+    num_classes: int,
+    concentrations: Sequence[float] = DENSITY_CONCENTRATIONS,
+    default: float = 900.0,
+) -> tuple[tuple[float, ...], list[float | None]]:
+    """Per class, the concentration cap of best mean validation log-likelihood (a held-out
+    bandwidth choice); ``default`` for a class without views. Returns the caps and each
+    class's best mean log-likelihood (None without views)."""
+    ids = np.asarray(class_ids, dtype=np.int64)
+    ll = np.asarray(log_likelihoods, dtype=np.float64)
+    if ll.shape != (len(ids), len(concentrations)):
+        raise ValueError(
+            f"log_likelihoods has shape {ll.shape}; allowed: ({len(ids)}, {len(concentrations)})"
+            " (one row per class id, one column per concentration)"
+        )
+    caps: list[float] = []
+    best: list[float | None] = []
+    for c in range(num_classes):
+        rows = ll[ids == c]
+        if not len(rows):
+            caps.append(float(default))
+            best.append(None)
+            continue
+        mean = rows.mean(axis=0)
+        k = int(np.argmax(mean))
+        caps.append(float(concentrations[k]))
+        best.append(float(mean[k]))
+    return tuple(caps), best
+
+
+def ambiguity_statistics(
+    estimator: Estimator, data: SampleSequence, limit: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each ground-truth object's matched detection (IoU >= 0.5) in the first ``limit``
+    samples: sigma_2 of its hypotheses, its true ambiguity label, and its number of
+    mean-shift modes (the estimator's bandwidth)."""
+    sig, lab, modes = [], [], []
+    bandwidth = estimator.config.analysis.meanshift_bandwidth
+    for s, j, det in _matched_detections(estimator, data, limit):
+        sig.append(float(singular_values(det.quaternions)[1]))
+        lab.append(bool(s["ambiguous"][j]))
+        modes.append(len(mean_shift(det.quaternions, bandwidth)[0]))
     return np.asarray(sig), np.asarray(lab, dtype=bool), np.asarray(modes, dtype=np.int64)
 
 
@@ -118,11 +202,29 @@ def calibrate(
     split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
     cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)
     calibrated = cfg.with_analysis(ambiguity_threshold=threshold, cluster_unambiguous=cluster)
+    # The density's concentration cap per class; the grid holds the uncalibrated defaults (the
+    # fit's floor for M > 1, the fixed point Bingham's 100 for M = 1), reported beside it.
+    from ambigrasp.perception.evaluation import SINGLE_HYPOTHESIS_CONCENTRATION
+
+    default = 900.0 if estimator.num_hypotheses > 1 else SINGLE_HYPOTHESIS_CONCENTRATION
+    ids, ll = density_log_likelihoods(
+        estimator.replace(ambiguity_threshold=threshold, cluster_unambiguous=cluster), data, limit
+    )
+    caps, best = calibrate_density(ids, ll, cfg.num_classes, default=default)
+    calibrated = calibrated.with_analysis(density_concentration=caps)
+    column = DENSITY_CONCENTRATIONS.index(default)
+    uncalibrated = [
+        float(ll[ids == c, column].mean()) if (ids == c).any() else None
+        for c in range(cfg.num_classes)
+    ]
     metrics = {
         "ambiguity_threshold": threshold,
         "ambiguity_balanced_accuracy_val": bal_acc,
         "ambiguity_calibration_objects": int(len(sigma2)),
         "unambiguous_sets_split_val": split,
         "cluster_unambiguous": cluster,
+        "density_concentration": list(caps),
+        "density_log_likelihood_val": best,
+        "density_log_likelihood_val_uncalibrated": uncalibrated,
     }
     return calibrated, metrics

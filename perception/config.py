@@ -97,6 +97,14 @@ class AnalysisConfig:
     equivalence_threshold: float = DEFAULT_EQUIVALENCE_THRESHOLD
     """Render test: agreement of two modes' renders above which they give the same image
     (calibrated on validation renders with ground-truth labels, like ``ambiguity_threshold``)."""
+    density_concentration: tuple[float, ...] = ()
+    """Per class (index = class id): the sharpest Bingham concentration ``|z|`` of the pose
+    set's mixture density (``perception.evaluation.mode_mixture``: each mode's fitted ``Z``
+    is clipped to ``[-c, 0]``; for M = 1, the concentration of the one Bingham at the
+    estimate). Calibrated on validation views by the log-likelihood of the true rotations
+    (``perception.calibration.calibrate_density``): the ML fit to a mode's few, often
+    repeated, members describes their scatter, not the estimator's error. Empty: the fit's
+    own floor (|z| = 900) for M > 1 and 100 for M = 1."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
 
@@ -118,6 +126,15 @@ class AnalysisConfig:
             raise ValueError(
                 f"ambiguity_test={self.ambiguity_test!r}; allowed: {list(AMBIGUITY_TESTS)}"
             )
+        conc = self.density_concentration
+        if isinstance(conc, (str, bytes)) or not isinstance(conc, (tuple, list)):
+            raise ValueError(
+                f"density_concentration={conc!r}; allowed: a sequence of concentrations, one "
+                "per class, each in [1, 900]"
+            )
+        for c in conc:
+            check_range("density_concentration[...]", c, 1.0, 900.0)
+        object.__setattr__(self, "density_concentration", tuple(float(c) for c in conc))
         if not isinstance(self.extra, dict):
             raise ValueError(f"extra={self.extra!r}; allowed: a dict of JSON-serialisable notes")
         # Couplings between fields.
@@ -132,6 +149,17 @@ class AnalysisConfig:
                 f"{self.pre_nms_top_k!r} (NMS keeps at most the candidates it gets); allowed: "
                 "max_detections <= pre_nms_top_k"
             )
+
+    def density_concentration_of(self, class_id: int) -> float | None:
+        """``density_concentration`` of class ``class_id``; None when uncalibrated (empty)."""
+        if not self.density_concentration:
+            return None
+        if not 0 <= class_id < len(self.density_concentration):
+            raise ValueError(
+                f"class_id={class_id!r}; allowed: [0, {len(self.density_concentration) - 1}] "
+                "(density_concentration holds one value per class)"
+            )
+        return self.density_concentration[class_id]
 
     def replace(self, **changes: Any) -> AnalysisConfig:
         """A copy with ``changes`` applied (validated as a whole, so coupled fields change
@@ -309,6 +337,12 @@ class EstimatorConfig:
                 f"analysis={self.analysis!r}; allowed: an AnalysisConfig (or "
                 "AnalysisConfig.from_dict of a dict)"
             )
+        n_conc = len(self.analysis.density_concentration)
+        if n_conc and n_conc != self.num_classes:
+            raise ValueError(
+                f"analysis.density_concentration has {n_conc} entries; allowed: none "
+                f"(uncalibrated) or exactly num_classes={self.num_classes}"
+            )
 
     @property
     def strides(self) -> tuple[int, ...]:
@@ -425,6 +459,11 @@ class EstimatorConfig:
     def equivalence_threshold(self) -> float:
         """``analysis.equivalence_threshold``."""
         return self.analysis.equivalence_threshold
+
+    @property
+    def density_concentration(self) -> tuple[float, ...]:
+        """``analysis.density_concentration``."""
+        return self.analysis.density_concentration
 
     @property
     def extra(self) -> dict[str, Any]:

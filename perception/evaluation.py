@@ -39,6 +39,7 @@ __all__ = [
     "format_value",
     "markdown_table",
     "mixture_log_likelihood",
+    "mixture_log_likelihoods",
     "mode_mixture",
     "per_object_markdown",
     "reliability_bins",
@@ -106,26 +107,52 @@ def symmetric_rotation_errors(
     return angles.min(axis=1)
 
 
-def mode_mixture(pose_set: PoseSet) -> list[tuple[float, Bingham]]:
+def mode_mixture(
+    pose_set: PoseSet, max_concentration: float | None = None
+) -> list[tuple[float, Bingham]]:
     """Bingham mixture over a pose set's modes: ``[(weight, Bingham)]``, weights summing to 1.
 
     Each mode's Bingham is the maximum-likelihood fit to its member hypotheses
     (:func:`~ambigrasp.perception.bingham.fit_bingham`, concentrations floored at -900; a
-    one-member mode is that floor, built directly). With a
-    single hypothesis (M = 1) there is no spread to fit: a fixed isotropic Bingham of
-    concentration :data:`SINGLE_HYPOTHESIS_CONCENTRATION` sits at the robust rotation.
+    one-member mode is that floor, built directly), its concentrations then clipped to
+    ``[-max_concentration, 0]``: the fit describes the members' scatter, which for a few
+    (possibly repeated, see ``pose_stage.resample_slots``) hypotheses is far sharper than the
+    estimator's error, so the checkpoint calibrates this cap on validation views
+    (``AnalysisConfig.density_concentration``, :func:`~.calibration.calibrate_density`).
+    With a single hypothesis (M = 1) there is no spread to fit: an isotropic Bingham of
+    concentration ``max_concentration`` (default :data:`SINGLE_HYPOTHESIS_CONCENTRATION`) sits
+    at the robust rotation. ``None``: no cap (900) for M > 1.
     """
+    if max_concentration is not None:
+        _check_concentration(max_concentration)
     if pose_set.num_hypotheses == 1:
-        return [(1.0, _point_bingham(pose_set.rotation, SINGLE_HYPOTHESIS_CONCENTRATION))]
+        c = SINGLE_HYPOTHESIS_CONCENTRATION if max_concentration is None else max_concentration
+        return [(1.0, _point_bingham(pose_set.rotation, c))]
+    cap = -Z_FLOOR if max_concentration is None else float(max_concentration)
     mixture = []
     for k in range(pose_set.num_modes):
         members = pose_set.hypotheses[pose_set.mode_labels == k]
-        if len(members) == 1:
-            # The ML fit of one point hits the floor on every axis; skip the optimiser.
-            mixture.append((float(pose_set.mode_weights[k]), _point_bingham(members[0], -Z_FLOOR)))
+        weight = float(pose_set.mode_weights[k])
+        if len(members) == 1 or np.allclose(np.abs(members @ members[0]), 1.0, atol=1e-12):
+            # One point (or one repeated): the ML fit hits the floor on every axis.
+            mixture.append((weight, _point_bingham(members[0], cap)))
         else:
-            mixture.append((float(pose_set.mode_weights[k]), fit_bingham(members)))
+            mixture.append((weight, _capped(fit_bingham(members), cap)))
     return mixture
+
+
+def _check_concentration(c: float) -> None:
+    """ValueError unless ``c`` is a Bingham concentration ``|z|`` in [1, 900]."""
+    if isinstance(c, bool) or not isinstance(c, (int, float, np.floating)) or not 1 <= c <= 900:
+        raise ValueError(f"max_concentration={c!r}; allowed: a number in [1, {-Z_FLOOR:g}]")
+
+
+def _capped(bingham: Bingham, max_concentration: float) -> Bingham:
+    """``bingham`` with its concentrations clipped to ``[-max_concentration, 0]`` (same axes)."""
+    z = np.maximum(bingham.Z, -float(max_concentration))
+    if np.array_equal(z, bingham.Z):
+        return bingham
+    return Bingham(M=bingham.M, Z=z)
 
 
 @functools.cache
@@ -143,23 +170,45 @@ def _point_bingham(q: np.ndarray, concentration: float) -> Bingham:
     )
 
 
-def mixture_log_likelihood(pose_set: PoseSet, rotations: np.ndarray) -> float:
-    """Mean log-density on SO(3) of ``rotations (G, 4)`` under the pose set's mode mixture.
+def mixture_log_likelihood(
+    pose_set: PoseSet, rotations: np.ndarray, max_concentration: float | None = None
+) -> float:
+    """Mean log-density on SO(3) of ``rotations (G, 4)`` under the pose set's mode mixture
+    (:func:`mode_mixture` with ``max_concentration``, the checkpoint's calibrated
+    ``AnalysisConfig.density_concentration`` of the class).
 
     The density is :func:`mode_mixture` (on S^3) times 2, i.e. with respect to SO(3) of
     volume pi^2, so a uniform density scores -log(pi^2) = -2.29 (Implicit-PDF's convention).
     Pass all of a view's equivalent ground-truth rotations to score a density that should
     cover every one of them (Implicit-PDF's SYMSOL protocol), or the annotated pose alone.
     """
+    return float(mixture_log_likelihoods(pose_set, rotations, [max_concentration])[0])
+
+
+def mixture_log_likelihoods(
+    pose_set: PoseSet, rotations: np.ndarray, concentrations: Sequence[float | None]
+) -> np.ndarray:
+    """:func:`mixture_log_likelihood` for each of ``concentrations`` (the calibration's grid),
+    fitting the modes once; returns ``(len(concentrations),)``."""
     g = np.asarray(rotations, dtype=np.float64).reshape(-1, 4)
-    logs = []
-    for weight, bing in mode_mixture(pose_set):
-        if weight > 0:
-            logs.append(math.log(weight) + bing.log_pdf(g))
-    stacked = np.stack(logs)
-    top = stacked.max(axis=0)
-    log_mix = top + np.log(np.exp(stacked - top).sum(axis=0))
-    return float(np.mean(log_mix) + _LOG_SO3_FROM_S3)
+    for c in concentrations:
+        if c is not None:
+            _check_concentration(c)
+    if pose_set.num_hypotheses == 1:
+        mixtures = [mode_mixture(pose_set, c) for c in concentrations]
+    else:
+        base = mode_mixture(pose_set)
+        mixtures = [
+            base if c is None else [(w, _capped(b, c)) for w, b in base] for c in concentrations
+        ]
+    out = []
+    for mixture in mixtures:
+        logs = [math.log(w) + b.log_pdf(g) for w, b in mixture if w > 0]
+        stacked = np.stack(logs)
+        top = stacked.max(axis=0)
+        log_mix = top + np.log(np.exp(stacked - top).sum(axis=0))
+        out.append(float(np.mean(log_mix) + _LOG_SO3_FROM_S3))
+    return np.asarray(out)
 
 
 def axis_error_deg(axis_pred: np.ndarray, axis_gt: np.ndarray) -> float:

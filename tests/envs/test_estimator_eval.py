@@ -433,7 +433,10 @@ def test_moved_names_stay_importable_from_envs() -> None:
     from ambigrasp.envs import estimator_eval, estimator_training
     from ambigrasp.perception import calibration, evaluation
 
+    # The names that moved (names added to perception since are not re-exported).
+    added = {"mixture_log_likelihoods", "DENSITY_CONCENTRATIONS", "calibrate_density"}
+    added |= {"density_log_likelihoods"}
     for module, home in ((estimator_eval, evaluation), (estimator_training, calibration)):
-        for name in home.__all__:
+        for name in set(home.__all__) - added:
             assert getattr(module, name) is getattr(home, name), name
-    assert set(evaluation.__all__) <= set(estimator_eval.__all__)
+    assert set(evaluation.__all__) - added <= set(estimator_eval.__all__)

@@ -181,7 +181,7 @@ def test_inference_fields_is_a_deprecated_alias() -> None:
     with pytest.warns(DeprecationWarning, match="use ambigrasp.perception.config.ANALYSIS_FIELDS"):
         fields = inference.INFERENCE_FIELDS
     assert fields == frozenset(ANALYSIS_FIELDS)
-    assert fields == {
+    assert fields >= {
         "score_threshold",
         "nms_iou",
         "pre_nms_top_k",
@@ -193,7 +193,7 @@ def test_inference_fields_is_a_deprecated_alias() -> None:
         "ambiguity_test",
         "equivalence_threshold",
         "extra",
-    }  # the names the constant held before the split
+    }  # the names the constant held before the split (new analysis fields join it)
     assert "INFERENCE_FIELDS" not in inference.__all__
     with pytest.raises(AttributeError, match="has no attribute 'nope'"):
         _ = inference.nope

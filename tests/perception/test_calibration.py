@@ -9,7 +9,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from ambigrasp.perception.calibration import calibrate, calibrate_threshold
+from ambigrasp.perception.calibration import (
+    DENSITY_CONCENTRATIONS,
+    calibrate,
+    calibrate_density,
+    calibrate_threshold,
+)
 
 
 def test_calibration_separates_the_classes():
@@ -53,17 +58,54 @@ class _FakeEstimator:
 
     def detect(self, image: _Image, K: Any = None) -> list[list[SimpleNamespace]]:
         q = image.hypotheses
-        return [[SimpleNamespace(class_id=0, box_xyxy=[10.0, 10.0, 50.0, 50.0], quaternions=q)]]
+        box = [10.0, 10.0, 50.0, 50.0]
+        det = SimpleNamespace(
+            class_id=0,
+            box_xyxy=box,
+            quaternions=q,
+            depths_m=np.full(len(q), 0.5),
+            center_px=np.array([30.0, 30.0]),
+            score=0.9,
+        )
+        return [[det]]
+
+    def replace(self, **changes: Any) -> _FakeEstimator:
+        other = _FakeEstimator(self.num_hypotheses)
+        other.config = self.config.with_analysis(**changes)
+        return other
+
+    def analyze(self, det: SimpleNamespace, K: Any, mode_scorer: Any = None) -> Any:
+        from ambigrasp.perception.poseset import analyze_hypotheses
+
+        a = self.config.analysis
+        return analyze_hypotheses(
+            det.quaternions,
+            det.depths_m,
+            det.center_px,
+            K,
+            threshold=a.ambiguity_threshold,
+            bandwidth=a.meanshift_bandwidth,
+            class_id=det.class_id,
+            score=det.score,
+            box_xyxy=det.box_xyxy,
+            cluster_unambiguous=a.cluster_unambiguous,
+        )
 
 
-def _sample(q: np.ndarray, ambiguous: bool) -> dict[str, object]:
+_IDENTITY = np.array([[1.0, 0.0, 0.0, 0.0]])
+
+
+def _sample(q: np.ndarray, ambiguous: bool, truth: np.ndarray = _IDENTITY) -> dict[str, object]:
     image = np.zeros((8, 8, 3), dtype=np.uint8).view(_Image)
     image.hypotheses = q
     return {
         "image": image,
+        "K": np.array([[100.0, 0.0, 32.0], [0.0, 100.0, 32.0], [0.0, 0.0, 1.0]]),
         "classes": np.array([0]),
         "boxes": np.array([[10.0, 10.0, 50.0, 50.0]]),
         "ambiguous": np.array([ambiguous]),
+        "equivalent_quaternions": truth,
+        "equivalent_offsets": np.array([0, len(truth)]),
     }
 
 
@@ -100,3 +142,34 @@ def test_calibrate_sets_cluster_unambiguous_only_when_unambiguous_sets_split() -
     cfg, fig = calibrate(_FakeEstimator(1), single, limit=100)
     assert cfg.cluster_unambiguous is False and np.isnan(fig["ambiguity_balanced_accuracy_val"])
     assert cfg.ambiguity_threshold == 0.2
+
+
+def test_density_calibration_picks_the_best_held_out_concentration_per_class() -> None:
+    grid = (25.0, 100.0, 900.0)
+    ll = np.array([[1.0, 2.0, 0.5], [1.2, 1.8, 0.1], [0.0, 1.0, 3.0]])
+    caps, best = calibrate_density(np.array([0, 0, 2]), ll, 4, grid, default=900.0)
+    # class 0: mean (1.1, 1.9, 0.3) -> 100; class 2: 900; classes 1 and 3 have no views.
+    assert caps == (100.0, 900.0, 900.0, 900.0)
+    assert best[0] == pytest.approx(1.9) and best[2] == pytest.approx(3.0)
+    assert best[1] is None and best[3] is None
+    with pytest.raises(ValueError, match="one column per concentration"):
+        calibrate_density(np.array([0]), np.zeros((1, 2)), 1, grid)
+
+
+def test_calibrate_widens_a_density_sharper_than_the_error() -> None:
+    """Repeated hypotheses (a resampled slot) 8 deg off the truth: the uncapped ML fit is the
+    sharpest Bingham (|z| = 900) and scores the truth far below what a calibrated, wider one
+    does; hypotheses exactly at the truth keep the sharpest."""
+    from ambigrasp.perception.rotations import axis_angle_to_quat
+
+    off = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), np.deg2rad(8.0))
+    views = [_sample(np.tile(off, (8, 1)), False) for _ in range(4)]
+    cfg, fig = calibrate(_FakeEstimator(8), views, limit=100)
+    (cap,) = cfg.analysis.density_concentration
+    assert cap < 900.0 and cap in DENSITY_CONCENTRATIONS
+    assert fig["density_concentration"] == [cap]
+    gain = fig["density_log_likelihood_val"][0] - fig["density_log_likelihood_val_uncalibrated"][0]
+    assert gain > 1.0
+    exact = [_sample(np.tile(_IDENTITY, (8, 1)), False) for _ in range(4)]
+    cfg, _ = calibrate(_FakeEstimator(8), exact, limit=100)
+    assert cfg.analysis.density_concentration == (900.0,)

@@ -22,6 +22,8 @@ from ambigrasp.perception.evaluation import (
     format_value,
     markdown_table,
     mixture_log_likelihood,
+    mixture_log_likelihoods,
+    mode_mixture,
     per_object_markdown,
     sigma2_roc_auc,
     symmetric_rotation_errors,
@@ -214,3 +216,31 @@ def test_markdown_report() -> None:
     assert header.startswith("| Object | ADI [%] | VSS [%] |")
     assert row.startswith("| box | 50.0 | 50.0 | 50.0 |") and row.endswith("| 2 |")
     assert rule.count("---") == header.count("|") - 1
+
+
+def test_concentration_cap_widens_the_modes_and_never_sharpens_them(
+    rng: np.random.Generator,
+) -> None:
+    """``max_concentration`` clips each mode's fitted concentrations (the calibrated density):
+    a truth 12 deg off a repeated hypothesis scores higher under a wider cap; a cap
+    above the fit changes nothing; M = 1 uses the cap as its one Bingham's concentration."""
+    off = quat_multiply(axis_angle_to_quat(np.array([0.0, 1.0, 0.0]), math.radians(12.0)), _Q_GT)
+    repeated = analyze_hypotheses(np.tile(off, (10, 1)), np.full(10, _DEPTH_M), _CENTER, _K)
+    sharp = mixture_log_likelihood(repeated, _Q_GT[None])
+    wide = mixture_log_likelihood(repeated, _Q_GT[None], 100.0)
+    assert sharp == pytest.approx(mixture_log_likelihood(repeated, _Q_GT[None], 900.0))
+    assert wide > sharp + 1.0
+    grid = mixture_log_likelihoods(repeated, _Q_GT[None], [None, 100.0, 900.0])
+    np.testing.assert_allclose(grid, [sharp, wide, sharp], rtol=1e-12)
+    jitter = axis_angle_to_quat(rng.normal(size=(20, 3)), rng.uniform(0.2, 0.3, size=20))
+    spread = analyze_hypotheses(quat_multiply(jitter, _Q_GT), np.full(20, _DEPTH_M), _CENTER, _K)
+    ((_, fitted),) = mode_mixture(spread)
+    assert -fitted.Z[0] < 800.0  # a real spread: the cap at 900 does not bind
+    assert mixture_log_likelihood(spread, off[None], 900.0) == pytest.approx(
+        mixture_log_likelihood(spread, off[None])
+    )
+    single = analyze_hypotheses(_Q_GT[None], [_DEPTH_M], _CENTER, _K)
+    expected = math.log(2.0) - math.log(normalization_constant([-40.0] * 3))
+    assert mixture_log_likelihood(single, _Q_GT[None], 40.0) == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(ValueError, match="max_concentration"):
+        mixture_log_likelihood(single, _Q_GT[None], 0.5)
