@@ -22,11 +22,14 @@ import platform
 import resource
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ambigrasp.perception.benchmark import median_ms
+
+if TYPE_CHECKING:
+    from ambigrasp.perception.inference import Estimator
 
 TARGETS: dict[str, tuple[str, float]] = {
     "perception_ms_per_frame": ("<=", 15.0),
@@ -107,7 +110,7 @@ def _median_rate(fn: Callable[[], int], repeats: int, warmup: int = 1) -> float:
     return float(np.median(rates))
 
 
-def _estimator(kind: str):
+def _estimator(kind: str) -> tuple[Estimator, bool]:
     """The shipped estimator of ``kind``, or an untrained one of the same shape."""
     from ambigrasp.envs.estimator_perception import shipped_checkpoint
     from ambigrasp.envs.objects import OBJECT_NAMES
@@ -266,10 +269,15 @@ def bench_perception(quick: bool) -> dict[str, float]:
     env = GraspEnv(object="box", ground_truth=False)
     env.reset(seed=0)
     image = env.last_image
+    assert image is not None  # reset() rendered the perception camera
     trained = {}
     for kind, key in (("single", "estimator_ms_m1"), ("multi", "estimator_ms_m30")):
         est, trained[kind] = _estimator(kind)
-        out[key] = median_ms(lambda est=est: est.detect(image, env.renderer.K), reps)
+
+        def detect(est: Estimator = est) -> object:
+            return est.detect(image, env.renderer.K)
+
+        out[key] = median_ms(detect, reps)
     analysis = run_analysis_benchmark(quick=quick)
     out["analysis_ms_m30"] = analysis["analysis_ms_m30"]
     out["meanshift_speedup_vs_sklearn"] = analysis["meanshift_speedup_vs_sklearn"]

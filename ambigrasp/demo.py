@@ -77,12 +77,14 @@ def run_demo(
         viewer = SceneRenderer(env.scene.model, "overview", 256, 256)
         try:
             obs, info = env.reset(seed=seed + i)
+            image = env.last_image
+            assert image is not None  # reset() rendered the perception camera
             ps = env.pose_set
             cam = env.renderer.camera_pose(env.scene.data)
             truth = env.scene.object_pose(name)
-            overlay = draw_pose_set(env.last_image, ps, env.renderer.K, cam, scale=4, truth=truth)
+            overlay = draw_pose_set(image, ps, env.renderer.K, cam, scale=4, truth=truth)
             _save_png(out_dir / f"{name}_hypotheses.png", overlay)
-            _save_png(out_dir / f"{name}_camera.png", env.last_image)
+            _save_png(out_dir / f"{name}_camera.png", image)
             record: dict[str, Any] = {
                 "gt_ambiguous": bool(info.get("gt_ambiguous", False)),
                 "detected": ps is not None,
@@ -137,6 +139,7 @@ def _bingham_png(path: Path, env: GraspEnv, name: str) -> None:
     from ambigrasp.perception.plotting import plot_bingham
 
     ps = env.pose_set
+    assert ps is not None  # the demo draws it for a detection only
     truth = env.scene.object_pose(name)[1]
     plot_bingham(
         np.asarray(ps.hypotheses),

@@ -115,6 +115,8 @@ class PerceivedObjectEnv(gym.Env):
     }
     _fixed_kwargs: ClassVar[frozenset[str]] = frozenset()
     """Kwargs of a parent's constructor that this class sets itself (callers may not)."""
+    action_space: gym.spaces.Box
+    """Every env's actions are a Box (its ``__init__`` sets it): ``shape``, ``low``, ``high``."""
     _init_kwargs: dict[str, Any]
     _pose_set: PoseSet | None
     _truth: ViewGroundTruth | None
@@ -329,29 +331,30 @@ class PerceivedObjectEnv(gym.Env):
     # ---------------------------------------------------------- perception
     def _perceive(self, at_rest: bool = True) -> None:
         """Perceive; ``at_rest``: the object lies on the table (reset, after a resettle)."""
-        sc = self.scene
+        sc, name = self.scene, self._object
+        assert name is not None  # _begin_episode picks the object before perceiving
         sc.forward()
         image = self.renderer.rgb(sc.data)
         self._last_image = image
         cam = self.renderer.camera_pose(sc.data)
         K = self.renderer.K
         self._truth = (
-            view_ground_truth(sc, self.renderer, self._object)
-            if self.compute_ground_truth
-            else None
+            view_ground_truth(sc, self.renderer, name) if self.compute_ground_truth else None
         )
         if self._perceiver is None:
-            t, q = sc.object_pose(self._object)
-            cls = self.class_names.index(self._object)
+            t, q = sc.object_pose(name)
+            cls = self.class_names.index(name)
             self._pose_set = oracle_pose_set(cls, t, q, cam, K, self._truth)
         else:
             support = sc.table_top_z if self.support_plane and at_rest else None
-            self._pose_set = self._perceiver.perceive(image, K, cam, self._object, support)
+            self._pose_set = self._perceiver.perceive(image, K, cam, name, support)
 
     def _info(self) -> dict[str, Any]:
-        t, q = self.scene.object_pose(self._object)
+        name = self._object
+        assert name is not None  # infos follow reset(), which picks the object
+        t, q = self.scene.object_pose(name)
         info: dict[str, Any] = {
-            "object": self._object,
+            "object": name,
             "object_position_m": t,
             "object_quat_wxyz": q,
             "perception": self.perception,
@@ -412,6 +415,8 @@ class PerceivedObjectEnv(gym.Env):
         return self._object
 
     def true_rotation(self) -> np.ndarray:
+        if self._object is None:
+            raise RuntimeError("call reset() before true_rotation()")
         return quat_to_matrix(self.scene.object_pose(self._object)[1])
 
 

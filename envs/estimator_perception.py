@@ -31,7 +31,7 @@ from ambigrasp.perception.rotations import quat_to_matrix
 from ambigrasp.perception.verify import ContourVerifier
 
 if TYPE_CHECKING:
-    from ambigrasp.envs.grasp import GraspEnv
+    from ambigrasp.envs.base import PerceivedObjectEnv
     from ambigrasp.envs.perception_modes import PerceptionConfig
     from ambigrasp.perception.inference import Estimator, RawDetection
 
@@ -162,7 +162,7 @@ class EstimatorPerceiver:
     def __init__(
         self,
         estimator: Estimator,
-        env: GraspEnv,
+        env: PerceivedObjectEnv,
         verify_modes: bool = True,
         max_verified_modes: int = 4,
         min_score: float = DEFAULT_MIN_SCORE,
@@ -213,7 +213,7 @@ class EstimatorPerceiver:
             )
 
     @classmethod
-    def from_config(cls, config: PerceptionConfig, env: GraspEnv) -> EstimatorPerceiver:
+    def from_config(cls, config: PerceptionConfig, env: PerceivedObjectEnv) -> EstimatorPerceiver:
         """The perceiver of an env's :class:`~.perception_modes.PerceptionConfig`."""
         return cls.from_mode(
             config.mode,
@@ -229,7 +229,7 @@ class EstimatorPerceiver:
         cls,
         mode: str,
         checkpoint: str | None,
-        env: GraspEnv,
+        env: PerceivedObjectEnv,
         mode_check: str | None = None,
         refine: bool = False,
         device: str = "cpu",

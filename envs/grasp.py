@@ -286,6 +286,7 @@ class GraspEnv(PerceivedObjectEnv):
         self._frame_callback = frame_callback
         sc = self.scene
         name = self._object
+        assert name is not None  # grasps are executed in steps, after reset()
         start_z = sc.object_pose(name)[0][2]
         tcp = np.asarray(grasp.position_m, dtype=np.float64)
         yaw = float(grasp.yaw_rad)

@@ -122,7 +122,10 @@ def split_observation(vector: np.ndarray) -> dict[str, np.ndarray]:
 
 def _vector_bounds(class_names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Low and high bounds of the ``observation`` vector, slice by slice."""
-    perceived = observation_space(class_names)
+    perceived: dict[str, spaces.Box] = {}
+    for key, space in observation_space(class_names).items():
+        assert isinstance(space, spaces.Box)  # the perceived observation holds Boxes only
+        perceived[key] = space
     p, v = _POS_BOUND_M, _VEL_BOUND
     ranges: dict[str, tuple[Any, Any]] = {
         "tcp_position_m": (-p, p),
@@ -211,6 +214,7 @@ class LiftEnv(PerceivedObjectEnv):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._steps = 0
         self._begin_episode(seed, options)
+        assert self._object is not None  # _begin_episode picked it
         self._obj_qpos_adr = self.scene.handles[self._object].qpos_adr
         self._cache_perception()
         xy = self._perceived_pos[:2] if self._pose_set is not None else np.zeros(2)
@@ -260,6 +264,7 @@ class LiftEnv(PerceivedObjectEnv):
         reset)."""
         if obs is None:
             obs = self._observation()
+        assert self._object is not None  # observations follow reset(), which picks the object
         dist = float(goal_distance(obs["achieved_goal"], obs["desired_goal"]))
         return TaskOutcome(
             success=dist < self.distance_threshold_m,

@@ -88,10 +88,12 @@ def pose_set_observation(pose_set: PoseSet | None, num_classes: int) -> dict[str
     obs["pose"][:] = _pose7(pose_set.translation_m, pose_set.rotation)
     k = min(len(pose_set.modes), MAX_MODES)
     order = np.argsort(-np.asarray(pose_set.mode_weights), kind="stable")[:k]
+    mode_scores = pose_set.mode_scores
+    assert mode_scores is not None  # PoseSet fills it on construction (NaN: not checked)
     for slot, j in enumerate(order):
         obs["modes"][slot] = _pose7(pose_set.mode_translations_m[j], pose_set.modes[j])
         obs["mode_weights"][slot] = float(pose_set.mode_weights[j])
-        score = float(pose_set.mode_scores[j])
+        score = float(mode_scores[j])
         obs["mode_scores"][slot] = float(np.clip(score, 0.0, 1.0)) if np.isfinite(score) else 0.0
     amb = obs["ambiguity"]
     amb[0] = float(pose_set.ambiguous)

@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypedDict
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import gymnasium as gym
 import numpy as np
@@ -41,8 +41,12 @@ from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
 from ambigrasp.policies.evaluate import run_episode, success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
-PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
-ACTION_FRAMES: tuple[str, ...] = ("world", "object")
+if TYPE_CHECKING:
+    from ambigrasp.envs.grasp import ActionFrame
+    from ambigrasp.envs.perception_modes import PerceptionMode
+
+PERCEPTIONS: tuple[PerceptionMode, ...] = ("oracle", "single", "multi")
+ACTION_FRAMES: tuple[ActionFrame, ...] = ("world", "object")
 POLICIES: tuple[str, ...] = ("scripted-naive", "scripted-aware", "ppo")
 ENV_ID = "ambigrasp/Grasp-v0"
 _EPISODE_SEED_BASE = 1_000_000
@@ -70,8 +74,8 @@ class AblationConfig:
 
     preset: str
     objects: tuple[str, ...]
-    perceptions: tuple[str, ...] = PERCEPTIONS
-    action_frames: tuple[str, ...] = ACTION_FRAMES
+    perceptions: tuple[PerceptionMode, ...] = PERCEPTIONS
+    action_frames: tuple[ActionFrame, ...] = ACTION_FRAMES
     policies: tuple[str, ...] = POLICIES
     seeds: tuple[int, ...] = (0, 1, 2)
     episodes: int = 5
@@ -263,7 +267,7 @@ def _scripted_rows(
 
 
 def _ppo_rows(
-    cfg: AblationConfig, perception: str, frame: str, seed: int, out: Path
+    cfg: AblationConfig, perception: PerceptionMode, frame: ActionFrame, seed: int, out: Path
 ) -> list[AblationRow]:
     """Train one PPO policy on every object, then evaluate it per object."""
     from ambigrasp.policies.train import PolicyTrainConfig, train
@@ -306,8 +310,8 @@ def _ppo_rows(
 
 def _unit_rows(
     cfg: AblationConfig,
-    perception: str,
-    frame: str,
+    perception: PerceptionMode,
+    frame: ActionFrame,
     seed: int,
     have: frozenset[RowKey],
     out: Path,
@@ -328,7 +332,11 @@ def _unit_rows(
 
 
 def _run_unit(
-    unit: tuple[str, str, int], *, cfg: AblationConfig, have: frozenset[RowKey], out: Path
+    unit: tuple[PerceptionMode, ActionFrame, int],
+    *,
+    cfg: AblationConfig,
+    have: frozenset[RowKey],
+    out: Path,
 ) -> list[AblationRow]:
     """One sweep cell: the unit (perception, frame, seed) carries its seed."""
     return _unit_rows(cfg, *unit, have, out)

@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypedDict
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
@@ -37,8 +37,11 @@ from ambigrasp.fileio import write_bytes_atomic, write_json_atomic, write_text_a
 from ambigrasp.policies.evaluate import success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
+if TYPE_CHECKING:
+    from ambigrasp.envs.perception_modes import PerceptionMode
+
 ENV_ID = "ambigrasp/ActiveGrasp-v0"
-PERCEPTIONS: tuple[str, ...] = ("oracle", "single", "multi")
+PERCEPTIONS: tuple[PerceptionMode, ...] = ("oracle", "single", "multi")
 POLICIES: tuple[str, ...] = ("commit", "random-look", "nbv", "ppo")
 SCRIPTED: tuple[str, ...] = ("commit", "random-look", "nbv")
 CASES: tuple[tuple[str, str], ...] = (
@@ -68,7 +71,7 @@ class ActiveAblationConfig:
     seed: int = 0
     episodes: int = 10
     cases: tuple[tuple[str, str], ...] = CASES
-    perceptions: tuple[str, ...] = PERCEPTIONS
+    perceptions: tuple[PerceptionMode, ...] = PERCEPTIONS
     policies: tuple[str, ...] = POLICIES
     ppo: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Settings of the learned arm (:class:`~ambigrasp.policies.active_train.ActivePPOConfig`

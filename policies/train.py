@@ -44,9 +44,11 @@ from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from ambigrasp.envs.grasp import ActionFrame, RewardType
@@ -498,14 +500,15 @@ def build_model(cfg: PolicyTrainConfig, env: VecEnv, tensorboard_log: str | None
             f"{sorted(getattr(env.observation_space, 'spaces', {}))}"
         )
     if cfg.algo == "ppo":
-        return ALGORITHMS["ppo"](
+        # resolved() filled every hyperparameter; the fields' types still say "or None".
+        ppo_kwargs: dict[str, Any] = dict(
             n_steps=cfg.n_steps,
             n_epochs=cfg.n_epochs,
             gae_lambda=cfg.gae_lambda,
             ent_coef=cfg.ent_coef,
             clip_range=cfg.clip_range,
-            **common,
         )
+        return PPO(**ppo_kwargs, **common)
     sac_kwargs: dict[str, Any] = dict(
         buffer_size=cfg.buffer_size,
         learning_starts=cfg.learning_starts,
@@ -520,7 +523,7 @@ def build_model(cfg: PolicyTrainConfig, env: VecEnv, tensorboard_log: str | None
         sac_kwargs["replay_buffer_kwargs"] = dict(
             n_sampled_goal=cfg.her_goals, goal_selection_strategy=cfg.her_strategy
         )
-    return ALGORITHMS["sac"](**sac_kwargs, **common)
+    return SAC(**sac_kwargs, **common)
 
 
 # -------------------------------------------------------------- checkpoints
@@ -552,7 +555,8 @@ def _load_for_resume(cfg: PolicyTrainConfig, ckpt: Path, steps: int, env: VecEnv
         ckpt, env=env, device="cpu", custom_objects=custom_objects(cfg.learning_rate)
     )
     buffer = ckpt.with_name(f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl")
-    if cfg.algo == "sac" and buffer.is_file():
+    # Off-policy algorithms (SAC) keep a replay buffer beside the checkpoint.
+    if isinstance(model, OffPolicyAlgorithm) and buffer.is_file():
         model.load_replay_buffer(buffer)
     return model
 

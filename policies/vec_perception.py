@@ -223,8 +223,8 @@ class _BatchedVecEnv(SubprocVecEnv):
         self.closed = False
         self.service = DetectionService()
         hub = _Hub(conns, sequential, self.service)
-        self.remotes = [_HubRemote(hub, i) for i in range(len(conns))]  # type: ignore[assignment]
-        self.processes = list(workers)  # type: ignore[arg-type]
+        self.remotes = [_HubRemote(hub, i) for i in range(len(conns))]
+        self.processes = list(workers)
         self.remotes[0].send(("get_spaces", None))
         observation_space, action_space = self.remotes[0].recv()
         VecEnv.__init__(self, len(conns), observation_space, action_space)
