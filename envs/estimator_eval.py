@@ -40,10 +40,10 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -82,6 +82,9 @@ from ambigrasp.perception.model import MODE_CHECKS
 from ambigrasp.perception.poseset import ModeCheck, ModeScorer, PoseSet, backproject
 from ambigrasp.perception.rotations import quat_to_matrix
 from ambigrasp.perception.verify import ContourVerifier
+
+if TYPE_CHECKING:
+    from ambigrasp.perception.data import Sample
 
 __all__ = [
     "ADD_THRESHOLD",
@@ -309,7 +312,7 @@ class AnalysedView:
     """One test view after Algorithm 1 (kept for figures): the sample, all detections, the
     analysed top detection of the object's class (camera frame) or None, and its record."""
 
-    sample: dict[str, Any]
+    sample: Sample
     detections: list[RawDetection]
     pose_set: PoseSet | None
     record: ViewRecord
@@ -324,7 +327,7 @@ def iterate_views(
     split: str = "test",
     scorer_hook: Callable[[ModeScorer], ModeScorer] | None = None,
     refine: bool = False,
-) -> Any:
+) -> Iterator[AnalysedView]:
     """Yield an :class:`AnalysedView` for each index of ``split`` (the test split unless told;
     calibration uses ``"val"``) of single-object scenes of ``name`` (renders on the fly;
     deterministic in ``(seed, split, index)``). ``scorer_hook`` wraps each view's mode check
