@@ -179,11 +179,12 @@ def score_view(
     )
     tp, fp, fn = int(counts["tp"]), int(counts["fp"]), int(counts["fn"])
     gt_amb = bool(sample["ambiguous"][j])
-    common = dict(object=obj.name, index=index, tp=tp, fp=fp, fn=fn, diameter_m=obj.diameter_m)
+    record = functools.partial(
+        ViewRecord, object=obj.name, index=index, tp=tp, fp=fp, fn=fn, diameter_m=obj.diameter_m
+    )
     nan = float("nan")
     if pose_set is None:
-        return ViewRecord(
-            **common,
+        return record(
             detected=False,
             score=nan,
             adi_m=math.inf,
@@ -217,8 +218,9 @@ def score_view(
     axis_err = (
         axis_error_deg(pose_set.axis, gt_axis) if gt_amb and np.all(np.isfinite(gt_axis)) else nan
     )
-    return ViewRecord(
-        **common,
+    mode_scores = pose_set.mode_scores
+    assert mode_scores is not None  # PoseSet fills it on construction (NaN: not checked)
+    return record(
         detected=True,
         score=float(pose_set.score),
         adi_m=adi(R_est, t_est, R_gt, t_gt, pts),
@@ -234,7 +236,7 @@ def score_view(
         log_likelihood=mixture_log_likelihood(pose_set, eq, density_concentration),
         rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
         num_modes=pose_set.num_modes,
-        mode_score=float(pose_set.mode_scores[pose_set.best_mode]),
+        mode_score=float(mode_scores[pose_set.best_mode]),
         valid_fraction=float(np.mean(np.degrees(hyp) <= VALID_TOLERANCE_DEG)),
         covered_fraction=collapse_stats(pose_set.hypotheses, eq).covered_fraction,
         sigma2=float(singular_values(pose_set.hypotheses)[1]) if len(hyp) > 1 else 0.0,
