@@ -24,7 +24,19 @@ import itertools
 import textwrap
 import types
 from collections.abc import Iterable, Mapping
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import (
+    TYPE_CHECKING,
+    Any,
+    Literal,
+    TypeVar,
+    Union,
+    get_args,
+    get_origin,
+    get_type_hints,
+)
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = [
     "add_config_arguments",
@@ -34,7 +46,7 @@ __all__ = [
     "field_docs",
 ]
 
-_C = TypeVar("_C")
+_C = TypeVar("_C", bound="DataclassInstance")
 
 
 _DOCS: dict[type, dict[str, str]] = {}
@@ -193,8 +205,8 @@ def config_from_args(
     ``base`` with the given values replaced; validated by the config's ``__post_init__``.
     Entries that are not fields of ``cls`` are ignored."""
     values = vars(args) if isinstance(args, argparse.Namespace) else dict(args)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
     given = {k: v for k, v in values.items() if k in names}
     if base is None:
         return cls(**given)
-    return dataclasses.replace(base, **given)  # type: ignore[type-var]
+    return dataclasses.replace(base, **given)

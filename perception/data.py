@@ -235,7 +235,7 @@ def write_shard(
         "format_version": FORMAT_VERSION,
     }
     arrays["meta_json"] = np.array(json.dumps(shard_meta, sort_keys=True))
-    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]
+    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]  # numpy's stubs match **arrays against allow_pickle: bool; the keys are array names
     _update_meta(path.parent, path.name, shard_meta)
 
 

@@ -25,7 +25,7 @@ import os
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, Literal, get_args
+from typing import Any, Literal, cast, get_args
 
 import torch
 import torch.distributed as dist
@@ -62,10 +62,11 @@ def check_device_name(name: object, what: str = "device") -> str:
 
     Only the spelling is checked: whether the device exists is :func:`resolve_device`'s
     business, on the machine that runs."""
-    match = _DEVICE_RE.match(name) if isinstance(name, str) else None
-    if match is None or (match.group(2) is not None and match.group(1) != "cuda"):
-        raise ValueError(f"{what}={name!r}; allowed: 'auto', 'cpu', 'cuda' or 'cuda:N'")
-    return name  # type: ignore[return-value]
+    if isinstance(name, str):
+        match = _DEVICE_RE.match(name)
+        if match is not None and (match.group(2) is None or match.group(1) == "cuda"):
+            return name
+    raise ValueError(f"{what}={name!r}; allowed: 'auto', 'cpu', 'cuda' or 'cuda:N'")
 
 
 def available_devices() -> list[str]:
@@ -123,7 +124,7 @@ def check_amp(amp: object) -> AmpMode:
     """``amp`` if it is one of :data:`AMP_MODES`, else ValueError."""
     if amp not in AMP_MODES:
         raise ValueError(f"amp={amp!r}; allowed: {list(AMP_MODES)}")
-    return amp  # type: ignore[return-value]
+    return cast(AmpMode, amp)
 
 
 def _bf16_supported(device: torch.device) -> bool:

@@ -54,7 +54,7 @@ from .checkpoint import (
     save_training_state,
 )
 from .config_flags import check_choices
-from .data import Batch, Sample, augment_image, collate
+from .data import Batch, Sample, SampleSequence, augment_image, collate
 from .device import (
     AmpMode,
     DistributedContext,
@@ -284,7 +284,7 @@ class _StepBatches(Dataset[Batch]):
 
     def __init__(
         self,
-        data: Dataset[Sample],
+        data: SampleSequence,
         batch_size: int,
         world: int,
         rank: int,
@@ -292,7 +292,7 @@ class _StepBatches(Dataset[Batch]):
         augment: bool,
     ) -> None:
         self.data = data
-        self.n = len(data)  # type: ignore[arg-type]
+        self.n = len(data)
         self.batch_size, self.world, self.rank = batch_size, world, rank
         self.seed, self.augment = seed, augment
         self._perm_epoch = -1
@@ -383,7 +383,7 @@ def _lr_at(cfg: EstimatorTrainConfig, step: int) -> float:
 
 def evaluate(
     model: MultiHypothesisSSD,
-    data: Dataset[Sample],
+    data: SampleSequence,
     num_images: int,
     schedule: LossSchedule,
     train_cfg: EstimatorTrainConfig,
@@ -407,7 +407,7 @@ def evaluate(
     device = model.anchors.device
     anchors = model.anchors.cpu()
     depth_anchor = model.depth_anchor_m().cpu()
-    n = min(num_images, len(data))  # type: ignore[arg-type]
+    n = min(num_images, len(data))
     sums = dict.fromkeys(("loss", "loss_class", "loss_fit", "loss_pose", "angle"), 0.0)
     positives = num_gt = hits = num_det = true_det = 0
     det_angles: list[float] = []
@@ -507,8 +507,8 @@ def _truncate_log(path: Path, step: int) -> None:
 def train(
     train_cfg: EstimatorTrainConfig,
     est_cfg: EstimatorConfig,
-    train_data: Dataset[Sample],
-    val_data: Dataset[Sample] | None,
+    train_data: SampleSequence,
+    val_data: SampleSequence | None,
     out_dir: str | os.PathLike[str],
     resume: bool = False,
     progress: bool = True,
@@ -545,7 +545,7 @@ def train(
 
     if train_cfg.num_hypotheses is not None and train_cfg.num_hypotheses != est_cfg.num_hypotheses:
         est_cfg = dataclasses.replace(est_cfg, num_hypotheses=train_cfg.num_hypotheses)
-    if len(train_data) == 0:  # type: ignore[arg-type]
+    if len(train_data) == 0:
         raise ValueError("train_data is empty; allowed: at least one sample")
     torch.set_num_threads(train_cfg.threads)
     ctx = setup_distributed(train_cfg.device)
@@ -569,8 +569,8 @@ def train(
 def _train(
     train_cfg: EstimatorTrainConfig,
     est_cfg: EstimatorConfig,
-    train_data: Dataset[Sample],
-    val_data: Dataset[Sample] | None,
+    train_data: SampleSequence,
+    val_data: SampleSequence | None,
     out: Path,
     resume: bool,
     progress: bool,
