@@ -109,7 +109,7 @@ class PerceivedObjectEnv(gym.Env):
 
     # Gymnasium declares ``metadata`` as an instance variable; ours is the class's, as in
     # every Gymnasium env.
-    metadata: ClassVar[dict[str, Any]] = {  # type: ignore[misc]
+    metadata: ClassVar[dict[str, Any]] = {  # type: ignore[misc]  # gymnasium.Env annotates it an instance variable; ruff's RUF012 wants ClassVar
         "render_modes": ["rgb_array"],
         "render_fps": 10,
     }

@@ -21,7 +21,7 @@ object's meshes once.
 from __future__ import annotations
 
 import functools
-from typing import Literal, get_args
+from typing import Literal, cast, get_args
 
 import numpy as np
 
@@ -68,7 +68,7 @@ def validate_task(task: str, objects: tuple[str, ...]) -> TaskName:
                 f"task={task!r} needs an object with a feature; {bad} have none that the "
                 f"task reads. Allowed objects: {list(TASK_OBJECTS[task])} (or task='lift')"
             )
-    return task  # type: ignore[return-value]
+    return cast(TaskName, task)
 
 
 def feature_direction_world(name: str, R_world_obj: np.ndarray) -> np.ndarray:

@@ -57,6 +57,20 @@ def _readonly(a: np.ndarray) -> np.ndarray:
     return a
 
 
+def _float3(v: list[float], what: str) -> tuple[float, float, float]:
+    """The three numbers of an ``object.json`` list (ValueError on another length)."""
+    if len(v) != 3:
+        raise ValueError(f"{what} must hold 3 numbers, got {v!r}")
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _float4(v: list[float], what: str) -> tuple[float, float, float, float]:
+    """The four numbers of an ``object.json`` list (ValueError on another length)."""
+    if len(v) != 4:
+        raise ValueError(f"{what} must hold 4 numbers, got {v!r}")
+    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+
+
 def axis_rotation(axis: np.ndarray, offset: np.ndarray, angle_rad: float) -> np.ndarray:
     """4x4 rotation by ``angle_rad`` about the line through ``offset`` along unit ``axis``."""
     a = np.asarray(axis, float) / np.linalg.norm(axis)
@@ -188,8 +202,8 @@ def load_object(name: str) -> ObjectModel:
         mass_kg=float(meta["mass_kg"]),
         com_m=_readonly(meta["com_m"]),
         inertia_kgm2=_readonly(meta["inertia_kgm2"]),
-        friction=tuple(float(x) for x in meta["friction"]),  # type: ignore[arg-type]
-        rgba={k: tuple(float(x) for x in v) for k, v in meta["rgba"].items()},  # type: ignore[misc]
+        friction=_float3(meta["friction"], f"{name}'s friction"),
+        rgba={k: _float4(v, f"{name}'s rgba[{k!r}]") for k, v in meta["rgba"].items()},
         visual_meshes={p: directory / f"visual_{p}.obj" for p in meta["visual_parts"]},
         feature_parts=tuple(meta["feature_parts"]),
         collision_meshes=tuple(directory / f for f in meta["collision_parts"]),

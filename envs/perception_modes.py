@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import Any, Literal, get_args
+from typing import Any, Literal, cast, get_args
 
 import numpy as np
 
@@ -28,7 +28,7 @@ PERCEPTION_MODES: tuple[str, ...] = get_args(PerceptionMode)
 def validate_mode(mode: str) -> PerceptionMode:
     if mode not in PERCEPTION_MODES:
         raise ValueError(f"perception must be one of {list(PERCEPTION_MODES)}, got {mode!r}")
-    return mode  # type: ignore[return-value]
+    return cast(PerceptionMode, mode)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +82,7 @@ class PerceptionConfig:
         if isinstance(value, PerceptionConfig):
             return value
         if isinstance(value, str):
-            return cls(mode=value)  # type: ignore[arg-type]
+            return cls(mode=validate_mode(value))
         if isinstance(value, Mapping):
             unknown = sorted(set(value) - {f.name for f in dataclasses.fields(cls)})
             if unknown:
