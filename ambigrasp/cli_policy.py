@@ -28,11 +28,17 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
         def policy_for_env(env: gym.Env) -> Callable:
             return load_policy_for_env(args.policy, env)
     else:
+        from ambigrasp.envs.base import PerceivedObjectEnv
 
         def policy_for_env(env: gym.Env) -> Callable:
             cls = scripted[args.policy]
-            names = env.unwrapped.class_names  # type: ignore[attr-defined]
-            return cls(names, action_frame=args.action_frame).predict
+            base = env.unwrapped
+            if not isinstance(base, PerceivedObjectEnv):
+                raise ValueError(
+                    f"--policy {args.policy} needs an ambigrasp env (it reads the env's "
+                    f"class_names); got --env {args.env}"
+                )
+            return cls(base.class_names, action_frame=args.action_frame).predict
 
     def make_env(name: str) -> gym.Env:
         kwargs: dict[str, Any] = {"object": name, "perception": args.perception}

@@ -32,7 +32,7 @@ simulator's true pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 
@@ -243,7 +243,16 @@ class ActivePolicy:
         return a
 
 
-def run_episode(env: ActiveGraspEnv, policy: ActivePolicy, seed: int) -> dict[str, object]:
+class EpisodePolicy(Protocol):
+    """What :func:`run_episode` drives: an :class:`ActivePolicy`, or a trained one
+    (:class:`~ambigrasp.policies.active_train.LearnedActivePolicy`)."""
+
+    def reset(self, seed: int | None = None) -> None: ...
+
+    def predict(self, obs: dict[str, np.ndarray], env: ActiveGraspEnv) -> np.ndarray: ...
+
+
+def run_episode(env: ActiveGraspEnv, policy: EpisodePolicy, seed: int) -> dict[str, object]:
     """One seeded episode of ``policy`` on ``env`` (unwrapped); what the ablation records."""
     obs, info = env.reset(seed=seed)
     policy.reset(seed)

@@ -19,15 +19,21 @@ The model is an SB3 ``.zip`` (pickled parts: for your own runs only, see
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ambigrasp.fileio import write_json_atomic
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from ambigrasp.envs.active import ActiveGraspEnv
 
 _DEMO_SEED_BASE = 3_000_000
 _DEMO_SEED_STRIDE = 1000
@@ -71,7 +77,7 @@ class ActivePPOConfig:
         return self.cases or CASES
 
 
-def _make_env(obj: str, task: str, perception: str):
+def _make_env(obj: str, task: str, perception: str) -> ActiveGraspEnv:
     from ambigrasp.envs.active import ActiveGraspEnv
 
     return ActiveGraspEnv(task=task, object=obj, perception=perception, action_frame="object")
@@ -132,9 +138,10 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
     torch.manual_seed(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
     cases = cfg.all_cases
-    venv = DummyVecEnv(
-        [lambda o=o, t=t: _make_env(o, t, cfg.perception) for o, t in cases]  # type: ignore[misc]
-    )
+    fns: list[Callable[[], gym.Env]] = [
+        functools.partial(_make_env, o, t, cfg.perception) for o, t in cases
+    ]
+    venv = DummyVecEnv(fns)
     venv.seed(cfg.seed)
     try:
         model = PPO(
@@ -214,7 +221,7 @@ def evaluate_cases(
     for obj, task in cases:
         env = _make_env(obj, task, perception)
         try:
-            out.append([run_episode(env, policy, s) for s in seeds])  # type: ignore[arg-type]
+            out.append([run_episode(env, policy, s) for s in seeds])
         finally:
             env.close()
     return out

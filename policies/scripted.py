@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Literal, cast, get_args
 
 import numpy as np
 
@@ -158,7 +158,7 @@ class AmbiguityAwareGraspPolicy:
             raise ValueError(f"support must be one of ['modes', 'hypotheses'], got {support!r}")
         self.class_names = tuple(class_names)
         self.action_frame = action_frame
-        self.support: SupportSet = support  # type: ignore[assignment]
+        self.support = cast(SupportSet, support)
 
     def _support_poses(
         self,

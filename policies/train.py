@@ -51,6 +51,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from ambigrasp.envs.base import PerceivedObjectEnv
 from ambigrasp.envs.grasp import ActionFrame, RewardType
 from ambigrasp.envs.perception_modes import PerceptionMode
 from ambigrasp.perception import config_flags
@@ -851,10 +852,13 @@ def collect_demonstrations(cfg: PolicyTrainConfig) -> tuple[dict[str, np.ndarray
 
     env = gym.make(cfg.env, **env_kwargs(cfg))
     try:
-        expert = AmbiguityAwareGraspPolicy(
-            env.unwrapped.class_names,  # type: ignore[attr-defined]
-            action_frame=cfg.action_frame,
-        )
+        base = env.unwrapped
+        if not isinstance(base, PerceivedObjectEnv):
+            raise ValueError(
+                f"env={cfg.env!r} is not an ambigrasp env (the scripted planner reads its "
+                f"class_names); allowed: ambigrasp/Grasp-v0"
+            )
+        expert = AmbiguityAwareGraspPolicy(base.class_names, action_frame=cfg.action_frame)
         keep_obs: list[dict[str, np.ndarray]] = []
         keep_act: list[np.ndarray] = []
         for i in range(cfg.bc_episodes):

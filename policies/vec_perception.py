@@ -272,7 +272,7 @@ class BatchedSubprocVecEnv(_BatchedVecEnv):
         for fn in env_fns:
             main_end, worker_end = ctx.Pipe()
             args = (worker_end, main_end, CloudpickleWrapper(fn))
-            p = ctx.Process(target=_worker, args=args, daemon=True)  # type: ignore[attr-defined]
+            p = ctx.Process(target=_worker, args=args, daemon=True)  # type: ignore[attr-defined]  # typeshed: get_context(str) is a BaseContext, which lacks Process; every real context has it
             p.start()
             worker_end.close()
             conns.append(main_end)
@@ -308,8 +308,8 @@ def make_batched_vec_env(
     if not isinstance(n_envs, int) or n_envs < 1:
         raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
     kwargs = dict(env_kwargs or {})
-    fns = [_EnvMaker(env_id, kwargs) for _ in range(n_envs)]
-    venv = classes[(vec_env_cls, bool(batched))](fns)  # type: ignore[arg-type]
+    fns: list[Callable[[], gym.Env]] = [_EnvMaker(env_id, kwargs) for _ in range(n_envs)]
+    venv = classes[(vec_env_cls, bool(batched))](fns)
     if seed is not None:
         venv.seed(seed)
     return venv
