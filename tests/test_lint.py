@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import importlib.util
+import io
+import re
 import shutil
 import subprocess
 import sys
+import tokenize
 from pathlib import Path
 
 import pytest
@@ -98,3 +101,91 @@ def test_typecheck_sees_types_across_subpackages(tmp_path):
         "ambigrasp/_typecheck_probe.py:10: error: Incompatible return value type (got "
         '"str | None", expected "int")' in out
     ), out
+
+
+# ------------------------------------------------- every ``type: ignore`` says why (issue 14)
+# The folders of the package (pyproject's package-dir) and tools/.
+_IGNORE_SCAN_DIRS = ("ambigrasp", "envs", "perception", "policies", "assets", "tools")
+_IGNORE_RE = re.compile(r"type:\s*ignore")
+# ``# type: ignore[code, code]  # reason``: narrow codes, then a comment that says why (a bare
+# lint directive is no reason).
+_EXPLAINED_IGNORE_RE = re.compile(
+    r"#\s*type:\s*ignore\[[a-z][a-z0-9-]*(?:,\s*[a-z][a-z0-9-]*)*\]\s+#\s*(?P<reason>\S.*)$"
+)
+_NOT_A_REASON_RE = re.compile(r"^(?:noqa|pragma|type:|fmt:)", re.IGNORECASE)
+# Ignores in files this issue may not edit, each with the reason its owner is to add; the test
+# fails as soon as one is explained (or moved), so the entry is removed then.
+_PENDING_IGNORES = {
+    ("perception/config.py", "cls.__init__ = __init__  # type: ignore[method-assign]"),
+}
+
+
+def unexplained_ignores(source: str) -> list[tuple[int, str]]:
+    """``(line, comment)`` of every ``type: ignore`` comment in ``source`` (Python) that has
+    no error code in brackets or no ``# reason`` after it. Comments only (tokenize): the
+    words inside a string do not count."""
+    bad = []
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type != tokenize.COMMENT or not _IGNORE_RE.search(tok.string):
+            continue
+        m = _EXPLAINED_IGNORE_RE.search(tok.string)
+        if m is None or _NOT_A_REASON_RE.match(m.group("reason")):
+            bad.append((tok.start[0], tok.string))
+    return bad
+
+
+def _ignore_scan_files() -> list[Path]:
+    return sorted(
+        p
+        for d in _IGNORE_SCAN_DIRS
+        for p in (ROOT / d).rglob("*.py")
+        if not {"__pycache__", ".mypy_cache"} & set(p.parts)
+    )
+
+
+def test_unexplained_ignores_catches_bare_and_reasonless():
+    """The check fails on a bare ignore, one without a code, one without a reason and one
+    whose "reason" is a lint directive; it passes an explained one and the words in a string."""
+    cases = {
+        "x = f()  # type: ignore\n": 1,
+        "x = f()  # type:ignore  # the stubs lack f\n": 1,
+        "x = f()  # type: ignore[attr-defined]\n": 1,
+        "x = f()  # type: ignore[attr-defined]  #\n": 1,
+        "x = f()  # type: ignore[attr-defined]  # noqa: E501\n": 1,
+        "x = f()  # type: ignore[]  # the stubs lack f\n": 1,
+        "x = f()  # type: ignore[attr-defined]  # mujoco's stubs lack MjData.warning\n": 0,
+        "x = f()  # type: ignore[arg-type, misc]  # torch's Dataset has no __len__\n": 0,
+        's = "# type: ignore"\n': 0,
+        "x = 1  # a plain comment\n": 0,
+    }
+    for source, expected in cases.items():
+        assert len(unexplained_ignores(source)) == expected, source
+    two = "a = f()  # type: ignore\nb = g()  # type: ignore[misc]  # why\nc = h()  # type: ignore[misc]\n"
+    assert unexplained_ignores(two) == [(1, "# type: ignore"), (3, "# type: ignore[misc]")]
+
+
+def test_every_type_ignore_has_a_code_and_a_reason():
+    """Issue 14: mypy at zero errors "with stubs or narrow ignores that say why". Every
+    ``type: ignore`` in the package's folders and tools/ names its error code(s) and says, in
+    a comment after it, why it must stay (e.g. which third-party stubs are wrong)."""
+    files = _ignore_scan_files()
+    assert any(p.relative_to(ROOT).as_posix() == "envs/base.py" for p in files)
+    found = 0
+    problems = []
+    pending_seen = set()
+    for path in files:
+        rel = path.relative_to(ROOT).as_posix()
+        text = path.read_text()
+        found += len(_IGNORE_RE.findall(text))
+        lines = text.splitlines()
+        for lineno, comment in unexplained_ignores(text):
+            line = lines[lineno - 1].strip()
+            if (rel, line) in _PENDING_IGNORES:
+                pending_seen.add((rel, line))
+                continue
+            problems.append(f"{rel}:{lineno}: {comment}")
+    assert found > 0, "no type: ignore found: is the scan looking in the right folders?"
+    assert not problems, "type: ignore without [code] and '# reason':\n" + "\n".join(problems)
+    assert pending_seen == _PENDING_IGNORES, (
+        f"explained or gone, remove from _PENDING_IGNORES: {_PENDING_IGNORES - pending_seen}"
+    )
