@@ -454,7 +454,8 @@ def evaluate_estimator(
 
 def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str, Any]:
     """The settings an evaluation ran with, recorded in its JSON: the pose source, the mode
-    check, the ambiguity test and its threshold, and the detection rule."""
+    check, the ambiguity test and its threshold, the mixture density's calibrated
+    concentration per class (None: uncalibrated), and the detection rule."""
     cfg = estimator.config
     return {
         "pose_source": "crop pose stage" if estimator.pose_stage is not None else "SSD pose branch",
@@ -464,6 +465,11 @@ def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str,
         "ambiguity_threshold": cfg.ambiguity_threshold,
         "equivalence_threshold": cfg.equivalence_threshold,
         "cluster_unambiguous": cfg.cluster_unambiguous,
+        "density_concentration": dict(
+            zip(cfg.class_names, cfg.analysis.density_concentration, strict=True)
+        )
+        if cfg.analysis.density_concentration
+        else None,
         "detection": f"top-scoring detection of the true class at score >= {cfg.score_threshold}",
         "refine": refine,
         # Where the envs' perceiver (EstimatorPerceiver) does otherwise; the hypotheses, the

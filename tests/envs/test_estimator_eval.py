@@ -440,3 +440,17 @@ def test_moved_names_stay_importable_from_envs() -> None:
         for name in set(home.__all__) - added:
             assert getattr(module, name) is getattr(home, name), name
     assert set(evaluation.__all__) - added <= set(estimator_eval.__all__)
+
+
+def test_evaluation_settings_record_the_calibrated_density() -> None:
+    """The eval JSON states the density each class's log-likelihood was scored under."""
+    from ambigrasp.envs.estimator_eval import evaluation_settings, load_for_evaluation
+
+    est, _ = load_for_evaluation("multi")
+    settings = evaluation_settings(est)
+    caps = settings["density_concentration"]
+    assert list(caps) == list(est.class_names)
+    assert tuple(caps.values()) == est.config.analysis.density_concentration
+    assert all(1.0 <= c <= 900.0 for c in caps.values())
+    bare = est.replace(density_concentration=())
+    assert evaluation_settings(bare)["density_concentration"] is None
