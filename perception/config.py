@@ -228,7 +228,7 @@ def _flat_analysis_kwargs(cls: type[_T]) -> type[_T]:
             kwargs["analysis"] = base.replace(**flat)
         generated(self, *args, **kwargs)
 
-    cls.__init__ = __init__  # type: ignore[method-assign]
+    cls.__init__ = __init__  # type: ignore[method-assign]  # the flat-kwargs wrapper, on purpose
     return cls
 
 

@@ -113,11 +113,6 @@ _EXPLAINED_IGNORE_RE = re.compile(
     r"#\s*type:\s*ignore\[[a-z][a-z0-9-]*(?:,\s*[a-z][a-z0-9-]*)*\]\s+#\s*(?P<reason>\S.*)$"
 )
 _NOT_A_REASON_RE = re.compile(r"^(?:noqa|pragma|type:|fmt:)", re.IGNORECASE)
-# Ignores in files this issue may not edit, each with the reason its owner is to add; the test
-# fails as soon as one is explained (or moved), so the entry is removed then.
-_PENDING_IGNORES = {
-    ("perception/config.py", "cls.__init__ = __init__  # type: ignore[method-assign]"),
-}
 
 
 def unexplained_ignores(source: str) -> list[tuple[int, str]]:
@@ -172,20 +167,11 @@ def test_every_type_ignore_has_a_code_and_a_reason():
     assert any(p.relative_to(ROOT).as_posix() == "envs/base.py" for p in files)
     found = 0
     problems = []
-    pending_seen = set()
     for path in files:
         rel = path.relative_to(ROOT).as_posix()
         text = path.read_text()
         found += len(_IGNORE_RE.findall(text))
-        lines = text.splitlines()
         for lineno, comment in unexplained_ignores(text):
-            line = lines[lineno - 1].strip()
-            if (rel, line) in _PENDING_IGNORES:
-                pending_seen.add((rel, line))
-                continue
             problems.append(f"{rel}:{lineno}: {comment}")
     assert found > 0, "no type: ignore found: is the scan looking in the right folders?"
     assert not problems, "type: ignore without [code] and '# reason':\n" + "\n".join(problems)
-    assert pending_seen == _PENDING_IGNORES, (
-        f"explained or gone, remove from _PENDING_IGNORES: {_PENDING_IGNORES - pending_seen}"
-    )
