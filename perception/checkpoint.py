@@ -29,9 +29,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save, save_file
 from torch import nn
 
+from .atomic_write import atomic_write_bytes
 from .device import resolve_device
 from .inference import Estimator
 from .model import EstimatorConfig, MultiHypothesisSSD
@@ -81,30 +82,9 @@ def _cpu_copy(tensor: torch.Tensor) -> torch.Tensor:
     return tensor.detach().to("cpu", copy=True).contiguous()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _atomic_save_tensors(path: Path, tensors: Mapping[str, torch.Tensor]) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        save_file({k: _cpu_copy(v) for k, v in tensors.items()}, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # safetensors' save() gives the bytes save_file() writes.
+    atomic_write_bytes(path, save({k: _cpu_copy(v) for k, v in tensors.items()}))
 
 
 def read_safetensors(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
@@ -200,7 +180,7 @@ def save_estimator(
         "command": command if command is not None else shlex.join(sys.argv),
         "metrics": dict(metrics) if metrics is not None else {},
     }
-    _atomic_write(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    atomic_write_bytes(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
     return weights, meta
 
 
@@ -311,7 +291,7 @@ def export_with_pose_stage(
     doc["command"] = command if command is not None else shlex.join(sys.argv)
     doc["metrics"] = dict(metrics) if metrics is not None else {}
     _atomic_save_tensors(weights, tensors)
-    _atomic_write(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    atomic_write_bytes(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
     return weights, meta
 
 
@@ -396,7 +376,7 @@ def save_training_state(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    _atomic_write(root / "latest.json", json.dumps({"step": int(step), "dir": name}).encode())
+    atomic_write_bytes(root / "latest.json", json.dumps({"step": int(step), "dir": name}).encode())
     steps = sorted(p for p in root.glob("step-*") if p.is_dir() and p.name != name)
     for old in steps[: max(0, len(steps) - (keep - 1))]:
         shutil.rmtree(old, ignore_errors=True)

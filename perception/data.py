@@ -35,7 +35,6 @@ import fnmatch
 import json
 import math
 import os
-import tempfile
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -45,6 +44,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from .atomic_write import atomic_write, atomic_write_bytes
 from .loss import Target
 
 __all__ = [
@@ -181,21 +181,6 @@ def _describe(x: Any) -> str:
     return f"a {type(x).__name__}"
 
 
-def _atomic_write_bytes(path: Path, write: Callable[[Any], None]) -> None:
-    """Write via ``write(fileobj)`` to a temp file beside ``path``, then ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_shard(
     path: str | os.PathLike[str], samples: Sequence[Sample], meta: Mapping[str, Any]
 ) -> None:
@@ -235,7 +220,7 @@ def write_shard(
         "format_version": FORMAT_VERSION,
     }
     arrays["meta_json"] = np.array(json.dumps(shard_meta, sort_keys=True))
-    _atomic_write_bytes(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]  # numpy's stubs match **arrays against allow_pickle: bool; the keys are array names
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))  # type: ignore[arg-type]  # numpy's stubs match **arrays against allow_pickle: bool; the keys are array names
     _update_meta(path.parent, path.name, shard_meta)
 
 
@@ -301,7 +286,7 @@ def _update_meta(directory: Path, shard_name: str, shard_meta: dict[str, Any]) -
             "format_version": FORMAT_VERSION,
         }
         text = json.dumps(merged, indent=2, sort_keys=True).encode()
-        _atomic_write_bytes(meta_path, lambda f: f.write(text))
+        atomic_write_bytes(meta_path, text)
 
 
 def read_meta(directory: str | os.PathLike[str]) -> dict[str, Any]:

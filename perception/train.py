@@ -45,8 +45,8 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset
 
 from .anchors import box_iou
+from .atomic_write import atomic_write_bytes
 from .checkpoint import (
-    _atomic_write,
     latest_training_state,
     load_estimator,
     load_training_state,
@@ -489,19 +489,24 @@ def _encoded_to(enc: EncodedTargets, device: torch.device) -> EncodedTargets:
     )
 
 
-def _append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
+def append_jsonl(path: Path, record: Mapping[str, Any]) -> None:
+    """Append ``record`` to the metrics log ``path`` as one JSON line (sorted keys); both
+    trainers log this way."""
     with open(path, "a") as f:
-        f.write(json.dumps(record, sort_keys=True) + "\n")
+        f.write(json.dumps(dict(record), sort_keys=True) + "\n")
 
 
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop log lines after ``step`` (written after the checkpoint a resume starts from)."""
+def truncate_log(path: Path, step: int) -> None:
+    """Drop the metrics log's lines after ``step`` (written after the checkpoint a resume
+    starts from), atomically; no log, nothing to do."""
     if not path.exists():
         return
-    keep = [ln for ln in path.read_text().splitlines() if ln and json.loads(ln)["step"] <= step]
-    tmp = path.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(ln + "\n" for ln in keep))
-    os.replace(tmp, path)
+    keep = [
+        ln
+        for ln in path.read_text().splitlines()
+        if ln.strip() and json.loads(ln).get("step", 0) <= step
+    ]
+    atomic_write_bytes(path, "".join(ln + "\n" for ln in keep).encode())
 
 
 def train(
@@ -613,7 +618,7 @@ def _train(
             if "grad_scaler" in doc and scaler.is_enabled():
                 scaler.load_state_dict(doc["grad_scaler"])
             if rank == 0:
-                _truncate_log(log_path, start)
+                truncate_log(log_path, start)
     elif rank == 0 and log_path.exists():
         log_path.unlink()
     if rank == 0:
@@ -625,7 +630,9 @@ def _train(
             "amp_dtype": None if amp_dtype is None else str(amp_dtype).removeprefix("torch."),
             "backend": ctx.backend,
         }
-        _atomic_write(out / "train_config.json", json.dumps(doc, indent=2, sort_keys=True).encode())
+        atomic_write_bytes(
+            out / "train_config.json", json.dumps(doc, indent=2, sort_keys=True).encode()
+        )
     net: torch.nn.Module = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(
@@ -658,7 +665,7 @@ def _train(
         if rank == 0 and val_data is not None and train_cfg.val_images > 0:
             sched = _schedule(train_cfg, step, est_cfg.num_hypotheses)
             last_val = evaluate(model, val_data, train_cfg.val_images, sched, train_cfg)
-            _append_jsonl(log_path, {"kind": "val", "step": step, **last_val})
+            append_jsonl(log_path, {"kind": "val", "step": step, **last_val})
         if world > 1:
             dist.barrier()
 
@@ -740,7 +747,7 @@ def _train(
                 rate = images / max(time.perf_counter() - t0, 1e-9)
                 bar.set_postfix(loss=f"{record['loss']:.3f}", img_s=f"{rate:.0f}")
                 if rank == 0:
-                    _append_jsonl(
+                    append_jsonl(
                         log_path,
                         {
                             "kind": "train",

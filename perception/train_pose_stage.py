@@ -41,7 +41,6 @@ state the checkpoint keeps), and only rank 0 logs, validates and writes files.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
@@ -83,7 +82,7 @@ from .pose_stage import (
     resample_slots,
     to_camera,
 )
-from .train import cosine_lr
+from .train import append_jsonl, cosine_lr, truncate_log
 
 __all__ = ["CropSet", "PoseStageTrainConfig", "evaluate_pose_stage", "train_pose_stage"]
 
@@ -532,14 +531,8 @@ def _train_pose_stage(
         rng.bit_generator.state = doc["numpy_rng"]
         if "grad_scaler" in doc and scaler.is_enabled():
             scaler.load_state_dict(doc["grad_scaler"])
-        if rank == 0 and metrics_path.exists():
-            kept = [
-                ln
-                for ln in metrics_path.read_text().splitlines()
-                if ln.strip() and json.loads(ln).get("step", 0) <= start
-            ]
-            metrics_path.write_text("".join(k + "\n" for k in kept))
         if rank == 0:
+            truncate_log(metrics_path, start)
             log(f"resumed from {state_dir} at step {start}")
     model: torch.nn.Module = net
     if world > 1:
@@ -549,8 +542,7 @@ def _train_pose_stage(
 
     def write(record: Mapping[str, Any]) -> None:
         if rank == 0:
-            with metrics_path.open("a") as fh:
-                fh.write(json.dumps(dict(record), sort_keys=True) + "\n")
+            append_jsonl(metrics_path, record)
 
     def checkpoint(step: int) -> None:
         if rank != 0:
