@@ -426,23 +426,12 @@ def analyze_hypotheses(
         hypotheses=q,
         depths_m=d.copy(),
         translations_m=d[:, None] * ray,
-        ambiguous=res.ambiguous,
-        singular_values=res.singular_values,
-        axis=res.axis,
-        modes=res.modes,
-        mode_labels=res.labels,
-        mode_translations_m=res.mode_translations_m,
-        mode_weights=res.weights,
-        best_mode=res.best,
-        rotation=res.modes[res.best].copy(),
-        translation_m=res.mode_translations_m[res.best].copy(),
-        rotation_std_rad=res.rotation_std_rad,
+        translation_m=res.mode_translations_m[res.best_mode].copy(),
         class_id=int(class_id),
         score=float(score),
         box_xyxy=box,
         center_px=np.array(center_px, dtype=np.float64),
-        mode_scores=res.mode_scores,
-        equivalent_modes=res.equivalent,
+        **res._asdict(),
     )
 
 
@@ -452,18 +441,20 @@ hypothesis fell into (``counts`` = members per mode)."""
 
 
 class _RotationAnalysis(NamedTuple):
-    """What :func:`_analyze_rotations` computes from a hypothesis set (see ``PoseSet``)."""
+    """What :func:`_analyze_rotations` computes from a hypothesis set: the ``PoseSet`` fields
+    it fills, under their ``PoseSet`` names (``PoseSet(..., **analysis._asdict())``)."""
 
     singular_values: FloatArray
     ambiguous: bool
     axis: FloatArray
     modes: FloatArray
-    labels: NDArray[np.int64]
+    mode_labels: NDArray[np.int64]
     mode_translations_m: FloatArray
-    weights: FloatArray
-    best: int
+    mode_weights: FloatArray
+    best_mode: int
+    rotation: FloatArray
     mode_scores: FloatArray | None
-    equivalent: tuple[int, ...]
+    equivalent_modes: tuple[int, ...]
     rotation_std_rad: float
 
 
@@ -565,12 +556,13 @@ def _analyze_rotations(
         ambiguous=ambiguous,
         axis=axis,
         modes=modes,
-        labels=labels,
+        mode_labels=labels,
         mode_translations_m=mode_t,
-        weights=weights,
-        best=best,
+        mode_weights=weights,
+        best_mode=best,
+        rotation=modes[best].copy(),
         mode_scores=mode_scores,
-        equivalent=equivalent,
+        equivalent_modes=equivalent,
         rotation_std_rad=float(np.sqrt(np.mean(spread * spread))),
     )
 
