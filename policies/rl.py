@@ -11,14 +11,18 @@ import json
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+AlgoName = Literal["ppo", "sac"]
+"""The algorithms ``ambigrasp train-policy`` trains and ``eval-policy`` loads (the keys of
+:data:`ALGORITHMS`; ``PolicyTrainConfig.algo``'s closed set)."""
 ALGORITHMS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+"""SB3 class of each :data:`AlgoName`."""
 RUN_CONFIG_NAME = "config.json"
 
 

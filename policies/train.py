@@ -1,10 +1,11 @@
 """``ambigrasp train-policy``: SB3 PPO / SAC (+ HER on goal envs) on the ambigrasp ids.
 
-Driven by one frozen :class:`PolicyTrainConfig` whose field docstrings (``metadata["help"]``)
-are the ``--help`` text, CleanRL style (:mod:`ambigrasp.perception.config_flags`, the convention
-of every training entry point; the closed sets are ``Literal`` types defined beside their
-owners). The hyperparameters left unset take the RL Baselines3 Zoo file's values for the env
-(``assets/zoo/<algo>.yml``, :mod:`ambigrasp.policies.zoo`; :meth:`PolicyTrainConfig.resolved`).
+Driven by one frozen :class:`PolicyTrainConfig` whose field docstrings (the string literal right
+after each field) are the ``--help`` text, CleanRL style (:mod:`ambigrasp.perception.config_flags`,
+the convention of every training entry point; the closed sets are ``Literal`` types defined
+beside their owners). The hyperparameters left unset take the RL Baselines3 Zoo file's values
+for the env (``assets/zoo/<algo>.yml``, :mod:`ambigrasp.policies.zoo`;
+:meth:`PolicyTrainConfig.resolved`).
 A run lives in ``<out>/<run name>/``:
 
     config.json              the resolved config (JSON) + hyperparameter_sources, written first
@@ -38,7 +39,7 @@ import re
 import time
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -58,7 +59,7 @@ from ambigrasp.perception import config_flags
 from ambigrasp.policies.callbacks import EpisodeStatsCallback, EvalCurveCallback, TqdmCallback
 from ambigrasp.policies.evaluate import EvalResult, evaluate_policy
 from ambigrasp.policies.extractor import HypothesisSetExtractor, default_policy_kwargs
-from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, custom_objects
+from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, AlgoName, custom_objects
 
 GOAL_KEYS = frozenset({"observation", "achieved_goal", "desired_goal"})
 LIFT_ID = "ambigrasp/Lift-v0"
@@ -83,10 +84,6 @@ def __getattr__(name: str) -> Any:
         )
         return PolicyTrainConfig
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def _help(text: str, **choices: Any) -> Any:
-    return {"help": text, **choices}
 
 
 HerStrategy = Literal["future", "final", "episode"]
@@ -147,119 +144,109 @@ class PolicyTrainConfig:
     (``train`` and ``build_model`` use it; a run's ``config.json`` records it).
     """
 
-    env: str = field(default="ambigrasp/Grasp-v0", metadata=_help("environment id"))
-    algo: str = field(default="ppo", metadata=_help("algorithm", choices=sorted(ALGORITHMS)))
-    her: bool | None = field(
-        default=None,
-        metadata=_help("HER replay (HerReplayBuffer) with SAC on goal envs"),
-    )
-    her_goals: int | None = field(
-        default=None, metadata=_help("HER: relabelled goals per transition (n_sampled_goal)")
-    )
-    her_strategy: HerStrategy | None = field(
-        default=None, metadata=_help("HER: goal selection strategy")
-    )
-    object: str = field(
-        default="random", metadata=_help("object name, comma list, or 'random' (all)")
-    )
-    perception: PerceptionMode = field(default="oracle", metadata=_help("perception mode"))
-    checkpoint: str | None = field(
-        default=None, metadata=_help("estimator checkpoint stem for single/multi")
-    )
-    action_frame: ActionFrame = field(default="world", metadata=_help("Grasp-v0 action frame"))
-    reward_type: RewardType = field(default="sparse", metadata=_help("env reward"))
-    image_size: int = field(default=128, metadata=_help("perception image side (px)"))
-    total_timesteps: int | None = field(default=None, metadata=_help("env steps to train for"))
-    seed: int = field(default=0, metadata=_help("seed of the algorithm and the training envs"))
-    n_envs: int | None = field(default=None, metadata=_help("parallel training envs"))
-    vec_env: VecEnvName = field(default="dummy", metadata=_help("vector env class"))
-    learning_rate: float | None = field(default=None, metadata=_help("Adam learning rate"))
-    n_steps: int | None = field(
-        default=None, metadata=_help("PPO: rollout steps per env per update")
-    )
-    batch_size: int | None = field(default=None, metadata=_help("minibatch size"))
-    n_epochs: int | None = field(default=None, metadata=_help("PPO: epochs per update"))
-    gamma: float | None = field(default=None, metadata=_help("discount factor"))
-    gae_lambda: float | None = field(default=None, metadata=_help("PPO: GAE lambda"))
-    ent_coef: float | None = field(default=None, metadata=_help("PPO: entropy coefficient"))
-    clip_range: float | None = field(default=None, metadata=_help("PPO: clipping range"))
-    buffer_size: int | None = field(default=None, metadata=_help("SAC: replay buffer size"))
-    learning_starts: int | None = field(default=None, metadata=_help("SAC: steps before learning"))
-    tau: float | None = field(default=None, metadata=_help("SAC: target-network update rate"))
-    train_freq: int | None = field(default=None, metadata=_help("SAC: env steps per update"))
-    gradient_steps: int | None = field(
-        default=None, metadata=_help("SAC: gradient steps per update")
-    )
-    extractor: ExtractorName | None = field(
-        default=None,
-        metadata=_help(
-            "features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's "
-            "CombinedExtractor), 'auto' (set where the observation has the pose-set keys)"
-        ),
-    )
-    features_dim: int | None = field(default=None, metadata=_help("'set' extractor output size"))
-    net_arch: str | None = field(
-        default=None,
-        metadata=_help(
-            "hidden layer sizes of the policy and value / Q networks, comma list (e.g. "
-            "256,256,256); '' = SB3's default"
-        ),
-    )
-    bc_episodes: int = field(
-        default=0,
-        metadata=_help(
-            "PPO on Grasp-v0: pretrain the policy by behaviour cloning the successful actions "
-            "of the scripted ambiguity-aware planner on this many episodes (0: none)"
-        ),
-    )
-    bc_epochs: int = field(default=300, metadata=_help("behaviour-cloning epochs"))
-    bc_seed: int = field(
-        default=300_000, metadata=_help("demonstration episode i is reset with bc_seed + i")
-    )
-    out: str = field(default="runs/policies", metadata=_help("parent folder of the run folders"))
-    run_name: str | None = field(
-        default=None, metadata=_help("run folder name (default: env__perception__algo__sSEED)")
-    )
-    checkpoint_freq: int = field(
-        default=5_000, metadata=_help("save an SB3 checkpoint every this many steps (0: never)")
-    )
-    resume: bool = field(
-        default=False, metadata=_help("continue from the run folder's latest checkpoint")
-    )
-    eval_episodes: int = field(
-        default=20, metadata=_help("episodes per object evaluated at the end (0: none)")
-    )
-    eval_seed: int = field(
-        default=100_000,
-        metadata=_help("evaluation episode i (final and curve) is reset with eval_seed + i"),
-    )
-    eval_freq: int = field(
-        default=0,
-        metadata=_help(
-            "learning curve: evaluate the deterministic policy every this many env steps (and "
-            "at the start and the end) on curve_episodes episodes of a separate env, into the "
-            "run's curve.json (0: no curve)"
-        ),
-    )
-    curve_episodes: int = field(
-        default=20, metadata=_help("episodes per learning-curve point (seeds eval_seed + i)")
-    )
-    stats_window: int = field(
-        default=100,
-        metadata=_help(
-            "finished training episodes the logged success rate and perception statistics "
-            "cover (TensorBoard episode/* and perception/*)"
-        ),
-    )
-    json: str | None = field(
-        default=None, metadata=_help("also write the evaluation JSON (eval-policy format) here")
-    )
-    tensorboard: bool = field(default=True, metadata=_help("write TensorBoard logs"))
-    progress: bool = field(default=True, metadata=_help("show a progress bar"))
-    threads: int = field(default=1, metadata=_help("torch CPU threads"))
+    env: str = "ambigrasp/Grasp-v0"
+    """environment id"""
+    algo: AlgoName = "ppo"
+    """algorithm"""
+    her: bool | None = None
+    """HER replay (HerReplayBuffer) with SAC on goal envs"""
+    her_goals: int | None = None
+    """HER: relabelled goals per transition (n_sampled_goal)"""
+    her_strategy: HerStrategy | None = None
+    """HER: goal selection strategy"""
+    object: str = "random"
+    """object name, comma list, or 'random' (all)"""
+    perception: PerceptionMode = "oracle"
+    """perception mode"""
+    checkpoint: str | None = None
+    """estimator checkpoint stem for single/multi"""
+    action_frame: ActionFrame = "world"
+    """Grasp-v0 action frame"""
+    reward_type: RewardType = "sparse"
+    """env reward"""
+    image_size: int = 128
+    """perception image side (px)"""
+    total_timesteps: int | None = None
+    """env steps to train for"""
+    seed: int = 0
+    """seed of the algorithm and the training envs"""
+    n_envs: int | None = None
+    """parallel training envs"""
+    vec_env: VecEnvName = "dummy"
+    """vector env class"""
+    learning_rate: float | None = None
+    """Adam learning rate"""
+    n_steps: int | None = None
+    """PPO: rollout steps per env per update"""
+    batch_size: int | None = None
+    """minibatch size"""
+    n_epochs: int | None = None
+    """PPO: epochs per update"""
+    gamma: float | None = None
+    """discount factor"""
+    gae_lambda: float | None = None
+    """PPO: GAE lambda"""
+    ent_coef: float | None = None
+    """PPO: entropy coefficient"""
+    clip_range: float | None = None
+    """PPO: clipping range"""
+    buffer_size: int | None = None
+    """SAC: replay buffer size"""
+    learning_starts: int | None = None
+    """SAC: steps before learning"""
+    tau: float | None = None
+    """SAC: target-network update rate"""
+    train_freq: int | None = None
+    """SAC: env steps per update"""
+    gradient_steps: int | None = None
+    """SAC: gradient steps per update"""
+    extractor: ExtractorName | None = None
+    """features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's CombinedExtractor),
+    'auto' (set where the observation has the pose-set keys)"""
+    features_dim: int | None = None
+    """'set' extractor output size"""
+    net_arch: str | None = None
+    """hidden layer sizes of the policy and value / Q networks, comma list (e.g. 256,256,256); '' =
+    SB3's default"""
+    bc_episodes: int = 0
+    """PPO on Grasp-v0: pretrain the policy by behaviour cloning the successful actions of the
+    scripted ambiguity-aware planner on this many episodes (0: none)"""
+    bc_epochs: int = 300
+    """behaviour-cloning epochs"""
+    bc_seed: int = 300_000
+    """demonstration episode i is reset with bc_seed + i"""
+    out: str = "runs/policies"
+    """parent folder of the run folders"""
+    run_name: str | None = None
+    """run folder name (default: env__perception__algo__sSEED)"""
+    checkpoint_freq: int = 5_000
+    """save an SB3 checkpoint every this many steps (0: never)"""
+    resume: bool = False
+    """continue from the run folder's latest checkpoint"""
+    eval_episodes: int = 20
+    """episodes per object evaluated at the end (0: none)"""
+    eval_seed: int = 100_000
+    """evaluation episode i (final and curve) is reset with eval_seed + i"""
+    eval_freq: int = 0
+    """learning curve: evaluate the deterministic policy every this many env steps (and at the start
+    and the end) on curve_episodes episodes of a separate env, into the run's curve.json (0: no
+    curve)"""
+    curve_episodes: int = 20
+    """episodes per learning-curve point (seeds eval_seed + i)"""
+    stats_window: int = 100
+    """finished training episodes the logged success rate and perception statistics cover
+    (TensorBoard episode/* and perception/*)"""
+    json: str | None = None
+    """also write the evaluation JSON (eval-policy format) here"""
+    tensorboard: bool = True
+    """write TensorBoard logs"""
+    progress: bool = True
+    """show a progress bar"""
+    threads: int = 1
+    """torch CPU threads"""
 
     def __post_init__(self) -> None:
-        # The closed sets: the Literal annotations, and metadata["choices"] (algo).
+        # The closed sets: the Literal annotations.
         for name, allowed in config_flags.field_choices(type(self)).items():
             value = getattr(self, name)
             if value not in allowed:
@@ -367,10 +354,10 @@ def add_config_arguments(
     config_flags.add_config_arguments(parser, cls, **options)
     if not (isinstance(cls, type) and issubclass(cls, PolicyTrainConfig)):
         return
-    helps = {f.name: f.metadata["help"] for f in dataclasses.fields(cls) if "help" in f.metadata}
+    docs = config_flags.field_docs(cls)
     for action in parser._actions:
         if action.dest in HYPERPARAMETERS and action.default is None:
-            text = f"{helps[action.dest]} {hyperparameter_default_help(action.dest)}"
+            text = f"{docs.get(action.dest, '')} {hyperparameter_default_help(action.dest)}"
             action.help = text.replace("%", "%%")
 
 
