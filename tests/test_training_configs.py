@@ -29,6 +29,8 @@ from ambigrasp.perception.device import AMP_MODES
 from ambigrasp.perception.loss import WTASchedule
 from ambigrasp.perception.train import PRESETS, EstimatorTrainConfig, preset
 from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig
+from ambigrasp.policies.rl import ALGORITHMS, AlgoName
+from ambigrasp.policies.train import PolicyTrainConfig, hyperparameter_default_help
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,13 +91,14 @@ def test_train_estimator_refuses_bad_values_before_any_work(capsys, tmp_path) ->
 
 
 def test_train_policy_choices_come_from_the_literals() -> None:
-    from ambigrasp.policies.train import PolicyTrainConfig
-
     actions = _actions(_subparser("train-policy"))
     assert actions["perception"].choices == list(PERCEPTION_MODES)
     assert actions["action_frame"].choices == list(get_args(ActionFrame))
     assert actions["reward_type"].choices == list(get_args(RewardType))
-    assert actions["algo"].choices == ["ppo", "sac"]
+    assert actions["algo"].choices == ["ppo", "sac"] == list(get_args(AlgoName))
+    assert sorted(ALGORITHMS) == list(get_args(AlgoName))  # the Literal names the SB3 classes
+    with pytest.raises(ValueError, match=r"algo must be one of \['ppo', 'sac'\], got 'td3'"):
+        PolicyTrainConfig(algo="td3")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"vec_env must be one of \['dummy', 'subproc'\]"):
         PolicyTrainConfig(vec_env="forkserver")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"action_frame must be one of \['world', 'object'\]"):
@@ -162,6 +165,63 @@ def test_pose_stage_config_follows_the_same_convention() -> None:
     assert field_choices(PoseStageTrainConfig)["wta"] == get_args(WTASchedule)
     with pytest.raises(ValueError, match=r"wta='hard'; allowed: \['relaxed', 'annealed'\]"):
         PoseStageTrainConfig(wta="hard")  # type: ignore[arg-type]
+
+
+def _undocumented(cls: type) -> list[str]:
+    """The flag fields of the config dataclass ``cls`` whose ``--help`` is not an attribute
+    docstring: none, an empty one, or help kept in ``metadata["help"]`` instead."""
+    docs = field_docs(cls)
+    return [
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.init and (not docs.get(f.name) or "help" in f.metadata)
+    ]
+
+
+_TRAINING_CONFIGS = [
+    # --preset is the CLI's own flag (it picks the base the other flags replace)
+    ("train-estimator", EstimatorTrainConfig, {"preset"}),
+    ("train-estimator", EstimatorRun, set()),
+    ("train-pose-stage", PoseStageTrainConfig, set()),
+    ("train-policy", PolicyTrainConfig, set()),
+]
+
+
+@pytest.mark.parametrize(
+    ("command", "cls", "own_flag"),
+    _TRAINING_CONFIGS,
+    ids=[c.__name__ for _, c, _ in _TRAINING_CONFIGS],
+)
+def test_training_configs_get_their_help_from_field_docstrings(
+    command: str, cls: type, own_flag: set[str]
+) -> None:
+    assert _undocumented(cls) == []
+    docs = field_docs(cls)
+    actions = _actions(_subparser(command))
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    assert names <= set(actions)
+    for name in sorted(names - own_flag):
+        text = actions[name].help
+        assert text is not None and text.startswith(docs[name].replace("%", "%%")), name
+    if cls is PolicyTrainConfig:  # the hyperparameters' help adds the zoo-default provenance
+        provenance = hyperparameter_default_help("gamma")
+        assert provenance.startswith("(default: assets/zoo/<algo>.yml's entry for --env: ")
+        assert actions["gamma"].help == f"discount factor {provenance}"
+
+
+@dataclasses.dataclass(frozen=True)
+class _HalfDocumented:
+    documented: int = 1
+    """Has a docstring."""
+    bare: int = 2
+    in_metadata: int = dataclasses.field(default=3, metadata={"help": "the old convention"})
+    empty: int = 4
+    """ """
+
+
+def test_undocumented_finds_fields_without_a_docstring() -> None:
+    assert _undocumented(_HalfDocumented) == ["bare", "in_metadata", "empty"]
+    assert _undocumented(_Demo) == ["pick"]
 
 
 def _namespace_params(path: Path, root: Path = ROOT) -> list[str]:
