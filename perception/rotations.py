@@ -15,10 +15,17 @@ Signs are aligned to the current estimate before each log map, so sets that stra
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, TypeVar
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+if TYPE_CHECKING:
+    import torch
+
 FloatArray = NDArray[np.float64]
+_Elementwise = TypeVar("_Elementwise", FloatArray, "torch.Tensor")
+"""What :func:`rotation_matrix_entries` computes on: numpy arrays or torch tensors."""
 
 _NORM_EPS = 1e-8  # below this norm a "quaternion" carries no direction: reject it
 _TINY = 1e-15  # tangent-vector norm treated as zero (the estimate sits on a data point)
@@ -211,24 +218,31 @@ def _geodesic(a: FloatArray, b: FloatArray) -> FloatArray:
 # --------------------------------------------------------------------------------------------
 
 
+def rotation_matrix_entries(
+    w: _Elementwise, x: _Elementwise, y: _Elementwise, z: _Elementwise
+) -> tuple[_Elementwise, ...]:
+    """The nine entries, row by row, of the rotation matrix of the unit quaternion with
+    components ``w, x, y, z`` (w-x-y-z order). Plain arithmetic, so numpy arrays and torch
+    tensors alike: :func:`quat_to_matrix` and ``policies.extractor.quat_to_matrix_torch``
+    stack them."""
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
+
+
 def quat_to_matrix(q: ArrayLike) -> FloatArray:
     """Rotation matrices ``(..., 3, 3)`` of w-x-y-z quaternions ``(..., 4)``."""
     arr = validate_quaternions(q)
     w, x, y, z = np.moveaxis(arr, -1, 0)
-    m = np.stack(
-        (
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ),
-        axis=-1,
-    )
+    m = np.stack(rotation_matrix_entries(w, x, y, z), axis=-1)
     return m.reshape((*arr.shape[:-1], 3, 3))
 
 

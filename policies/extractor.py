@@ -31,6 +31,8 @@ import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from ambigrasp.perception.rotations import rotation_matrix_entries
+
 SET_KEYS: tuple[str, ...] = (
     "pose_hypotheses",
     "hypothesis_mask",
@@ -50,20 +52,7 @@ def quat_to_matrix_torch(q: torch.Tensor) -> torch.Tensor:
     """
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
     w, x, y, z = q.unbind(-1)
-    m = torch.stack(
-        (
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ),
-        dim=-1,
-    )
+    m = torch.stack(rotation_matrix_entries(w, x, y, z), dim=-1)
     return m.reshape(*q.shape[:-1], 3, 3)
 
 
