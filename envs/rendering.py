@@ -7,8 +7,9 @@ rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the s
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import mujoco
 import numpy as np
@@ -112,16 +113,8 @@ class SceneRenderer:
         self._renderer.enable_segmentation_rendering()
         try:
             self._renderer.update_scene(data, self.camera, option or self.option)
-            # Ids need no shading: skipping the shadow and skybox passes halves the cost. The
-            # flags persist in the scene, so they are restored for the next RGB render.
-            flags = self._renderer.scene.flags
-            saved = flags.copy()
-            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
-            try:
+            with _id_colours(self._renderer.scene):
                 seg = self._renderer.render()
-            finally:
-                flags[:] = saved
         finally:
             self._renderer.disable_segmentation_rendering()
         ids = seg[..., 0].astype(np.int32)
@@ -149,49 +142,20 @@ class SceneRenderer:
                 whose rasterisation is half the cost; None draws what :attr:`option` shows.
         """
         self._check()
-        option = self.option
-        if groups is not None:
-            option = mujoco.MjvOption()
-            option.geomgroup[:] = 0
-            for g in groups:
-                if not (isinstance(g, (int, np.integer)) and 0 <= g < len(option.geomgroup)):
-                    raise ValueError(
-                        f"geom group {g!r} is not allowed: groups are ints 0..{len(option.geomgroup) - 1}"
-                    )
-                option.geomgroup[int(g)] = 1
+        option = self._group_option(groups)
         r = self._renderer
         ctx, rect = getattr(r, "_mjr_context", None), getattr(r, "_rect", None)
         if ctx is None or rect is None or not hasattr(r, "_gl_context"):
             return np.isin(self.segmentation(data, option), list(geom_ids))
         r.update_scene(data, self.camera, option)
-        scene = r.scene
-        wanted = {int(g) for g in geom_ids}
-        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
-        lut = np.zeros(max(scene.ngeom + 2, 256), dtype=bool)  # 0 = background, segid + 1 = geom
-        for i in range(scene.ngeom):
-            g = scene.geoms[i]
-            if g.segid >= 0 and g.objtype == geom_type and g.objid in wanted:
-                lut[g.segid + 1] = True
-        flags = scene.flags
-        saved = flags.copy()
-        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
-        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        lut = _segid_lut(r.scene, {int(g) for g in geom_ids})
         buf = np.empty((self.height, self.width, 3), dtype=np.uint8)
-        try:
+        with _id_colours(r.scene):
             if r._gl_context:
                 r._gl_context.make_current()
-            mujoco.mjr_render(rect, scene, ctx)
+            mujoco.mjr_render(rect, r.scene, ctx)
             mujoco.mjr_readPixels(buf, None, rect, ctx)
-        finally:
-            flags[:] = saved
-        if scene.ngeom + 1 < 256:  # every id colour fits the red channel
-            mask = lut[buf[..., 0]]
-        else:
-            seg = buf.astype(np.int32)
-            ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-            mask = lut[np.minimum(ids, lut.size - 1)]
+        mask = _segid_mask(buf, lut)
         return mask[::-1] if r._gl_context else mask
 
     def silhouette_window(
@@ -300,18 +264,12 @@ class SceneRenderer:
             c.frustum_width = px * 0.5 * (c1 - c0)
             c.frustum_top = top - py * r0
             c.frustum_bottom = top - py * r1
-        flags = scene.flags
-        saved = flags.copy()
-        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
-        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         try:
-            if r._gl_context:
-                r._gl_context.make_current()
-            mujoco.mjr_render(viewport, scene, ctx)
+            with _id_colours(scene):
+                if r._gl_context:
+                    r._gl_context.make_current()
+                mujoco.mjr_render(viewport, scene, ctx)
         finally:
-            flags[:] = saved
             for c, f in zip(cams, saved_frusta, strict=True):
                 c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = f
 
@@ -330,13 +288,7 @@ class SceneRenderer:
         mujoco.mjr_readPixels(buf, None, mujoco.MjrRect(0, 0, width, height), ctx)
         flipped = bool(self._renderer._gl_context)
         for k, x, y, w, h, lut in placed:
-            tile = buf[y : y + h, x : x + w]
-            if lut.size <= 256:  # every id colour fits the red channel
-                mask = lut[tile[..., 0]]
-            else:
-                seg = tile.astype(np.int32)
-                ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-                mask = lut[np.minimum(ids, lut.size - 1)]
+            mask = _segid_mask(buf[y : y + h, x : x + w], lut)
             # GL rows count from the bottom.
             out[k] = np.ascontiguousarray(mask[::-1]) if flipped else mask
 
@@ -382,3 +334,30 @@ def _segid_lut(scene: mujoco.MjvScene, wanted: set[int]) -> np.ndarray:
         if g.segid >= 0 and g.objtype == geom_type and g.objid in wanted:
             lut[g.segid + 1] = True
     return lut
+
+
+def _segid_mask(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    """Boolean mask of the id-colour ``pixels`` ``(H, W, 3)`` through :func:`_segid_lut`'s
+    ``lut`` (rows as read back: GL's, bottom first)."""
+    if lut.size <= 256:  # every id colour fits the red channel
+        return lut[pixels[..., 0]]
+    seg = pixels.astype(np.int32)
+    ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
+    return lut[np.minimum(ids, lut.size - 1)]
+
+
+@contextlib.contextmanager
+def _id_colours(scene: mujoco.MjvScene) -> Iterator[None]:
+    """Inside the block ``scene`` draws segmentation id colours, without the shadow and skybox
+    passes: ids need no shading, and skipping those passes halves the cost. The flags persist
+    in the scene, so they are restored after the block for the next RGB render."""
+    flags = scene.flags
+    saved = flags.copy()
+    flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+    flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+    flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+    try:
+        yield
+    finally:
+        flags[:] = saved
