@@ -95,7 +95,7 @@ from ambigrasp.envs.features import (
     task_stable_poses,
     validate_task,
 )
-from ambigrasp.envs.grasp import GraspEnv, mode_slot_from_action
+from ambigrasp.envs.grasp import _CONTROL_DT_S, GraspEnv, mode_slot_from_action
 from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
@@ -114,8 +114,6 @@ PLACE_LIFT_M = 0.06  # the pick rises this far before turning
 PLACE_TURN_S = 1.0
 SETTLE_AFTER_PLACE_S = 1.0
 _LOOK_PARK_M = np.array([0.0, 0.0, 1.0])  # the gripper waits here, above every camera
-_CONTROL_DT_S = 0.02
-_HAND_ABOVE_TCP_M = 0.105
 
 
 def _turn_about_z(angle: float) -> np.ndarray:
@@ -449,20 +447,8 @@ class ActiveGraspEnv(GraspEnv):
         object back down where it was picked, release, retract and let it settle; score the
         feature's azimuth against the target (module docstring)."""
         self._frame_callback = frame_callback
-        sc, name = self.scene, self._object
-        assert name is not None
-        start_z = sc.object_pose(name)[0][2]
-        tcp = np.asarray(grasp.position_m, dtype=np.float64)
-        yaw = float(grasp.yaw_rad)
-        hand_at = tcp + np.array([0.0, 0.0, _HAND_ABOVE_TCP_M])
-        above = hand_at + np.array([0.0, 0.0, 0.15])
-        n = max(1, round(_CONTROL_DT_S / sc.model.opt.timestep))
-        sc.teleport_gripper(above, yaw, opening_m=0.08)
-        self._move(above, above, yaw, 0.1, n)
-        self._move(above, hand_at, yaw, 0.5, n)
-        sc.set_finger_target(0.0)
-        self._move(hand_at, hand_at, yaw, 0.4, n)
-        grasped = all(sc.pads_touching(name))
+        sc = self.scene
+        name, start_z, hand_at, yaw, n, grasped = self._approach_and_close(grasp)
         raised = hand_at + np.array([0.0, 0.0, PLACE_LIFT_M])
         self._move(hand_at, raised, yaw, 0.5, n)
         lift = float(sc.object_pose(name)[0][2] - start_z)

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Collection
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -71,6 +71,23 @@ _CONTROL_DT_S = 0.02
 
 ActionFrame = Literal["world", "object"]
 RewardType = Literal["sparse", "dense"]
+
+
+class _Closed(NamedTuple):
+    """Where :meth:`GraspEnv._approach_and_close` leaves the hand, closed on the object."""
+
+    name: str
+    """The episode's object."""
+    start_z: float
+    """Its height before the approach (m)."""
+    hand_at: np.ndarray
+    """The hand frame's position at the grasp (world, m)."""
+    yaw: float
+    """The hand's yaw (rad)."""
+    n: int
+    """Physics steps per control step."""
+    grasped: bool
+    """Both pads touch the object once the fingers have closed."""
 
 
 def grasp_from_action(
@@ -285,23 +302,10 @@ class GraspEnv(PerceivedObjectEnv):
         """
         self._frame_callback = frame_callback
         sc = self.scene
-        name = self._object
-        assert name is not None  # grasps are executed in steps, after reset()
-        start_z = sc.object_pose(name)[0][2]
-        tcp = np.asarray(grasp.position_m, dtype=np.float64)
-        yaw = float(grasp.yaw_rad)
-        hand_at = tcp + np.array([0.0, 0.0, _HAND_ABOVE_TCP_M])
-        above = hand_at + np.array([0.0, 0.0, _APPROACH_CLEARANCE_M])
-        sc.teleport_gripper(above, yaw, opening_m=0.08)
-        n = max(1, round(_CONTROL_DT_S / sc.model.opt.timestep))
+        name, start_z, hand_at, yaw, n, grasped = self._approach_and_close(grasp)
         failed = TaskOutcome(
             success=False, lift_height_m=0.0, both_pads_contact=False, diverged=True
         )
-        self._move(above, above, yaw, 0.1, n)
-        self._move(above, hand_at, yaw, 0.5, n)
-        sc.set_finger_target(0.0)
-        self._move(hand_at, hand_at, yaw, 0.4, n)
-        grasped = all(sc.pads_touching(name))
         lifted_to = hand_at + np.array([0.0, 0.0, _LIFT_TRAVEL_M])
         self._move(hand_at, lifted_to, yaw, 0.75, n)
         if sc.diverged():
@@ -328,6 +332,25 @@ class GraspEnv(PerceivedObjectEnv):
             diverged=False,
             held_on=bool(held_on and success) if hold_geoms is not None else None,
         )
+
+    def _approach_and_close(self, grasp: Grasp) -> _Closed:
+        """The start of every task's act: teleport the open hand above ``grasp``, descend to
+        it, close the fingers and hold them closed."""
+        sc = self.scene
+        name = self._object
+        assert name is not None  # grasps are executed in steps, after reset()
+        start_z = float(sc.object_pose(name)[0][2])
+        tcp = np.asarray(grasp.position_m, dtype=np.float64)
+        yaw = float(grasp.yaw_rad)
+        hand_at = tcp + np.array([0.0, 0.0, _HAND_ABOVE_TCP_M])
+        above = hand_at + np.array([0.0, 0.0, _APPROACH_CLEARANCE_M])
+        sc.teleport_gripper(above, yaw, opening_m=0.08)
+        n = max(1, round(_CONTROL_DT_S / sc.model.opt.timestep))
+        self._move(above, above, yaw, 0.1, n)
+        self._move(above, hand_at, yaw, 0.5, n)
+        sc.set_finger_target(0.0)
+        self._move(hand_at, hand_at, yaw, 0.4, n)
+        return _Closed(name, start_z, hand_at, yaw, n, all(sc.pads_touching(name)))
 
     def _move(
         self, start: np.ndarray, end: np.ndarray, yaw: float, duration_s: float, n: int
