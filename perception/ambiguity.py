@@ -28,10 +28,12 @@ estimator's training and stored in its checkpoint config, so it is always a para
 
 from __future__ import annotations
 
-import numpy as np
-from numpy.typing import ArrayLike
+import functools
 
-from .rotations import FloatArray, _conj, _qmul, _upper, validate_quaternion_set
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .rotations import _LBASIS_FLAT, FloatArray, _conj, _upper, validate_quaternion_set
 
 DEFAULT_AMBIGUITY_THRESHOLD = 0.2  # on sigma_2; see the module docstring for its meaning
 
@@ -114,10 +116,17 @@ def ambiguity_axis(q: ArrayLike) -> FloatArray:
     return axis_from_pairs(validate_quaternion_set(q))
 
 
+@functools.cache
+def _upper_pairs(m: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    return np.triu_indices(m, k=1)
+
+
 def _pairwise_relative(poses: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Imaginary parts ``(P, 3)`` and angles ``(P,)`` of ``q_j q_i^-1`` over pairs ``i < j``."""
-    i, j = np.triu_indices(len(poses), k=1)
-    rel = _qmul(poses[j], _conj(poses[i]))
+    # Every product at once: (q_j * conj(q_i))_a = sum_b L(q_j)_ab conj(q_i)_b.
+    left = (poses @ _LBASIS_FLAT).reshape(len(poses), 4, 4)
+    i, j = _upper_pairs(len(poses))
+    rel = np.einsum("jab,ib->jia", left, _conj(poses))[j, i]
     v = rel[:, 1:]
     angle = 2.0 * np.arctan2(np.linalg.norm(v, axis=1), np.abs(rel[:, 0]))
     return v, angle
@@ -139,10 +148,12 @@ def axis_from_pairs(q: FloatArray) -> FloatArray:
     halves = ~turns & (angle > 0.0)
     if turns.any():
         scatter = v[turns].T @ v[turns] / int(turns.sum())
-        if np.linalg.eigvalsh(scatter)[-1] >= np.sin(ARC_MIN_RAD / 2.0) ** 2 or not halves.any():
+        vals, vecs = np.linalg.eigh(scatter)
+        if vals[-1] >= np.sin(ARC_MIN_RAD / 2.0) ** 2 or not halves.any():
             if np.trace(scatter) <= 1e-24:
                 return _DEGENERATE_AXIS.copy()
-            return _dominant_axis(scatter)
+            axis = vecs[:, -1]
+            return axis * np.copysign(1.0, axis[np.argmax(np.abs(axis))])
     a = v[halves] / np.linalg.norm(v[halves], axis=1, keepdims=True)
     return _dominant_axis(a.T @ a)
 
