@@ -25,7 +25,6 @@ are the same whichever ran them (``ambigrasp.policies.sweep``).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import time
 from collections.abc import Callable, Sequence
@@ -37,7 +36,8 @@ import gymnasium as gym
 import numpy as np
 
 from ambigrasp.envs.objects import OBJECT_NAMES
-from ambigrasp.fileio import write_bytes_atomic, write_text_atomic
+from ambigrasp.fileio import write_text_atomic
+from ambigrasp.policies.ablation_io import table_lines, write_png, write_results
 from ambigrasp.policies.evaluate import run_episode, success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
@@ -401,8 +401,6 @@ def run_ablation(
 def _write_json(
     path: Path, cfg: AblationConfig, rows: list[AblationRow], seconds: float, complete: bool
 ) -> dict[str, Any]:
-    from ambigrasp.fileio import write_json_atomic
-
     def rank(values: Sequence[str], value: str) -> int:
         return values.index(value) if value in values else len(values)
 
@@ -415,15 +413,7 @@ def _write_json(
             r["seed"],
         )
 
-    payload = {
-        "env": ENV_ID,
-        "config": dataclasses.asdict(cfg),
-        "complete": complete,
-        "elapsed_s": round(seconds, 1),
-        "results": sorted(rows, key=sort_key),
-    }
-    write_json_atomic(path, payload)
-    return payload
+    return write_results(path, ENV_ID, cfg, rows, seconds, complete, sort_key)
 
 
 # ----------------------------------------------------------------- reports
@@ -436,7 +426,15 @@ def markdown_table(rows: Sequence[AblationRow], cfg: AblationConfig) -> str:
     """Success rate [95% Wilson CI] in percent, pooled over seeds, one row per arm."""
     pool = pooled(rows)
     n_seeds = len({r["seed"] for r in rows})
-    head = ["object", "perception", "frame", *cfg.policies]
+    body = []
+    for object_ in cfg.objects:
+        for perception in cfg.perceptions:
+            for frame in cfg.action_frames:
+                cells = [object_, perception, frame]
+                for p in cfg.policies:
+                    s_n = pool.get((object_, perception, frame, p))
+                    cells.append(_cell(*s_n) if s_n else "—")
+                body.append(cells)
     lines = [
         f"Success rate [95% Wilson interval], % — {n_seeds} seed(s) x {cfg.episodes} episodes "
         f"pooled per cell; PPO {cfg.ppo_steps} training steps"
@@ -446,24 +444,13 @@ def markdown_table(rows: Sequence[AblationRow], cfg: AblationConfig) -> str:
             else " from scratch."
         ),
         "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join("---" for _ in head) + "|",
+        *table_lines(["object", "perception", "frame", *cfg.policies], body),
     ]
-    for object_ in cfg.objects:
-        for perception in cfg.perceptions:
-            for frame in cfg.action_frames:
-                cells = []
-                for p in cfg.policies:
-                    s_n = pool.get((object_, perception, frame, p))
-                    cells.append(_cell(*s_n) if s_n else "—")
-                lines.append(f"| {object_} | {perception} | {frame} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def plot_ablation(rows: Sequence[AblationRow], cfg: AblationConfig, path: Path) -> None:
     """Bars of the pooled success rate per arm with Wilson-interval error bars (PNG)."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -504,7 +491,4 @@ def plot_ablation(rows: Sequence[AblationRow], cfg: AblationConfig, path: Path) 
     )
     fig.suptitle("Grasp-v0 success (95% Wilson intervals)", fontsize=11)
     fig.tight_layout(rect=(0, 0, 1, 0.92))
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
+    write_png(fig, path)

@@ -33,7 +33,8 @@ from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
 
-from ambigrasp.fileio import write_bytes_atomic, write_json_atomic, write_text_atomic
+from ambigrasp.fileio import write_text_atomic
+from ambigrasp.policies.ablation_io import table_lines, write_png, write_results
 from ambigrasp.policies.evaluate import success_bars, wilson_interval
 from ambigrasp.policies.sweep import run_cells, single_thread_worker
 
@@ -328,15 +329,7 @@ def _write_json(
             r["seed"],
         )
 
-    payload = {
-        "env": ENV_ID,
-        "config": dataclasses.asdict(cfg),
-        "complete": complete,
-        "elapsed_s": round(seconds, 1),
-        "results": sorted(rows, key=order),
-    }
-    write_json_atomic(path, payload)
-    return payload
+    return write_results(path, ENV_ID, cfg, rows, seconds, complete, order)
 
 
 def _pct(x: float | None) -> str:
@@ -350,16 +343,10 @@ def markdown_table(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig)
     head = ["object", "task", "perception"]
     for p in cfg.policies:
         head += [f"{p} success %", f"{p} looks", f"{p} hidden-first %"]
-    lines = [
-        f"ActiveGrasp-v0, {cfg.episodes} episodes per cell, seed {cfg.seed}; hidden-first: the "
-        "episodes whose first view leaves what the task needs open (their count in brackets).",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join("---" for _ in head) + "|",
-    ]
+    body = []
     for obj, task in cfg.cases:
         for perception in cfg.perceptions:
-            cells = []
+            cells = [obj, task, perception]
             for p in cfg.policies:
                 r = by.get((obj, task, perception, p))
                 if r is None:
@@ -370,14 +357,18 @@ def markdown_table(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig)
                     f"{r['mean_looks']:.2f}",
                     f"{_pct(r['hidden_success_rate'])} ({r['hidden_episodes']})",
                 ]
-            lines.append(f"| {obj} | {task} | {perception} | " + " | ".join(cells) + " |")
+            body.append(cells)
+    lines = [
+        f"ActiveGrasp-v0, {cfg.episodes} episodes per cell, seed {cfg.seed}; hidden-first: the "
+        "episodes whose first view leaves what the task needs open (their count in brackets).",
+        "",
+        *table_lines(head, body),
+    ]
     return "\n".join(lines) + "\n"
 
 
 def plot_active(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig, path: Path) -> None:
     """Success per policy and perception for every (object, task), with Wilson intervals."""
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -405,7 +396,4 @@ def plot_active(rows: Sequence[ActiveAblationRow], cfg: ActiveAblationConfig, pa
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", ncol=len(cfg.policies), fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.88))
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    write_bytes_atomic(path, buf.getvalue())
+    write_png(fig, path)
