@@ -3,38 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-from pathlib import Path
+
+from ambigrasp.cli_common import run_ablation_command
 
 
 def _cmd_ablate_active(args: argparse.Namespace) -> int:
     from ambigrasp.policies.active_ablation import preset_config, run_active_ablation
-    from ambigrasp.policies.sweep import RayNotInstalledError
 
-    out = Path(args.out)
-    json_path = Path(args.json) if args.json else out / "ablation_active.json"
-    try:
-        cfg = preset_config(args.preset, seed=args.seed, episodes=args.episodes)
-        previous = []
-        if args.resume and json_path.is_file():
-            previous = json.loads(json_path.read_text()).get("results", [])
-        payload = run_active_ablation(
-            cfg,
-            out,
-            json_path,
-            previous,
-            progress=not args.quiet,
-            workers=args.workers,
-            ray=args.ray,
-        )
-    except (ValueError, RayNotInstalledError) as exc:
-        print(f"ablate-active: {exc}", file=sys.stderr)
-        return 2
-    print((out / "ablation_active.md").read_text())
-    print(f"{len(payload['results'])} results in {payload['elapsed_s']:.0f} s")
-    print(f"wrote {json_path}, {out / 'ablation_active.md'}, {out / 'ablation_active.png'}")
-    return 0
+    return run_ablation_command(
+        args,
+        "ablate-active",
+        "ablation_active",
+        lambda: preset_config(args.preset, seed=args.seed, episodes=args.episodes),
+        run_active_ablation,
+    )
 
 
 def add_ablate_active(sub: argparse._SubParsersAction) -> None:

@@ -1,12 +1,19 @@
-"""Argument parsers shared by the ``ambigrasp`` subcommands (``type=`` callables that raise
-argparse.ArgumentTypeError naming the bad value and what is allowed)."""
+"""What the ``ambigrasp`` subcommands share: argument parsers (``type=`` callables that raise
+argparse.ArgumentTypeError naming the bad value and what is allowed) and the run-and-report
+step of the two ablations (``ablate``, ``ablate-active``)."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
 
-__all__ = ["comma_list", "int_list", "parse_objects", "seed_list"]
+__all__ = ["comma_list", "int_list", "parse_objects", "run_ablation_command", "seed_list"]
+
+C = TypeVar("C")
 
 
 def parse_objects(text: str) -> list[str]:
@@ -62,3 +69,46 @@ def seed_list(text: str) -> tuple[int, ...]:
             f"{text!r} is not a comma-separated list of integer seeds (e.g. 0,1,2)"
         )
     return seeds
+
+
+def run_ablation_command(
+    args: argparse.Namespace,
+    command: str,
+    stem: str,
+    make_config: Callable[[], C],
+    run: Callable[..., dict[str, Any]],
+) -> int:
+    """Run an ablation from its parsed flags and report it; the exit status.
+
+    ``make_config()`` builds the ablation's config; ``run(cfg, out, json_path, previous,
+    progress=, workers=, ray=)`` runs it (``policies.ablation.run_ablation`` or
+    ``policies.active_ablation.run_active_ablation``). The JSON is ``--json`` or
+    ``<out>/<stem>.json``; with ``--resume`` the rows already in it are kept. A ValueError
+    (or a missing Ray) is printed as ``<command>: <message>`` with exit status 2; else the
+    markdown table, the count of rows and the files written are printed."""
+    from ambigrasp.policies.sweep import RayNotInstalledError
+
+    out = Path(args.out)
+    json_path = Path(args.json) if args.json else out / f"{stem}.json"
+    try:
+        cfg = make_config()
+        previous = []
+        if args.resume and json_path.is_file():
+            previous = json.loads(json_path.read_text()).get("results", [])
+        payload = run(
+            cfg,
+            out,
+            json_path,
+            previous,
+            progress=not args.quiet,
+            workers=args.workers,
+            ray=args.ray,
+        )
+    except (ValueError, RayNotInstalledError) as exc:
+        print(f"{command}: {exc}", file=sys.stderr)
+        return 2
+    table = out / f"{stem}.md"
+    print(table.read_text())
+    print(f"{len(payload['results'])} results in {payload['elapsed_s']:.0f} s")
+    print(f"wrote {json_path}, {table}, {out / f'{stem}.png'}")
+    return 0

@@ -4,13 +4,12 @@ policies on Grasp-v0 and the goal envs."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ambigrasp.cli_common import comma_list, parse_objects, seed_list
+from ambigrasp.cli_common import comma_list, parse_objects, run_ablation_command, seed_list
 from ambigrasp.fileio import write_json_atomic
 
 
@@ -202,17 +201,17 @@ def add_train_policy(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_ablate(args: argparse.Namespace) -> int:
     from ambigrasp.policies.ablation import preset_config, run_ablation
-    from ambigrasp.policies.sweep import RayNotInstalledError
 
-    out = Path(args.out)
-    json_path = Path(args.json) if args.json else out / "ablation.json"
     checkpoints = tuple(
         (mode, path)
         for mode, path in (("single", args.single_checkpoint), ("multi", args.multi_checkpoint))
         if path
     )
-    try:
-        cfg = preset_config(
+    return run_ablation_command(
+        args,
+        "ablate",
+        "ablation",
+        lambda: preset_config(
             args.preset,
             seed=args.seed,
             n_seeds=args.seeds,
@@ -225,26 +224,9 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
             ppo_n_steps=args.ppo_n_steps,
             ppo_bc_episodes=args.ppo_bc_episodes,
             checkpoints=checkpoints or None,
-        )
-        previous = []
-        if args.resume and json_path.is_file():
-            previous = json.loads(json_path.read_text()).get("results", [])
-        payload = run_ablation(
-            cfg,
-            out,
-            json_path,
-            previous,
-            progress=not args.quiet,
-            workers=args.workers,
-            ray=args.ray,
-        )
-    except (ValueError, RayNotInstalledError) as exc:
-        print(f"ablate: {exc}", file=sys.stderr)
-        return 2
-    print((out / "ablation.md").read_text())
-    print(f"{len(payload['results'])} results in {payload['elapsed_s']:.0f} s")
-    print(f"wrote {json_path}, {out / 'ablation.md'}, {out / 'ablation.png'}")
-    return 0
+        ),
+        run_ablation,
+    )
 
 
 def add_ablate(sub: argparse._SubParsersAction) -> None:
