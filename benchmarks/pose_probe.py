@@ -22,12 +22,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import json
-import os
 import shlex
 import sys
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ambigrasp.fileio import write_json_atomic
 from ambigrasp.perception import load_estimator
 from ambigrasp.perception.data import ShardDataset, collate
 from ambigrasp.perception.loss import encode_targets
@@ -196,12 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             "checkpoint": args.checkpoint,
             "per_object": results,
         }
-        path = Path(args.json)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=2)
-        os.replace(tmp, path)
+        write_json_atomic(args.json, doc)
     return 0
 
 

@@ -16,12 +16,12 @@ matplotlib (Agg backend) is imported lazily; files are written atomically.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .atomic_write import atomic_write
 from .bingham import fit_bingham
 from .rotations import (
     FloatArray,
@@ -117,16 +117,16 @@ def plot_bingham(
         ax.set_title(f"projection along {_NAMES[j]} ({rest})", fontsize=9)
     fig.suptitle(title or f"Bingham fit, Z = {np.round(bing.Z[:3], 1).tolist()}", fontsize=10)
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=out.suffix or ".png", dir=out.parent)
-    os.close(fd)
+    fmt = (out.suffix or ".png").lstrip(".")
     try:
-        fig.savefig(tmp, dpi=90, bbox_inches="tight")
-        os.replace(tmp, out)
+        atomic_write(
+            out,
+            lambda f: fig.savefig(f, format=fmt, dpi=90, bbox_inches="tight"),
+            durable=False,
+            parents=True,
+        )
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return out
 
 
