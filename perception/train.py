@@ -530,8 +530,8 @@ def train(
         train_cfg: training settings.
         est_cfg: the estimator architecture (``num_hypotheses`` replaced by
             ``train_cfg.num_hypotheses`` when that is set).
-        train_data: map-style dataset of samples (:mod:`.data`), e.g.
-            :class:`~.data.ShardDataset` or :class:`~.data.OnTheFlyDataset`.
+        train_data: any :class:`~.data.SampleSequence` of samples (``len()`` and integer
+            indexing), e.g. :class:`~.data.ShardDataset` or :class:`~.data.OnTheFlyDataset`.
         val_data: validation samples, or None.
         out_dir: output directory (created).
         resume: continue from ``out_dir``'s latest checkpoint (bit-for-bit the same run);
