@@ -75,21 +75,10 @@ class _FakeEstimator:
         return other
 
     def analyze(self, det: SimpleNamespace, K: Any, mode_scorer: Any = None) -> Any:
-        from ambigrasp.perception.poseset import analyze_hypotheses
+        """The real ``Estimator.analyze`` (it reads only ``config.analysis``)."""
+        from ambigrasp.perception.inference import Estimator
 
-        a = self.config.analysis
-        return analyze_hypotheses(
-            det.quaternions,
-            det.depths_m,
-            det.center_px,
-            K,
-            threshold=a.ambiguity_threshold,
-            bandwidth=a.meanshift_bandwidth,
-            class_id=det.class_id,
-            score=det.score,
-            box_xyxy=det.box_xyxy,
-            cluster_unambiguous=a.cluster_unambiguous,
-        )
+        return Estimator.analyze(self, det, K, mode_scorer)  # type: ignore[arg-type]  # a duck-typed fake
 
 
 _IDENTITY = np.array([[1.0, 0.0, 0.0, 0.0]])
