@@ -149,6 +149,7 @@ def score_view(
     index: int = 0,
     masks: tuple[np.ndarray, np.ndarray] | None = None,
     density_concentration: float | None = None,
+    density_uniform_weight: float = 0.0,
 ) -> ViewRecord:
     """Metrics of one single-object view.
 
@@ -166,6 +167,9 @@ def score_view(
         density_concentration: the mixture density's concentration cap for the log-likelihood
             (the checkpoint's ``AnalysisConfig.density_concentration_of(class_id)``; None:
             uncalibrated, see :func:`mode_mixture`).
+        density_uniform_weight: the density's uniform part (the checkpoint's
+            ``AnalysisConfig.density_uniform_weight_of(class_id)``; see
+            :func:`mixture_log_likelihood`).
     """
     j = _single_gt_index(sample, class_id)
     boxes = np.array([d.box_xyxy for d in detections]).reshape(-1, 4)
@@ -233,7 +237,9 @@ def score_view(
         axis_err_deg=axis_err,
         best_hyp_rot_err_deg=math.degrees(float(hyp.min())),
         spread_deg=math.degrees(float(hyp.mean())),
-        log_likelihood=mixture_log_likelihood(pose_set, eq, density_concentration),
+        log_likelihood=mixture_log_likelihood(
+            pose_set, eq, density_concentration, density_uniform_weight
+        ),
         rotation_std_deg=math.degrees(pose_set.rotation_std_rad),
         num_modes=pose_set.num_modes,
         mode_score=float(mode_scores[pose_set.best_mode]),
@@ -343,6 +349,7 @@ def iterate_views(
     class_id = estimator.class_names.index(name)
     cfg = estimator.config
     density_conc = cfg.analysis.density_concentration_of(class_id)
+    density_uniform = cfg.analysis.density_uniform_weight_of(class_id)
     sampler = SceneSampler(
         DatasetConfig(objects=(name,), image_size=cfg.image_size, max_objects=1, ground_truth=True)
     )
@@ -370,7 +377,9 @@ def iterate_views(
                     view.mask(name, ps.rotation, ps.translation_m, cam),
                     view.mask(name, s["quaternions"][j], t_gt, cam),
                 )
-            rec = score_view(obj, s, dets, ps, class_id, int(i), masks, density_conc)
+            rec = score_view(
+                obj, s, dets, ps, class_id, int(i), masks, density_conc, density_uniform
+            )
             yield AnalysedView(s, dets, ps, rec)
     finally:
         sampler.close()
@@ -469,6 +478,11 @@ def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str,
             zip(cfg.class_names, cfg.analysis.density_concentration, strict=True)
         )
         if cfg.analysis.density_concentration
+        else None,
+        "density_uniform_weight": dict(
+            zip(cfg.class_names, cfg.analysis.density_uniform_weight, strict=True)
+        )
+        if cfg.analysis.density_uniform_weight
         else None,
         "detection": f"top-scoring detection of the true class at score >= {cfg.score_threshold}",
         "refine": refine,

@@ -11,7 +11,7 @@ names and adds the render-test calibration that needs the scene).
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -25,8 +25,10 @@ if TYPE_CHECKING:  # both import torch; calibration's own figures do not need it
 
 __all__ = [
     "DENSITY_CONCENTRATIONS",
+    "DENSITY_UNIFORM_WEIGHTS",
     "SPLIT_LIMIT",
     "THRESHOLD_FLOOR",
+    "DensityCalibration",
     "ambiguity_statistics",
     "calibrate",
     "calibrate_density",
@@ -77,6 +79,10 @@ DENSITY_CONCENTRATIONS: tuple[float, ...] = (
 (the fixed M = 1 value before calibration) to the fit's floor, 900 (about 2 deg of rotation
 std per axis)."""
 
+DENSITY_UNIFORM_WEIGHTS: tuple[float, ...] = (0.0, 1e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3)
+"""Candidates of ``AnalysisConfig.density_uniform_weight`` (the uniform part of the density:
+the estimator's miss rate), calibrated jointly with the concentration cap."""
+
 
 def _matched_detections(
     estimator: Estimator, data: SampleSequence, limit: int
@@ -107,13 +113,15 @@ def density_log_likelihoods(
     data: SampleSequence,
     limit: int,
     concentrations: Sequence[float] = DENSITY_CONCENTRATIONS,
+    uniform_weights: Sequence[float] = DENSITY_UNIFORM_WEIGHTS,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Class ids ``(N,)`` and log-likelihoods ``(N, len(concentrations))``: for each matched
-    detection (as in :func:`ambiguity_statistics`) analysed by the estimator (no mode check:
-    the mixture's modes do not depend on it), the mean log-density on SO(3) of the object's
-    equivalent true rotations under the pose set's mixture with each concentration cap
-    (:func:`~.evaluation.mixture_log_likelihoods`)."""
-    from ambigrasp.perception.evaluation import mixture_log_likelihoods
+    """Class ids ``(N,)`` and log-likelihoods ``(N, len(concentrations),
+    len(uniform_weights))``: for each matched detection (as in :func:`ambiguity_statistics`)
+    analysed by the estimator (no mode check: the mixture's modes do not depend on it), the
+    mean log-density on SO(3) of the object's equivalent true rotations under the pose set's
+    density with each concentration cap and uniform weight
+    (:func:`~.evaluation.mixture_log_likelihood_grid`)."""
+    from ambigrasp.perception.evaluation import mixture_log_likelihood_grid
 
     classes, logs = [], []
     for s, j, det in _matched_detections(estimator, data, limit):
@@ -127,9 +135,22 @@ def density_log_likelihoods(
         eq = eq / np.linalg.norm(eq, axis=1, keepdims=True)
         pose_set = estimator.analyze(det, s["K"])
         classes.append(det.class_id)
-        logs.append(mixture_log_likelihoods(pose_set, eq, list(concentrations)))
-    shape = (len(logs), len(concentrations))
+        logs.append(
+            mixture_log_likelihood_grid(pose_set, eq, list(concentrations), list(uniform_weights))
+        )
+    shape = (len(logs), len(concentrations), len(uniform_weights))
     return np.asarray(classes, dtype=np.int64), np.asarray(logs, dtype=np.float64).reshape(shape)
+
+
+class DensityCalibration(NamedTuple):
+    """What :func:`calibrate_density` chose, per class."""
+
+    concentrations: tuple[float, ...]
+    """``AnalysisConfig.density_concentration``."""
+    uniform_weights: tuple[float, ...]
+    """``AnalysisConfig.density_uniform_weight``."""
+    best: list[float | None]
+    """Each class's mean validation log-likelihood at its choice (None without views)."""
 
 
 def calibrate_density(
@@ -137,31 +158,39 @@ def calibrate_density(
     log_likelihoods: np.ndarray,
     num_classes: int,
     concentrations: Sequence[float] = DENSITY_CONCENTRATIONS,
+    uniform_weights: Sequence[float] = DENSITY_UNIFORM_WEIGHTS,
     default: float = 900.0,
-) -> tuple[tuple[float, ...], list[float | None]]:
-    """Per class, the concentration cap of best mean validation log-likelihood (a held-out
-    bandwidth choice); ``default`` for a class without views. Returns the caps and each
-    class's best mean log-likelihood (None without views)."""
+) -> DensityCalibration:
+    """Per class, the concentration cap and uniform weight of best mean validation
+    log-likelihood (a held-out bandwidth and miss-rate choice); ``default`` and no uniform
+    part for a class without views. ``log_likelihoods`` is ``(N, len(concentrations),
+    len(uniform_weights))`` (:func:`density_log_likelihoods`)."""
     ids = np.asarray(class_ids, dtype=np.int64)
     ll = np.asarray(log_likelihoods, dtype=np.float64)
-    if ll.shape != (len(ids), len(concentrations)):
+    want = (len(ids), len(concentrations), len(uniform_weights))
+    if ll.shape != want:
         raise ValueError(
-            f"log_likelihoods has shape {ll.shape}; allowed: ({len(ids)}, {len(concentrations)})"
-            " (one row per class id, one column per concentration)"
+            f"log_likelihoods has shape {ll.shape}; allowed: {want} (one row per class id, "
+            "one column per concentration, one layer per uniform weight)"
         )
     caps: list[float] = []
+    weights: list[float] = []
     best: list[float | None] = []
     for c in range(num_classes):
         rows = ll[ids == c]
         if not len(rows):
             caps.append(float(default))
+            weights.append(0.0)
             best.append(None)
             continue
         mean = rows.mean(axis=0)
-        k = int(np.argmax(mean))
+        # np.argmax takes the first maximum in C order: ties go to the wider cap, then to
+        # the smaller uniform weight.
+        k, u = np.unravel_index(int(np.argmax(mean)), mean.shape)
         caps.append(float(concentrations[k]))
-        best.append(float(mean[k]))
-    return tuple(caps), best
+        weights.append(float(uniform_weights[u]))
+        best.append(float(mean[k, u]))
+    return DensityCalibration(tuple(caps), tuple(weights), best)
 
 
 def ambiguity_statistics(
@@ -191,6 +220,9 @@ def calibrate(
       threshold calls unambiguous still fall into several mean-shift modes, i.e. when the
       paper's assumption that such sets collapse (so that their geodesic median is the pose)
       does not hold for this estimator.
+    - ``density_concentration`` and ``density_uniform_weight``: per class, the density's
+      concentration cap and uniform part of best validation log-likelihood of the true
+      rotations (:func:`calibrate_density`).
     """
     cfg = estimator.config
     sigma2, labels, modes = ambiguity_statistics(estimator, data, limit)
@@ -202,7 +234,7 @@ def calibrate(
     split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
     cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)
     calibrated = cfg.with_analysis(ambiguity_threshold=threshold, cluster_unambiguous=cluster)
-    # The density's concentration cap per class; the grid holds the uncalibrated defaults (the
+    # The density's concentration cap and uniform weight per class; the grid holds the uncalibrated defaults (the
     # fit's floor for M > 1, the fixed point Bingham's 100 for M = 1), reported beside it.
     from ambigrasp.perception.evaluation import SINGLE_HYPOTHESIS_CONCENTRATION
 
@@ -210,21 +242,31 @@ def calibrate(
     ids, ll = density_log_likelihoods(
         estimator.replace(ambiguity_threshold=threshold, cluster_unambiguous=cluster), data, limit
     )
-    caps, best = calibrate_density(ids, ll, cfg.num_classes, default=default)
-    calibrated = calibrated.with_analysis(density_concentration=caps)
+    density = calibrate_density(ids, ll, cfg.num_classes, default=default)
+    calibrated = calibrated.with_analysis(
+        density_concentration=density.concentrations,
+        density_uniform_weight=density.uniform_weights,
+    )
     column = DENSITY_CONCENTRATIONS.index(default)
     uncalibrated = [
-        float(ll[ids == c, column].mean()) if (ids == c).any() else None
+        float(ll[ids == c, column, 0].mean()) if (ids == c).any() else None
         for c in range(cfg.num_classes)
     ]
+    # The cap alone (DENSITY_UNIFORM_WEIGHTS[0] == 0: no uniform part), as calibrated before
+    # the uniform part was added; reported beside the joint choice.
+    cap_only = calibrate_density(
+        ids, ll[:, :, :1], cfg.num_classes, uniform_weights=(0.0,), default=default
+    )
     metrics = {
         "ambiguity_threshold": threshold,
         "ambiguity_balanced_accuracy_val": bal_acc,
         "ambiguity_calibration_objects": int(len(sigma2)),
         "unambiguous_sets_split_val": split,
         "cluster_unambiguous": cluster,
-        "density_concentration": list(caps),
-        "density_log_likelihood_val": best,
+        "density_concentration": list(density.concentrations),
+        "density_uniform_weight": list(density.uniform_weights),
+        "density_log_likelihood_val": density.best,
+        "density_log_likelihood_val_cap_only": cap_only.best,
         "density_log_likelihood_val_uncalibrated": uncalibrated,
     }
     return calibrated, metrics

@@ -105,6 +105,13 @@ class AnalysisConfig:
     (``perception.calibration.calibrate_density``): the ML fit to a mode's few, often
     repeated, members describes their scatter, not the estimator's error. Empty: the fit's
     own floor (|z| = 900) for M > 1 and 100 for M = 1."""
+    density_uniform_weight: tuple[float, ...] = ()
+    """Per class (index = class id): the weight ``w`` of the uniform density on SO(3) in the
+    pose set's density, ``(1 - w) * mixture + w / pi^2``
+    (``perception.evaluation.mixture_log_likelihood``): the estimator's miss rate, so that a
+    true pose no mode covers costs ``log(w) - 2.29`` rather than a sharp Bingham's tail.
+    Calibrated jointly with ``density_concentration`` on validation views
+    (``perception.calibration.calibrate_density``). Empty: 0 (the mixture alone)."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form JSON-serialisable notes (e.g. the calibration that set a threshold)."""
 
@@ -135,6 +142,20 @@ class AnalysisConfig:
         for c in conc:
             check_range("density_concentration[...]", c, 1.0, 900.0)
         object.__setattr__(self, "density_concentration", tuple(float(c) for c in conc))
+        uni = self.density_uniform_weight
+        if isinstance(uni, (str, bytes)) or not isinstance(uni, (tuple, list)):
+            raise ValueError(
+                f"density_uniform_weight={uni!r}; allowed: a sequence of weights, one per "
+                "class, each in [0, 1)"
+            )
+        for w in uni:
+            check_range("density_uniform_weight[...]", w, 0.0, 0.999)
+        object.__setattr__(self, "density_uniform_weight", tuple(float(w) for w in uni))
+        if uni and conc and len(uni) != len(conc):
+            raise ValueError(
+                f"density_uniform_weight has {len(uni)} entries and density_concentration "
+                f"{len(conc)}; allowed: one per class in both (or empty)"
+            )
         if not isinstance(self.extra, dict):
             raise ValueError(f"extra={self.extra!r}; allowed: a dict of JSON-serialisable notes")
         # Couplings between fields.
@@ -160,6 +181,17 @@ class AnalysisConfig:
                 "(density_concentration holds one value per class)"
             )
         return self.density_concentration[class_id]
+
+    def density_uniform_weight_of(self, class_id: int) -> float:
+        """``density_uniform_weight`` of class ``class_id``; 0 when uncalibrated (empty)."""
+        if not self.density_uniform_weight:
+            return 0.0
+        if not 0 <= class_id < len(self.density_uniform_weight):
+            raise ValueError(
+                f"class_id={class_id!r}; allowed: [0, {len(self.density_uniform_weight) - 1}] "
+                "(density_uniform_weight holds one value per class)"
+            )
+        return self.density_uniform_weight[class_id]
 
     def replace(self, **changes: Any) -> AnalysisConfig:
         """A copy with ``changes`` applied (validated as a whole, so coupled fields change
@@ -343,6 +375,12 @@ class EstimatorConfig:
                 f"analysis.density_concentration has {n_conc} entries; allowed: none "
                 f"(uncalibrated) or exactly num_classes={self.num_classes}"
             )
+        n_uni = len(self.analysis.density_uniform_weight)
+        if n_uni and n_uni != self.num_classes:
+            raise ValueError(
+                f"analysis.density_uniform_weight has {n_uni} entries; allowed: none "
+                f"(uncalibrated) or exactly num_classes={self.num_classes}"
+            )
 
     @property
     def strides(self) -> tuple[int, ...]:
@@ -464,6 +502,11 @@ class EstimatorConfig:
     def density_concentration(self) -> tuple[float, ...]:
         """``analysis.density_concentration``."""
         return self.analysis.density_concentration
+
+    @property
+    def density_uniform_weight(self) -> tuple[float, ...]:
+        """``analysis.density_uniform_weight``."""
+        return self.analysis.density_uniform_weight
 
     @property
     def extra(self) -> dict[str, Any]:

@@ -39,6 +39,7 @@ __all__ = [
     "format_value",
     "markdown_table",
     "mixture_log_likelihood",
+    "mixture_log_likelihood_grid",
     "mixture_log_likelihoods",
     "mode_mixture",
     "per_object_markdown",
@@ -170,30 +171,65 @@ def _point_bingham(q: np.ndarray, concentration: float) -> Bingham:
     )
 
 
+_LOG_UNIFORM_SO3 = -math.log(math.pi**2)
+"""Log-density of the uniform distribution on SO(3) (volume pi^2): -2.29."""
+
+
+def _check_uniform_weight(w: float) -> None:
+    """ValueError unless ``w`` is a mixing weight in [0, 1)."""
+    if isinstance(w, bool) or not isinstance(w, (int, float, np.floating)) or not 0 <= w < 1:
+        raise ValueError(f"uniform_weight={w!r}; allowed: a number in [0, 1)")
+
+
 def mixture_log_likelihood(
-    pose_set: PoseSet, rotations: np.ndarray, max_concentration: float | None = None
+    pose_set: PoseSet,
+    rotations: np.ndarray,
+    max_concentration: float | None = None,
+    uniform_weight: float = 0.0,
 ) -> float:
-    """Mean log-density on SO(3) of ``rotations (G, 4)`` under the pose set's mode mixture
-    (:func:`mode_mixture` with ``max_concentration``, the checkpoint's calibrated
-    ``AnalysisConfig.density_concentration`` of the class).
+    """Mean log-density on SO(3) of ``rotations (G, 4)`` under the pose set's density: the
+    mode mixture (:func:`mode_mixture` with ``max_concentration``, the checkpoint's calibrated
+    ``AnalysisConfig.density_concentration`` of the class), mixed with weight
+    ``uniform_weight`` (the class's calibrated ``density_uniform_weight``) with the uniform
+    density on SO(3): ``p = (1 - w) p_modes + w / pi^2``.
+
+    The uniform part is the estimator's calibrated miss rate: a true pose that no mode covers
+    (one of the cube's 24 left out, a wrong side of the cylinder) scores ``log(w) - 2.29``
+    instead of the tail of a sharp Bingham (often below -50), so a few misses no longer decide
+    the mean, and the modes can be as sharp as the covered poses deserve.
 
     The density is :func:`mode_mixture` (on S^3) times 2, i.e. with respect to SO(3) of
     volume pi^2, so a uniform density scores -log(pi^2) = -2.29 (Implicit-PDF's convention).
     Pass all of a view's equivalent ground-truth rotations to score a density that should
     cover every one of them (Implicit-PDF's SYMSOL protocol), or the annotated pose alone.
     """
-    return float(mixture_log_likelihoods(pose_set, rotations, [max_concentration])[0])
+    grid = mixture_log_likelihood_grid(pose_set, rotations, [max_concentration], [uniform_weight])
+    return float(grid[0, 0])
 
 
 def mixture_log_likelihoods(
     pose_set: PoseSet, rotations: np.ndarray, concentrations: Sequence[float | None]
 ) -> np.ndarray:
-    """:func:`mixture_log_likelihood` for each of ``concentrations`` (the calibration's grid),
+    """:func:`mixture_log_likelihood` for each of ``concentrations`` without the uniform part,
     fitting the modes once; returns ``(len(concentrations),)``."""
+    return mixture_log_likelihood_grid(pose_set, rotations, concentrations, [0.0])[:, 0]
+
+
+def mixture_log_likelihood_grid(
+    pose_set: PoseSet,
+    rotations: np.ndarray,
+    concentrations: Sequence[float | None],
+    uniform_weights: Sequence[float],
+) -> np.ndarray:
+    """:func:`mixture_log_likelihood` for every ``(concentration, uniform weight)`` pair of
+    the calibration's grid, fitting the modes once; returns
+    ``(len(concentrations), len(uniform_weights))``."""
     g = np.asarray(rotations, dtype=np.float64).reshape(-1, 4)
     for c in concentrations:
         if c is not None:
             _check_concentration(c)
+    for w in uniform_weights:
+        _check_uniform_weight(w)
     if pose_set.num_hypotheses == 1:
         mixtures = [mode_mixture(pose_set, c) for c in concentrations]
     else:
@@ -201,14 +237,19 @@ def mixture_log_likelihoods(
         mixtures = [
             base if c is None else [(w, _capped(b, c)) for w, b in base] for c in concentrations
         ]
-    out = []
-    for mixture in mixtures:
+    out = np.empty((len(mixtures), len(uniform_weights)))
+    for i, mixture in enumerate(mixtures):
         logs = [math.log(w) + b.log_pdf(g) for w, b in mixture if w > 0]
         stacked = np.stack(logs)
         top = stacked.max(axis=0)
-        log_mix = top + np.log(np.exp(stacked - top).sum(axis=0))
-        out.append(float(np.mean(log_mix) + _LOG_SO3_FROM_S3))
-    return np.asarray(out)
+        log_modes = top + np.log(np.exp(stacked - top).sum(axis=0)) + _LOG_SO3_FROM_S3
+        for j, w in enumerate(uniform_weights):
+            if w == 0:
+                log_mix = log_modes
+            else:
+                log_mix = np.logaddexp(math.log1p(-w) + log_modes, math.log(w) + _LOG_UNIFORM_SO3)
+            out[i, j] = float(np.mean(log_mix))
+    return out
 
 
 def axis_error_deg(axis_pred: np.ndarray, axis_gt: np.ndarray) -> float:

@@ -435,7 +435,8 @@ def test_moved_names_stay_importable_from_envs() -> None:
 
     # The names that moved (names added to perception since are not re-exported).
     added = {"mixture_log_likelihoods", "DENSITY_CONCENTRATIONS", "calibrate_density"}
-    added |= {"density_log_likelihoods"}
+    added |= {"density_log_likelihoods", "mixture_log_likelihood_grid"}
+    added |= {"DENSITY_UNIFORM_WEIGHTS", "DensityCalibration"}
     for module, home in ((estimator_eval, evaluation), (estimator_training, calibration)):
         for name in set(home.__all__) - added:
             assert getattr(module, name) is getattr(home, name), name
@@ -452,5 +453,10 @@ def test_evaluation_settings_record_the_calibrated_density() -> None:
     assert list(caps) == list(est.class_names)
     assert tuple(caps.values()) == est.config.analysis.density_concentration
     assert all(1.0 <= c <= 900.0 for c in caps.values())
-    bare = est.replace(density_concentration=())
+    weights = settings["density_uniform_weight"]
+    assert list(weights) == list(est.class_names)
+    assert tuple(weights.values()) == est.config.analysis.density_uniform_weight
+    assert all(0.0 <= w < 1.0 for w in weights.values())
+    bare = est.replace(density_concentration=(), density_uniform_weight=())
     assert evaluation_settings(bare)["density_concentration"] is None
+    assert evaluation_settings(bare)["density_uniform_weight"] is None

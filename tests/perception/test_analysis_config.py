@@ -143,6 +143,12 @@ def test_couplings_are_validated_together() -> None:
         (dict(pre_nms_top_k=2.5), r"pre_nms_top_k=2.5; allowed: an integer"),
         (dict(cluster_unambiguous="yes"), r"cluster_unambiguous='yes'; allowed: True or False"),
         (dict(equivalence_threshold=-0.1), r"equivalence_threshold=-0.1 is out of range"),
+        (dict(density_uniform_weight=(0.0, 1.0)), r"density_uniform_weight\[...\]=1.0 is out"),
+        (dict(density_uniform_weight="0.1"), r"density_uniform_weight='0.1'; allowed: a seq"),
+        (
+            dict(density_concentration=(100.0,), density_uniform_weight=(0.0, 0.1)),
+            r"density_uniform_weight has 2 entries and density_concentration 1",
+        ),
     ]
     for kwargs, match in bad:
         with pytest.raises(ValueError, match=match):
@@ -216,3 +222,17 @@ def test_estimator_train_config_rename_keeps_a_deprecated_alias() -> None:
         train.EstimatorTrainConfig(lr_schedule="step")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="unknown EstimatorTrainConfig keys"):
         train.EstimatorTrainConfig.from_dict({"bogus": 1})
+
+
+def test_density_uniform_weight_per_class() -> None:
+    """One weight per class, 0 when uncalibrated; the estimator's config wants one per class."""
+    cfg = AnalysisConfig(density_concentration=(50.0, 900.0), density_uniform_weight=[0.1, 0])
+    assert cfg.density_uniform_weight == (0.1, 0.0)
+    assert cfg.density_uniform_weight_of(0) == 0.1 and cfg.density_uniform_weight_of(1) == 0.0
+    assert AnalysisConfig().density_uniform_weight_of(5) == 0.0
+    with pytest.raises(ValueError, match=r"class_id=2; allowed: \[0, 1\]"):
+        cfg.density_uniform_weight_of(2)
+    assert AnalysisConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    est = Estimator(MultiHypothesisSSD(toy_config(2)))
+    with pytest.raises(ValueError, match="density_uniform_weight has 3 entries"):
+        est.replace(density_uniform_weight=(0.0, 0.1, 0.2))

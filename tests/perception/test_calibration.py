@@ -135,14 +135,55 @@ def test_calibrate_sets_cluster_unambiguous_only_when_unambiguous_sets_split() -
 
 def test_density_calibration_picks_the_best_held_out_concentration_per_class() -> None:
     grid = (25.0, 100.0, 900.0)
-    ll = np.array([[1.0, 2.0, 0.5], [1.2, 1.8, 0.1], [0.0, 1.0, 3.0]])
-    caps, best = calibrate_density(np.array([0, 0, 2]), ll, 4, grid, default=900.0)
+    ll = np.array([[1.0, 2.0, 0.5], [1.2, 1.8, 0.1], [0.0, 1.0, 3.0]])[:, :, None]
+    caps, weights, best = calibrate_density(
+        np.array([0, 0, 2]), ll, 4, grid, uniform_weights=(0.0,), default=900.0
+    )
     # class 0: mean (1.1, 1.9, 0.3) -> 100; class 2: 900; classes 1 and 3 have no views.
-    assert caps == (100.0, 900.0, 900.0, 900.0)
+    assert caps == (100.0, 900.0, 900.0, 900.0) and weights == (0.0,) * 4
     assert best[0] == pytest.approx(1.9) and best[2] == pytest.approx(3.0)
     assert best[1] is None and best[3] is None
     with pytest.raises(ValueError, match="one column per concentration"):
-        calibrate_density(np.array([0]), np.zeros((1, 2)), 1, grid)
+        calibrate_density(np.array([0]), np.zeros((1, 2, 1)), 1, grid, uniform_weights=(0.0,))
+    with pytest.raises(ValueError, match=r"allowed: \(1, 3, 1\)"):
+        calibrate_density(np.array([0]), np.zeros((1, 3)), 1, grid, uniform_weights=(0.0,))
+
+
+def test_density_calibration_picks_the_cap_and_the_uniform_weight_jointly() -> None:
+    """Class 0 is best at (900, 0.01), class 1 at (25, 0): the two are chosen together, and
+    on a tie the wider cap and the smaller weight win."""
+    grid, weights = (25.0, 900.0), (0.0, 0.01)
+    ll = np.array(
+        [
+            [[0.0, 1.0], [2.0, 3.0]],  # class 0
+            [[2.0, 1.0], [1.0, 0.0]],  # class 1
+            [[1.0, 1.0], [1.0, 1.0]],  # class 2: a tie everywhere
+        ]
+    )
+    cal = calibrate_density(np.array([0, 1, 2]), ll, 3, grid, weights)
+    assert cal.concentrations == (900.0, 25.0, 25.0)
+    assert cal.uniform_weights == (0.01, 0.0, 0.0)
+    assert cal.best == [3.0, 2.0, 1.0]
+
+
+def test_calibrate_adds_a_uniform_part_where_the_estimator_misses_equivalent_poses() -> None:
+    """Hypotheses on one of two equivalent true poses: the other one is missed by every mode,
+    so the calibration gives the density a uniform part, which scores the pair far better
+    than the best cap alone; an estimator that covers both gets none."""
+    from ambigrasp.perception.rotations import axis_angle_to_quat
+
+    half_turn = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), np.pi)
+    pair = np.stack([_IDENTITY[0], half_turn])
+    views = [_sample(np.tile(_IDENTITY, (8, 1)), True, truth=pair) for _ in range(4)]
+    cfg, fig = calibrate(_FakeEstimator(8), views, limit=100)
+    (weight,) = cfg.analysis.density_uniform_weight
+    assert weight > 0.0 and fig["density_uniform_weight"] == [weight]
+    assert fig["density_log_likelihood_val"][0] > fig["density_log_likelihood_val_cap_only"][0] + 3
+    both = np.concatenate([np.tile(_IDENTITY, (4, 1)), np.tile(half_turn, (4, 1))])
+    covered = [_sample(both, True, truth=pair) for _ in range(4)]
+    cfg, fig = calibrate(_FakeEstimator(8), covered, limit=100)
+    assert cfg.analysis.density_uniform_weight == (0.0,)
+    assert fig["density_log_likelihood_val"] == fig["density_log_likelihood_val_cap_only"]
 
 
 def test_calibrate_widens_a_density_sharper_than_the_error() -> None:

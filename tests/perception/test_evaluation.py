@@ -22,6 +22,7 @@ from ambigrasp.perception.evaluation import (
     format_value,
     markdown_table,
     mixture_log_likelihood,
+    mixture_log_likelihood_grid,
     mixture_log_likelihoods,
     mode_mixture,
     per_object_markdown,
@@ -244,3 +245,30 @@ def test_concentration_cap_widens_the_modes_and_never_sharpens_them(
     assert mixture_log_likelihood(single, _Q_GT[None], 40.0) == pytest.approx(expected, rel=1e-9)
     with pytest.raises(ValueError, match="max_concentration"):
         mixture_log_likelihood(single, _Q_GT[None], 0.5)
+
+
+def test_uniform_part_bounds_what_a_missed_pose_costs() -> None:
+    """``uniform_weight`` mixes the uniform density on SO(3) into the modes':
+    ``log((1 - w) p + w / pi^2)`` per rotation, checked by hand; a pose far from every mode
+    then costs about ``log(w) - 2.29`` instead of a sharp Bingham's tail, and the grid gives
+    the same numbers as one call per pair."""
+    far = quat_multiply(axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), math.radians(120.0)), _Q_GT)
+    ps = analyze_hypotheses(np.tile(_Q_GT, (10, 1)), np.full(10, _DEPTH_M), _CENTER, _K)
+    pair = np.stack([_Q_GT, far])
+    w = 0.01
+    per_pose = [mixture_log_likelihood(ps, q[None], 400.0) for q in pair]
+    expected = np.mean([math.log((1 - w) * math.exp(lp) + w / math.pi**2) for lp in per_pose])
+    got = mixture_log_likelihood(ps, pair, 400.0, w)
+    assert got == pytest.approx(expected, rel=1e-9)
+    assert per_pose[1] < -50.0  # the missed pose under the modes alone
+    missed = mixture_log_likelihood(ps, far[None], 400.0, w)
+    assert missed == pytest.approx(math.log(w) - math.log(math.pi**2), abs=1e-6)
+    assert mixture_log_likelihood(ps, pair, 400.0, 0.0) == pytest.approx(np.mean(per_pose))
+    grid = mixture_log_likelihood_grid(ps, pair, [100.0, 400.0], [0.0, w])
+    assert grid.shape == (2, 2)
+    assert grid[1, 1] == pytest.approx(got, rel=1e-12)
+    assert grid[0, 0] == pytest.approx(mixture_log_likelihood(ps, pair, 100.0), rel=1e-12)
+    np.testing.assert_allclose(mixture_log_likelihoods(ps, pair, [100.0, 400.0]), grid[:, 0])
+    for bad in (-0.1, 1.0, True):
+        with pytest.raises(ValueError, match="uniform_weight"):
+            mixture_log_likelihood(ps, pair, 400.0, bad)
