@@ -186,7 +186,7 @@ def calibrate_density(
         mean = rows.mean(axis=0)
         # np.argmax takes the first maximum in C order: ties go to the wider cap, then to
         # the smaller uniform weight.
-        k, u = np.unravel_index(int(np.argmax(mean)), mean.shape)
+        k, u = (int(i) for i in np.unravel_index(int(np.argmax(mean)), mean.shape))
         caps.append(float(concentrations[k]))
         weights.append(float(uniform_weights[u]))
         best.append(float(mean[k, u]))
