@@ -519,9 +519,10 @@ def distribution_table(
         "\nLog-likelihood: mean over a view's equivalent true rotations of the log-density on "
         "SO(3) (volume pi^2; uniform = -2.29) of a Bingham mixture over the mean-shift modes, "
         "each fitted to its members, its concentrations capped at the checkpoint's calibrated "
-        "per-class density_concentration (the |z| of best validation log-likelihood, "
+        "per-class density_concentration, mixed with the uniform density by the class's "
+        "calibrated density_uniform_weight (both of best validation log-likelihood, "
         "calibrate-estimator); SH: one isotropic Bingham at its estimate with its class's "
-        "calibrated concentration. Spread: mean angle from a hypothesis to the "
+        "calibrated concentration and uniform weight. Spread: mean angle from a hypothesis to the "
         "nearest equivalent true pose. Rotation errors are medians, symmetry-aware.\n"
     )
     return doc, md
