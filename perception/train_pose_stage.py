@@ -41,8 +41,9 @@ state the checkpoint keeps), and only rank 0 logs, validates and writes files.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -84,7 +85,59 @@ from .pose_stage import (
 )
 from .train import append_jsonl, cosine_lr, truncate_log
 
-__all__ = ["CropSet", "PoseStageTrainConfig", "evaluate_pose_stage", "train_pose_stage"]
+__all__ = [
+    "CropSet",
+    "PoseStageTrainConfig",
+    "evaluate_pose_stage",
+    "object_sampling_probabilities",
+    "parse_class_weights",
+    "train_pose_stage",
+]
+
+
+def parse_class_weights(text: str) -> dict[str, float]:
+    """``"marked_cylinder=3,cup=2"`` -> ``{"marked_cylinder": 3.0, "cup": 2.0}``; ValueError
+    naming the bad item (each is NAME=W with W > 0, a name at most once)."""
+    if not isinstance(text, str):
+        raise ValueError(f"class_weights={text!r}; allowed: a string NAME=W,NAME=W")
+    out: dict[str, float] = {}
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        try:
+            w = float(value)
+        except ValueError:
+            w = float("nan")
+        if not sep or not name or not math.isfinite(w) or w <= 0.0 or name in out:
+            raise ValueError(
+                f"class_weights item {item!r} in {text!r}; allowed: NAME=W with W > 0, each "
+                "class at most once (e.g. 'marked_cylinder=3,cup=2')"
+            )
+        out[name] = w
+    return out
+
+
+def object_sampling_probabilities(
+    classes: np.ndarray, class_names: Sequence[str], class_weights: str
+) -> np.ndarray | None:
+    """Per training object, its probability of being drawn under ``class_weights``
+    (:class:`PoseStageTrainConfig`); None when every object is equally likely (no weights),
+    which keeps the uniform draw of the runs made before the option. ValueError names a
+    weighted class the data does not have."""
+    weights = parse_class_weights(class_weights)
+    unknown = sorted(set(weights) - set(class_names))
+    if unknown:
+        raise ValueError(
+            f"class_weights names {unknown}, not classes of the training data; allowed: "
+            f"{list(class_names)}"
+        )
+    if not weights:
+        return None
+    per_class = np.array([weights.get(n, 1.0) for n in class_names], dtype=np.float64)
+    p = per_class[np.asarray(classes, dtype=np.int64)]
+    return p / p.sum()
 
 
 @dataclass(frozen=True)
@@ -126,6 +179,10 @@ class PoseStageTrainConfig:
     """Weight of the score cross-entropy beside the meta-loss."""
     box_jitter: float = 0.08
     """Crop centre and side jitter, a fraction of the box side (detector boxes are not exact)."""
+    class_weights: str = ""
+    """Relative sampling weights of classes, ``"name=w,name=w"`` (unnamed classes 1): each
+    object of a class of weight w is drawn w times as often, for objects whose pose hangs on a
+    small cue (the marked cylinder's mark). Empty: every training object equally likely."""
     checkpoint_interval: int = 500
     """Steps between training checkpoints (and at the end)."""
     eval_interval: int = 2000
@@ -183,6 +240,7 @@ class PoseStageTrainConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r}; allowed: {allowed}")
         check_device_name(self.device)
         check_amp(self.amp)
+        parse_class_weights(self.class_weights)
 
     @classmethod
     def field_help(cls) -> dict[str, str]:
@@ -479,6 +537,7 @@ def _train_pose_stage(
         raise ValueError(
             f"train classes {train.class_names} differ from val classes {val.class_names}"
         )
+    draw_p = object_sampling_probabilities(train.classes, train.class_names, cfg.class_weights)
     arch = arch or PoseStageConfig(
         num_classes=len(train.class_names),
         num_hypotheses=cfg.num_hypotheses,
@@ -582,7 +641,10 @@ def _train_pose_stage(
         for g in opt.param_groups:
             g["lr"] = _lr_at(cfg, step)
         # The whole (global) batch is drawn as one process would; this rank trains on its shard.
-        index = rng.integers(0, len(train), cfg.batch_size * world)
+        if draw_p is None:
+            index = rng.integers(0, len(train), cfg.batch_size * world)
+        else:
+            index = rng.choice(len(train), cfg.batch_size * world, p=draw_p)
         x, cls, q_t, d_t = _inputs(train, index, arch, cfg.box_jitter, gen)
         x = _photometric(x, gen)
         if cfg.dropout_p > 0.0 and m > 1:

@@ -35,6 +35,8 @@ from ambigrasp.perception.pose_stage import (
 from ambigrasp.perception.rotations import axis_angle_to_quat, quat_to_matrix
 from ambigrasp.perception.train_pose_stage import (
     PoseStageTrainConfig,
+    object_sampling_probabilities,
+    parse_class_weights,
     train_pose_stage,
 )
 
@@ -494,3 +496,37 @@ def test_detect_draws_the_hypotheses_of_a_scored_stage_by_its_scores(tmp_path: P
     assert back.pose_stage is not None and back.pose_stage.config.slot_scores
     again = back.detect(sample["image"], sample["K"])[0]
     np.testing.assert_allclose(again[0].depths_m, drawn[0].depths_m, rtol=1e-2)  # float16
+
+
+def test_class_weights_draw_a_class_more_often(tmp_path: Path) -> None:
+    """``class_weights`` scales each object's draw probability by its class's weight; no
+    weights keep the uniform draw; bad items and unknown classes are named."""
+    assert parse_class_weights("") == {}
+    assert parse_class_weights(" marked_cylinder=3, cup=0.5 ") == {
+        "marked_cylinder": 3.0,
+        "cup": 0.5,
+    }
+    for bad in ("cup", "cup=0", "cup=-1", "cup=x", "=2", "cup=1,cup=2", "cup=inf"):
+        with pytest.raises(ValueError, match="allowed: NAME=W with W > 0"):
+            parse_class_weights(bad)
+    with pytest.raises(ValueError, match="class_weights item 'cup'"):
+        PoseStageTrainConfig(class_weights="cup")
+    classes = np.array([0, 0, 0, 1])
+    assert object_sampling_probabilities(classes, ("a", "b"), "") is None
+    p = object_sampling_probabilities(classes, ("a", "b"), "b=3")
+    assert p is not None
+    np.testing.assert_allclose(p, [1 / 6, 1 / 6, 1 / 6, 3 / 6])
+    with pytest.raises(ValueError, match=r"names \['c'\], not classes of the training data"):
+        object_sampling_probabilities(classes, ("a", "b"), "c=2")
+    # A training run refuses a class its data lacks before it starts.
+    _toy_shards(tmp_path / "train", 4, 0)
+    _toy_shards(tmp_path / "val", 4, 1)
+    with pytest.raises(ValueError, match="not classes of the training data"):
+        train_pose_stage(
+            tmp_path / "train",
+            tmp_path / "val",
+            tmp_path / "run",
+            PoseStageTrainConfig(num_hypotheses=1, steps=1, class_weights="teapot=2"),
+            log=lambda _m: None,
+        )
+    assert not (tmp_path / "run" / "metrics.jsonl").exists()
