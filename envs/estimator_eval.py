@@ -463,8 +463,8 @@ def evaluate_estimator(
 
 def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str, Any]:
     """The settings an evaluation ran with, recorded in its JSON: the pose source, the mode
-    check, the ambiguity test and its threshold, the mixture density's calibrated
-    concentration per class (None: uncalibrated), and the detection rule."""
+    check, the ambiguity test and its threshold, the density's calibrated concentration cap
+    and uniform weight per class (None: uncalibrated), and the detection rule."""
     cfg = estimator.config
     return {
         "pose_source": "crop pose stage" if estimator.pose_stage is not None else "SSD pose branch",
