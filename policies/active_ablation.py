@@ -58,7 +58,7 @@ CASES: tuple[tuple[str, str], ...] = (
 the two feature objects and the cube (the control where looking should not pay)."""
 PRESETS: dict[str, dict[str, Any]] = {
     "quick": {"episodes": 10, "ppo": {"bc_episodes": 10, "ppo_steps": 0}},
-    "full": {"episodes": 100, "ppo": {"bc_episodes": 200, "bc_epochs": 600, "ppo_steps": 0}},
+    "full": {"episodes": 100, "ppo": {"bc_episodes": 200, "bc_epochs": 600, "ppo_steps": 3000}},
 }
 _EPISODE_SEED_BASE = 2_000_000
 _EPISODE_SEED_STRIDE = 1000
