@@ -133,24 +133,8 @@ class AnalysisConfig:
             raise ValueError(
                 f"ambiguity_test={self.ambiguity_test!r}; allowed: {list(AMBIGUITY_TESTS)}"
             )
-        conc = self.density_concentration
-        if isinstance(conc, (str, bytes)) or not isinstance(conc, (tuple, list)):
-            raise ValueError(
-                f"density_concentration={conc!r}; allowed: a sequence of concentrations, one "
-                "per class, each in [1, 900]"
-            )
-        for c in conc:
-            check_range("density_concentration[...]", c, 1.0, 900.0)
-        object.__setattr__(self, "density_concentration", tuple(float(c) for c in conc))
-        uni = self.density_uniform_weight
-        if isinstance(uni, (str, bytes)) or not isinstance(uni, (tuple, list)):
-            raise ValueError(
-                f"density_uniform_weight={uni!r}; allowed: a sequence of weights, one per "
-                "class, each in [0, 1)"
-            )
-        for w in uni:
-            check_range("density_uniform_weight[...]", w, 0.0, 0.999)
-        object.__setattr__(self, "density_uniform_weight", tuple(float(w) for w in uni))
+        conc = self._per_class_floats("density_concentration", "concentrations", 1.0, 900.0)
+        uni = self._per_class_floats("density_uniform_weight", "weights", 0.0, 0.999)
         if uni and conc and len(uni) != len(conc):
             raise ValueError(
                 f"density_uniform_weight has {len(uni)} entries and density_concentration "
@@ -170,6 +154,21 @@ class AnalysisConfig:
                 f"{self.pre_nms_top_k!r} (NMS keeps at most the candidates it gets); allowed: "
                 "max_detections <= pre_nms_top_k"
             )
+
+    def _per_class_floats(self, name: str, what: str, low: float, high: float) -> tuple[float, ...]:
+        """Validate field ``name`` as one number in ``[low, high]`` per class and store it as a
+        tuple of floats (in ``__post_init__``)."""
+        value = getattr(self, name)
+        if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)):
+            raise ValueError(
+                f"{name}={value!r}; allowed: a sequence of {what}, one per class, each in "
+                f"[{low:g}, {high:g}]"
+            )
+        for v in value:
+            check_range(f"{name}[...]", v, low, high)
+        out = tuple(float(v) for v in value)
+        object.__setattr__(self, name, out)
+        return out
 
     def density_concentration_of(self, class_id: int) -> float | None:
         """``density_concentration`` of class ``class_id``; None when uncalibrated (empty)."""
