@@ -95,7 +95,12 @@ from ambigrasp.envs.features import (
     task_stable_poses,
     validate_task,
 )
-from ambigrasp.envs.grasp import _CONTROL_DT_S, GraspEnv, mode_slot_from_action
+from ambigrasp.envs.grasp import (
+    _CONTROL_DT_S,
+    GraspEnv,
+    mode_slot_from_action,
+    periodic_action_dims,
+)
 from ambigrasp.envs.ground_truth import ViewGroundTruth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
@@ -200,6 +205,10 @@ class ActiveGraspEnv(GraspEnv):
         self._grasp_dim = 5 if self.action_frame == "object" else 4
         self._poser: ScenePoser | None = None  # predicted_view's scratch scene, made on first use
         self.action_space = spaces.Box(-1.0, 1.0, (3 + self._grasp_dim,), dtype=np.float32)
+        # The grasp's yaw wraps as in Grasp-v0; so does the orient turn, a full turn (a * pi).
+        self.periodic_action_dims = tuple(
+            2 + i for i in periodic_action_dims(self.action_frame)
+        ) + (2 + self._grasp_dim,)
         base = dict(observation_space(self.class_names).spaces)
         n = num_viewpoints
         base.update(

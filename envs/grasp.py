@@ -207,6 +207,20 @@ def object_action_from_grasp(
     return np.clip(a, -1.0, 1.0).astype(np.float32)
 
 
+def periodic_action_dims(action_frame: str) -> tuple[int, ...]:
+    """Indices of the grasp action's entries that wrap: the hand's yaw, a half turn (a
+    parallel jaw is the same after it) over the box's width of 2, so ``a`` and ``a +- 2`` give
+    the same grasp up to the clip. ``world``: a[2]; ``object``: a[1] (module docstring).
+
+    A demonstrator's yaw near the box's edge flips between about -1 and +1 for grasps a few
+    degrees apart; a regression onto it must measure the error around the circle
+    (:func:`ambigrasp.policies.train.behaviour_clone`), or it learns their mean, the
+    perpendicular grasp.
+    """
+    validate_choice("action_frame", action_frame, ["world", "object"])
+    return (1,) if action_frame == "object" else (2,)
+
+
 class GraspEnv(PerceivedObjectEnv):
     """One grasp attempt per episode on an object seen through a perception mode.
 
@@ -232,6 +246,8 @@ class GraspEnv(PerceivedObjectEnv):
         self.observation_space = observation_space(self.class_names)
         dim = 5 if action_frame == "object" else 4
         self.action_space = spaces.Box(-1.0, 1.0, (dim,), dtype=np.float32)
+        self.periodic_action_dims = periodic_action_dims(action_frame)
+        """Action entries that wrap (:func:`periodic_action_dims`)."""
         self._attempt = 0
         self._frame_callback: Callable[[], None] | None = None
 

@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 
 _DEMO_SEED_BASE = 3_000_000
 _DEMO_SEED_STRIDE = 1000
+TRAINER_VERSION = 2
+"""Bumped when training changes under an unchanged config (2: the clone fits the wrapping
+yaw and turn entries around the circle); a saved run of another version is trained again."""
 
 
 @dataclass(frozen=True)
@@ -133,7 +136,7 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from ambigrasp.policies.extractor import default_policy_kwargs
-    from ambigrasp.policies.train import behaviour_clone
+    from ambigrasp.policies.train import behaviour_clone, env_periodic_action_dims
 
     torch.manual_seed(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
@@ -159,7 +162,15 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
             verbose=0,
         )
         obs, actions, demo_stats = collect_demonstrations(cfg)
-        bc = behaviour_clone(model, obs, actions, len(actions), epochs=cfg.bc_epochs, seed=cfg.seed)
+        bc = behaviour_clone(
+            model,
+            obs,
+            actions,
+            len(actions),
+            epochs=cfg.bc_epochs,
+            seed=cfg.seed,
+            periodic_dims=env_periodic_action_dims(venv),
+        )
         if cfg.ppo_steps > 0:
             model.learn(total_timesteps=cfg.ppo_steps, progress_bar=False)
         path = out / "model.zip"
@@ -175,19 +186,20 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
             "demonstrations": demo_stats,
             "behaviour_cloning": bc,
             "warm_start": "behaviour cloning of nbv, then PPO",
+            "trainer_version": TRAINER_VERSION,
         },
     )
     return path
 
 
 def load_active_model(out: Path, cfg: ActivePPOConfig):
-    """The model of ``out`` if it was trained with ``cfg``, else None."""
+    """The model of ``out`` if it was trained with ``cfg`` by this trainer version, else None."""
     meta = out / "train.json"
     if not (out / "model.zip").is_file() or not meta.is_file():
         return None
-    saved = json.loads(meta.read_text()).get("config", {})
+    info = json.loads(meta.read_text())
     want = json.loads(json.dumps(dataclasses.asdict(cfg)))
-    if saved != want:
+    if info.get("config", {}) != want or info.get("trainer_version") != TRAINER_VERSION:
         return None
     from stable_baselines3 import PPO
 

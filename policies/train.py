@@ -595,7 +595,13 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
             model = build_model(cfg, env, tb)
             if cfg.bc_episodes:
                 demos = collect_demonstrations(cfg)
-                bc = behaviour_clone(model, *demos, epochs=cfg.bc_epochs, seed=cfg.seed)
+                bc = behaviour_clone(
+                    model,
+                    *demos,
+                    epochs=cfg.bc_epochs,
+                    seed=cfg.seed,
+                    periodic_dims=env_periodic_action_dims(env),
+                )
                 write_json_atomic(run_dir / "bc.json", bc)
         done = int(model.num_timesteps)
         callbacks = training_callbacks(cfg, run_dir, done, resumed=resumed_from is not None)
@@ -866,6 +872,15 @@ def collect_demonstrations(cfg: PolicyTrainConfig) -> tuple[dict[str, np.ndarray
     return stacked, np.stack(keep_act), cfg.bc_episodes
 
 
+def env_periodic_action_dims(env: VecEnv) -> tuple[int, ...]:
+    """The env's ``periodic_action_dims`` (action entries that wrap; none where it has no
+    such attribute)."""
+    try:
+        return tuple(int(d) for d in env.get_attr("periodic_action_dims", [0])[0])
+    except AttributeError:
+        return ()
+
+
 def behaviour_clone(
     model: BaseAlgorithm,
     obs: dict[str, np.ndarray],
@@ -874,11 +889,18 @@ def behaviour_clone(
     epochs: int = 300,
     seed: int = 0,
     batch_size: int = 64,
+    periodic_dims: Sequence[int] = (),
 ) -> dict[str, Any]:
     """Fit a PPO policy's Gaussian to demonstrations by maximum likelihood: the mean by
     least squares (Adam, ``epochs`` passes), then the state-independent std as the residual
     RMS per action dimension, floored at 0.05 so that PPO still explores. Returns the figures
-    written to ``bc.json``."""
+    written to ``bc.json``.
+
+    ``periodic_dims``: action entries whose mapping wraps with period 2 over the box
+    (``env.periodic_action_dims``: a grasp yaw, a turn). Their residual is taken around the
+    circle, to the nearest of ``a``, ``a +- 2``: a demonstrated -0.99 and +0.99 are the same
+    grasp, and a plain least-squares fit would learn their mean, a grasp a quarter turn off.
+    A mean just past the box's edge executes clipped, at most its residual away."""
     import torch
     from stable_baselines3.common.policies import ActorCriticPolicy
 
@@ -892,6 +914,17 @@ def behaviour_clone(
     n = len(actions)
     obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
     act_t = torch.as_tensor(actions, dtype=torch.float32)
+    dims = act_t.shape[1] if act_t.ndim == 2 else 0
+    periodic = sorted({int(d) for d in periodic_dims})
+    if any(not 0 <= d < dims for d in periodic):
+        raise ValueError(f"periodic_dims must lie in [0, {dims}), got {list(periodic_dims)}")
+    wrap = torch.zeros(dims, dtype=torch.bool)
+    wrap[periodic] = True
+
+    def residual_of(mean: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        d = mean - target
+        return torch.where(wrap, torch.remainder(d + 1.0, 2.0) - 1.0, d)
+
     optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(int(seed))
 
@@ -907,7 +940,8 @@ def behaviour_clone(
         total = 0.0
         for start in range(0, n, batch_size):
             idx = order[start : start + batch_size]
-            loss = ((mean_of({k: v[idx] for k, v in obs_t.items()}) - act_t[idx]) ** 2).mean()
+            mean = mean_of({k: v[idx] for k, v in obs_t.items()})
+            loss = (residual_of(mean, act_t[idx]) ** 2).mean()
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
@@ -916,7 +950,7 @@ def behaviour_clone(
             first = total / n
     policy.set_training_mode(False)
     with torch.no_grad():
-        residual = mean_of(obs_t) - act_t
+        residual = residual_of(mean_of(obs_t), act_t)
         rms = residual.pow(2).mean(dim=0).sqrt().clamp_min(float(np.exp(_BC_MIN_LOG_STD)))
         log_std.copy_(torch.log(rms))
     return {

@@ -138,6 +138,7 @@ def test_ablate_active_rows(tmp_path):
 
 def test_learned_arm_trains_caches_and_acts(tmp_path):
     from ambigrasp.policies.active_train import (
+        TRAINER_VERSION,
         ActivePPOConfig,
         evaluate_cases,
         load_active_model,
@@ -159,6 +160,11 @@ def test_learned_arm_trains_caches_and_acts(tmp_path):
     assert model is not None
     # Another config is not served from the cache.
     assert load_active_model(tmp_path, ActivePPOConfig(perception="oracle", bc_episodes=4)) is None
+    # Nor is a run of another trainer version (training changed under the same config).
+    assert meta["trainer_version"] == TRAINER_VERSION
+    (tmp_path / "train.json").write_text(json.dumps({**meta, "trainer_version": 1}))
+    assert load_active_model(tmp_path, cfg) is None
+    (tmp_path / "train.json").write_text(json.dumps(meta))
     (records,) = evaluate_cases(model, "oracle", cfg.all_cases, [11, 12])
     assert len(records) == 2 and all(r["looks"] == 0 for r in records)
     with pytest.raises(ValueError, match="perception must be one of"):
