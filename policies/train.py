@@ -600,7 +600,7 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
                     *demos,
                     epochs=cfg.bc_epochs,
                     seed=cfg.seed,
-                    periodic_dims=env_periodic_action_dims(env),
+                    periodic_dims=clone_periodic_dims(env, cfg.action_frame),
                 )
                 write_json_atomic(run_dir / "bc.json", bc)
         done = int(model.num_timesteps)
@@ -879,6 +879,21 @@ def env_periodic_action_dims(env: VecEnv) -> tuple[int, ...]:
         return tuple(int(d) for d in env.get_attr("periodic_action_dims", [0])[0])
     except AttributeError:
         return ()
+
+
+def clone_periodic_dims(env: VecEnv, action_frame: str) -> tuple[int, ...]:
+    """The action entries a clone fits around the circle: the env's wrapping ones in the
+    ``object`` frame, none in the ``world`` frame.
+
+    In the object frame a planner's yaw entry is nearly constant per object (the bracket's sits
+    at the box's edge, -0.99 or +0.99), and the circle fit removes a jump that is not there. In
+    the world frame the entry winds once around the circle as the object turns, so a
+    continuous regressor must jump somewhere whichever residual it fits; measured on Grasp-v0
+    (oracle, scripted-aware, 800 demonstrations, the clone alone, 40 episodes per object):
+    plain 315 of 320 successes, around the circle 304. The object frame: the ablation's PPO
+    arms 469 -> 477 of 480 (oracle), 471 -> 476 (multi).
+    """
+    return env_periodic_action_dims(env) if action_frame == "object" else ()
 
 
 def behaviour_clone(

@@ -15,7 +15,11 @@ from ambigrasp.envs.grasp import (
     periodic_action_dims,
 )
 from ambigrasp.envs.planner import wrap_half_turn
-from ambigrasp.policies.train import behaviour_clone, env_periodic_action_dims
+from ambigrasp.policies.train import (
+    behaviour_clone,
+    clone_periodic_dims,
+    env_periodic_action_dims,
+)
 
 
 class _DictEnv(gym.Env):
@@ -75,7 +79,11 @@ def test_bad_periodic_dims_are_named():
 
 
 def test_env_periodic_action_dims_reads_the_env():
-    assert env_periodic_action_dims(DummyVecEnv([_DictEnv])) == (0,)
+    venv = DummyVecEnv([_DictEnv])
+    assert env_periodic_action_dims(venv) == (0,)
+    # The clone fits them around the circle in the object frame only (its docstring says why).
+    assert clone_periodic_dims(venv, "object") == (0,)
+    assert clone_periodic_dims(venv, "world") == ()
 
 
 def test_the_grasp_yaw_entry_wraps_in_both_frames():
