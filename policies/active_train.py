@@ -136,7 +136,7 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from ambigrasp.policies.extractor import default_policy_kwargs
-    from ambigrasp.policies.train import behaviour_clone, env_periodic_action_dims
+    from ambigrasp.policies.train import behaviour_clone, clone_periodic_dims
 
     torch.manual_seed(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
@@ -169,7 +169,7 @@ def train_active_ppo(cfg: ActivePPOConfig, out: Path) -> Path:
             len(actions),
             epochs=cfg.bc_epochs,
             seed=cfg.seed,
-            periodic_dims=env_periodic_action_dims(venv),
+            periodic_dims=clone_periodic_dims(venv, "object"),
         )
         if cfg.ppo_steps > 0:
             model.learn(total_timesteps=cfg.ppo_steps, progress_bar=False)
