@@ -538,6 +538,25 @@ class TrainResult:
     evaluation: dict[str, Any] | None
 
 
+class LatestBufferCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that keeps only the newest replay buffer.
+
+    A SAC buffer is pickled at its allocated size (Lift-v0's 1M transitions: ~650 MB at every
+    checkpoint, however full), and a resume reads only the newest one
+    (:func:`_load_for_resume`); the model checkpoints, a few hundred kB each, are all kept.
+    """
+
+    def _on_step(self) -> bool:
+        saved = self.n_calls % self.save_freq == 0
+        result = super()._on_step()
+        if saved and self.save_replay_buffer:
+            newest = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
+            for old in Path(self.save_path).glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
+                if old != newest and newest.is_file():
+                    old.unlink()
+        return result
+
+
 def _load_for_resume(cfg: PolicyTrainConfig, ckpt: Path, steps: int, env: VecEnv) -> BaseAlgorithm:
     model = ALGORITHMS[cfg.algo].load(
         ckpt, env=env, device="cpu", custom_objects=custom_objects(cfg.learning_rate)
@@ -644,7 +663,7 @@ def training_callbacks(
     callbacks: list[BaseCallback] = []
     if cfg.checkpoint_freq > 0:
         callbacks.append(
-            CheckpointCallback(
+            LatestBufferCheckpointCallback(
                 save_freq=max(1, cfg.checkpoint_freq // n_envs),
                 save_path=str(run_dir / "checkpoints"),
                 name_prefix=_CHECKPOINT_PREFIX,

@@ -188,3 +188,23 @@ def test_behaviour_cloning_copies_the_scripted_planner(tmp_path):
     )
     assert np.mean((predicted - actions) ** 2) < 0.05  # still the planner's after 8 PPO steps
     env.close()
+
+
+def test_sac_checkpoints_keep_only_the_newest_replay_buffer(tmp_path):
+    """A SAC buffer is pickled at its allocated size at every checkpoint; only the newest is
+    kept (the one a resume reads), every model checkpoint stays."""
+    from stable_baselines3 import SAC
+
+    from ambigrasp.policies.train import LatestBufferCheckpointCallback
+
+    model = SAC("MlpPolicy", "Pendulum-v1", buffer_size=500, learning_starts=10, seed=0)
+    callback = LatestBufferCheckpointCallback(
+        save_freq=20, save_path=str(tmp_path), name_prefix="model", save_replay_buffer=True
+    )
+    model.learn(total_timesteps=60, callback=callback)
+    assert sorted(p.name for p in tmp_path.glob("model_*_steps.zip")) == [
+        "model_20_steps.zip",
+        "model_40_steps.zip",
+        "model_60_steps.zip",
+    ]
+    assert [p.name for p in tmp_path.glob("*.pkl")] == ["model_replay_buffer_60_steps.pkl"]
