@@ -32,6 +32,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -630,7 +631,7 @@ def stable_poses(
         else:
             groups.append([int(j)])
 
-    poses = []
+    poses: list[dict[str, Any]] = []
     total = sum(final[grp].sum() for grp in groups if final[grp].sum() >= _MIN_POSE_PROB)
     for grp in groups:
         p = float(final[grp].sum())
@@ -644,7 +645,7 @@ def stable_poses(
         if len(grp) > 1 and axis is not None:
             pose["roll_axis"] = {"axis": axis[0], "offset": axis[1]}
         poses.append(pose)
-    poses.sort(key=lambda q: -q["probability"])
+    poses.sort(key=lambda q: -float(q["probability"]))
     return poses
 
 

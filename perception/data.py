@@ -426,8 +426,13 @@ def _blur(img: np.ndarray, sigma: float) -> np.ndarray:
     r = k.shape[0] // 2
     pad = np.pad(img, ((r, r), (r, r), (0, 0)), mode="edge")
     h, w = img.shape[:2]
-    rows = sum(k[i] * pad[i : i + h, :, :] for i in range(k.shape[0]))
-    return sum(k[i] * rows[:, i : i + w, :] for i in range(k.shape[0]))
+    rows = np.zeros((h, pad.shape[1], img.shape[2]), dtype=np.result_type(k, img))
+    for i in range(k.shape[0]):
+        rows += k[i] * pad[i : i + h, :, :]
+    out = np.zeros((h, w, img.shape[2]), dtype=rows.dtype)
+    for i in range(k.shape[0]):
+        out += k[i] * rows[:, i : i + w, :]
+    return out
 
 
 def augment_image(
