@@ -195,7 +195,6 @@ class CropPoseNet(nn.Module):
         nn.init.normal_(self.predictor.weight, std=0.01)
         nn.init.normal_(self.predictor.bias, std=1.0)
         with torch.no_grad():
-            # Depth offsets start at the box prior.
             # Depth offsets start at the box prior, score logits at 0 (uniform weights).
             self.predictor.bias.view(-1, p)[:, 4:] = 0.0
 

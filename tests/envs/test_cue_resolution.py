@@ -4,22 +4,15 @@ objects' own."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from bench_helpers import load_benchmark
 
 from ambigrasp.envs.objects import load_object
 
 
 def _module():
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "cue_resolution.py"
-    spec = importlib.util.spec_from_file_location("cue_resolution", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("cue_resolution")
 
 
 def test_cue_axes_are_the_symmetry_axes() -> None:

@@ -230,13 +230,9 @@ def test_records_round_trip_through_json() -> None:
 
 
 def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
-    import importlib.util
-    from pathlib import Path
+    from bench_helpers import load_benchmark
 
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "estimator_tables.py"
-    spec = importlib.util.spec_from_file_location("estimator_tables", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_benchmark("estimator_tables")
     out = tmp_path / "results"
     argv = ["--multi", str(tiny_checkpoint), "--single", str(tiny_checkpoint), "--quiet"]
     argv += ["--checkpoints", str(tiny_checkpoint), "--objects", "cup,cube", "--num-images", "1"]

@@ -3,22 +3,15 @@ and not out of features that do not."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import torch
+from bench_helpers import load_benchmark
 
 from ambigrasp.perception.rotations import quat_to_matrix
 
 
 def _probe_module():
-    path = Path(__file__).resolve().parents[2] / "benchmarks" / "pose_probe.py"
-    spec = importlib.util.spec_from_file_location("pose_probe", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("pose_probe")
 
 
 def _random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
