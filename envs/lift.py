@@ -42,7 +42,21 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
       clipped to +-2 m (only an object fallen off the table gets there);
     ``desired_goal`` (3,): the perceived object x, y at reset and z = 0.18 m above the table
       (zeros x, y when nothing was detected). Every object's origin rests at most 6 cm high,
-      so reaching the goal within the 2 cm threshold means a lift of >= 10 cm.
+      so reaching the goal within the 2 cm threshold means a lift of >= 10 cm. This is the
+      registered task, the one every figure is measured on. For training curricula (as
+      Gymnasium-Robotics' Fetch samples goals on the table and in the air, and panda-gym a
+      height range), ``goal_height_m=(low, high)`` draws the goal height uniformly per episode
+      and ``goal_xy_range_m=r`` offsets the goal's x, y uniformly in +-r from the perceived
+      object; with the defaults (0.18, 0) nothing is drawn and episodes are exactly those of
+      the registered task.
+
+Start-state curriculum (training only, like the goal kwargs): with ``in_hand_start_prob=p``
+an episode starts, with probability p, with the object already held: the open hand descends
+onto the top-down grasp that :func:`~ambigrasp.envs.planner.plan_top_down_grasp` plans on the
+TRUE pose and closes (0.72 s of physics, before the first observation); ``info["in_hand_start"]``
+says which start an episode got. Sparse goal rewards with HER need such a start: from the
+hover start, random exploration rarely lifts the object, HER's relabelled goals are then
+where the object lay still, and the agent learns to keep away from it.
 
 Success (``info["is_success"]``, :meth:`LiftEnv.evaluate`): ``||achieved_goal - desired_goal||
 < 0.02`` m.
@@ -67,11 +81,12 @@ import numpy as np
 from gymnasium import spaces
 
 from ambigrasp.envs.base import PerceivedObjectEnv
-from ambigrasp.envs.objects import OBJECT_NAMES
+from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.observation import observation_space, pose_set_observation
 from ambigrasp.envs.outcome import TaskOutcome
-from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M
+from ambigrasp.envs.planner import MIN_TCP_HEIGHT_M, plan_top_down_grasp, wrap_half_turn
 from ambigrasp.envs.scene import FINGER_MAX_OPENING_M
+from ambigrasp.perception.rotations import quat_to_matrix
 
 CONTROL_DT_S = 0.04  # physics time per env step (25 Hz)
 EPISODE_STEPS = 50  # the registered time limit (2 s)
@@ -85,6 +100,10 @@ START_XY_M = 0.03  # start TCP x, y uniform in +-3 cm
 START_YAW_RAD = np.pi / 4  # start yaw uniform in +-pi/4
 TCP_XY_LIMIT_M = 0.25
 TCP_Z_MAX_M = 0.35
+MAX_GOAL_XY_RANGE_M = 0.2  # the largest goal x, y offset a curriculum may ask for
+_IN_HAND_APPROACH_M = 0.05  # in-hand start: the open hand appears this far above the grasp,
+_IN_HAND_DESCENT_STEPS = 8  # descends onto it in this many control steps (0.32 s)
+_IN_HAND_CLOSE_STEPS = 10  # and closes for this many (0.4 s)
 NUM_OBS_MODES = 4  # mean-shift modes carried in the observation vector
 _POS_BOUND_M = 2.0
 _VEL_BOUND = 5.0  # m/s, clip of the velocity readouts
@@ -147,6 +166,24 @@ def _vector_bounds(class_names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(low).astype(np.float32), np.concatenate(high).astype(np.float32)
 
 
+def _goal_height_range(value: Any) -> tuple[float, float]:
+    """``goal_height_m`` (a height or a (low, high) pair) as a checked (low, high) pair."""
+    pair = (
+        (value, value) if isinstance(value, int | float) and not isinstance(value, bool) else value
+    )
+    try:
+        low, high = (float(v) for v in pair)
+        ok = all(not isinstance(v, bool) for v in pair)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not 0.0 <= low <= high <= TCP_Z_MAX_M:
+        raise ValueError(
+            f"goal_height_m must be a height or a (low, high) pair with 0 <= low <= high <= "
+            f"{TCP_Z_MAX_M} m, got {value!r}"
+        )
+    return low, high
+
+
 def goal_distance(achieved_goal: np.ndarray, desired_goal: np.ndarray) -> np.ndarray:
     """Euclidean distance (m) over the last axis; broadcasts over leading batch dims."""
     a = np.asarray(achieved_goal, dtype=np.float64)
@@ -159,6 +196,12 @@ class LiftEnv(PerceivedObjectEnv):
 
     Args:
         perception_interval: re-perceive after every k-th step (0: at reset only).
+        goal_height_m: the goal's height above the table (m), or a ``(low, high)`` range
+            drawn uniformly per episode, within [0, 0.35].
+        goal_xy_range_m: the goal's x, y offset from the perceived object is drawn uniformly
+            in +-this (m), in [0, 0.2]; 0 puts the goal straight above it.
+        in_hand_start_prob: probability in [0, 1] that an episode starts with the object held
+            (module docstring); 0 draws nothing.
         **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
             ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
             -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
@@ -167,7 +210,35 @@ class LiftEnv(PerceivedObjectEnv):
             be in the hand.
     """
 
-    def __init__(self, *, perception_interval: int = 0, **kwargs: Any):
+    def __init__(
+        self,
+        *,
+        perception_interval: int = 0,
+        goal_height_m: float | Sequence[float] = GOAL_HEIGHT_M,
+        goal_xy_range_m: float = 0.0,
+        in_hand_start_prob: float = 0.0,
+        **kwargs: Any,
+    ):
+        self._goal_height_range = _goal_height_range(goal_height_m)
+        if (
+            not isinstance(in_hand_start_prob, int | float)
+            or isinstance(in_hand_start_prob, bool)
+            or not 0.0 <= in_hand_start_prob <= 1.0
+        ):
+            raise ValueError(
+                f"in_hand_start_prob must be a probability in [0, 1], got {in_hand_start_prob!r}"
+            )
+        self._in_hand_prob = float(in_hand_start_prob)
+        if (
+            not isinstance(goal_xy_range_m, int | float)
+            or isinstance(goal_xy_range_m, bool)
+            or not 0.0 <= goal_xy_range_m <= MAX_GOAL_XY_RANGE_M
+        ):
+            raise ValueError(
+                f"goal_xy_range_m must be a number in [0, {MAX_GOAL_XY_RANGE_M}] m, "
+                f"got {goal_xy_range_m!r}"
+            )
+        self._goal_xy_range = float(goal_xy_range_m)
         if (
             not isinstance(perception_interval, int)
             or isinstance(perception_interval, bool)
@@ -206,6 +277,7 @@ class LiftEnv(PerceivedObjectEnv):
         self._perceived_pos = np.zeros(3)
         self._perception_info: dict[str, Any] = {}
         self._steps = 0
+        self._in_hand = False
         self._tmp3 = np.zeros(3)
         self._contype = m.geom_contype.copy()
         self._conaffinity = m.geom_conaffinity.copy()
@@ -218,14 +290,23 @@ class LiftEnv(PerceivedObjectEnv):
         self._obj_qpos_adr = self.scene.handles[self._object].qpos_adr
         self._cache_perception()
         xy = self._perceived_pos[:2] if self._pose_set is not None else np.zeros(2)
-        self._goal = np.array([xy[0], xy[1], GOAL_HEIGHT_M], dtype=np.float32)
         rng = self.np_random
+        low, high = self._goal_height_range
+        # Draw only what is randomised, so the registered task's episodes stay as they were.
+        z = float(rng.uniform(low, high)) if high > low else low
+        if self._goal_xy_range > 0.0:
+            xy = xy + rng.uniform(-self._goal_xy_range, self._goal_xy_range, size=2)
+        self._goal = np.array([xy[0], xy[1], z], dtype=np.float32)
         tcp = np.array([*rng.uniform(-START_XY_M, START_XY_M, size=2), START_TCP_HEIGHT_M])
         yaw = float(rng.uniform(-START_YAW_RAD, START_YAW_RAD))
-        self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
+        self._in_hand = bool(self._in_hand_prob > 0.0 and rng.random() < self._in_hand_prob)
+        if not (self._in_hand and self._grasp_object()):
+            self._in_hand = False
+            self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
         self.scene.forward()
         obs = self._observation()
-        return obs, self._step_info(self.evaluate(obs))
+        info = self._step_info(self.evaluate(obs))
+        return obs, info
 
     def step(self, action: np.ndarray):
         a = self._validated_action(action)
@@ -288,6 +369,28 @@ class LiftEnv(PerceivedObjectEnv):
         return -d
 
     # --------------------------------------------------------- scene setup
+    def _grasp_object(self) -> bool:
+        """Bring the open hand down onto the planned top-down grasp of the object's TRUE pose
+        and close it (the in-hand start); whether both pads hold it. The object may have
+        moved a little; the hand is left closed either way."""
+        sc = self.scene
+        assert self._object is not None
+        pos, quat = sc.object_pose(self._object)
+        grasp = plan_top_down_grasp(load_object(self._object), quat_to_matrix(quat), pos)
+        if not np.isfinite(grasp.width_m):
+            return False
+        yaw = float(wrap_half_turn(grasp.yaw_rad))
+        tcp = np.asarray(grasp.position_m, dtype=np.float64)
+        above = tcp + np.array([0.0, 0.0, _IN_HAND_APPROACH_M])
+        sc.teleport_gripper(above - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
+        for k in range(1, _IN_HAND_DESCENT_STEPS + 1):
+            at = above + (tcp - above) * (k / _IN_HAND_DESCENT_STEPS)
+            sc.set_gripper_target(at - self._tcp_offset, yaw)
+            sc.step(self._substeps)
+        sc.set_finger_target(0.0)
+        sc.step(self._substeps * _IN_HAND_CLOSE_STEPS)
+        return not sc.diverged() and all(sc.pads_touching(self._object))
+
     def _place_object(self, name: str, rng: np.random.Generator) -> None:
         """Float the parked objects out of the physics, then place ``name`` as the base does.
 
@@ -369,6 +472,7 @@ class LiftEnv(PerceivedObjectEnv):
             object_position_m=self._object_position(),
             object_quat_wxyz=q / np.linalg.norm(q),
             step=self._steps,
+            in_hand_start=self._in_hand,
         )
         info.update(outcome.info())
         return info

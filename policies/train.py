@@ -164,6 +164,10 @@ class PolicyTrainConfig:
     """Grasp-v0 action frame"""
     reward_type: RewardType = "sparse"
     """env reward"""
+    in_hand_start: float = 0.0
+    """Lift-v0 training envs only: probability that an episode starts with the object already held
+    (the env's in_hand_start_prob, a start-state curriculum); evaluation and curve envs always
+    start as registered"""
     image_size: int = 128
     """perception image side (px)"""
     total_timesteps: int | None = None
@@ -274,6 +278,7 @@ class PolicyTrainConfig:
             ("gamma", 0.0, 1.0, False),
             ("gae_lambda", 0.0, 1.0, False),
             ("ent_coef", 0.0, None, False),
+            ("in_hand_start", 0.0, 1.0, False),
         ):
             value = getattr(self, name)
             if value is None:
@@ -401,11 +406,15 @@ def require_registered(env_id: str) -> None:
     raise ValueError(f"environment {env_id!r} is not registered{extra}; registered: {ours}")
 
 
-def env_kwargs(cfg: PolicyTrainConfig, object_: str | list[str] | None = None) -> dict[str, Any]:
+def env_kwargs(
+    cfg: PolicyTrainConfig, object_: str | list[str] | None = None, *, training: bool = False
+) -> dict[str, Any]:
     """The kwargs ``gym.make(cfg.env, ...)`` gets: those the env's constructor accepts.
 
     A field the env does not take is dropped only when it has its default value; a non-default
-    value the env cannot honour is an error.
+    value the env cannot honour is an error. ``training``: the kwargs of the training envs,
+    which add the start-state curriculum (``cfg.in_hand_start``) where it is non-zero; every
+    other env (evaluation, curves, demonstrations) is the registered task.
     """
     require_registered(cfg.env)
     objects = cfg.objects
@@ -420,6 +429,9 @@ def env_kwargs(cfg: PolicyTrainConfig, object_: str | list[str] | None = None) -
         "reward_type": cfg.reward_type,
         "image_size": cfg.image_size,
     }
+    start = float(cfg.in_hand_start) if training else 0.0
+    if start > 0.0:
+        wanted["in_hand_start_prob"] = start
     entry = gym.spec(cfg.env).entry_point
     ctor = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     if ctor is None:
@@ -431,6 +443,11 @@ def env_kwargs(cfg: PolicyTrainConfig, object_: str | list[str] | None = None) -
     for name, value in wanted.items():
         if takes_any or name in params:
             kwargs[name] = value
+        elif name == "in_hand_start_prob":
+            raise ValueError(
+                f"{cfg.env} has no in-hand start (in_hand_start_prob); got in_hand_start={value!r} "
+                "(allowed on ambigrasp/Lift-v0)"
+            )
         elif name != "object" and value != defaults.get(name):
             raise ValueError(f"{cfg.env} has no {name!r} kwarg; got {name}={value!r}")
     return kwargs
@@ -442,7 +459,11 @@ def make_train_env(cfg: PolicyTrainConfig) -> VecEnv:
     assert cfg.n_envs is not None  # resolved
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
     return make_vec_env(
-        cfg.env, n_envs=cfg.n_envs, seed=cfg.seed, vec_env_cls=vec_cls, env_kwargs=env_kwargs(cfg)
+        cfg.env,
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
+        vec_env_cls=vec_cls,
+        env_kwargs=env_kwargs(cfg, training=True),
     )
 
 

@@ -116,6 +116,59 @@ def test_oracle_observation_goals_and_start(box_env):
     assert not info["is_success"] and info["distance_m"] > 0.1
 
 
+def test_goal_curriculum_draws_goals_and_leaves_the_registered_task_alone(box_env):
+    # The defaults draw nothing: same seed, same episode as before the curriculum existed.
+    env = LiftEnv(object="box", goal_height_m=(0.04, 0.12), goal_xy_range_m=0.05)
+    fixed = LiftEnv(object="box", goal_height_m=GOAL_HEIGHT_M, goal_xy_range_m=0.0)
+    try:
+        heights, offsets = [], []
+        for seed in range(40):
+            obs, info = env.reset(seed=seed)
+            ref, _ = box_env.reset(seed=seed)
+            same, _ = fixed.reset(seed=seed)
+            np.testing.assert_array_equal(same["desired_goal"], ref["desired_goal"])
+            np.testing.assert_array_equal(same["observation"], ref["observation"])
+            # The object is placed as in the registered task; only the goal moves.
+            np.testing.assert_allclose(obs["achieved_goal"], ref["achieved_goal"], atol=1e-7)
+            heights.append(obs["desired_goal"][2])
+            offsets.append(obs["desired_goal"][:2] - info["object_position_m"][:2])
+        heights, offsets = np.array(heights), np.array(offsets)
+        assert heights.min() >= 0.04 - 1e-6 and heights.max() <= 0.12 + 1e-6
+        assert heights.std() > 0.015  # drawn, not fixed (uniform on 8 cm: std 2.3 cm)
+        assert np.abs(offsets).max() <= 0.05 + 1e-5 and np.abs(offsets).std() > 0.01
+        # The reward and success follow the drawn goal.
+        obs, _ = env.reset(seed=3)
+        d = float(np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]))
+        assert env.compute_reward(obs["achieved_goal"], obs["desired_goal"], {}) == -(d >= 0.02)
+    finally:
+        env.close()
+        fixed.close()
+
+
+@pytest.mark.parametrize("obj", ["box", "cup"])
+def test_in_hand_start_holds_the_object_and_a_lift_reaches_the_goal(obj, box_env):
+    env = LiftEnv(object=obj, in_hand_start_prob=1.0)
+    try:
+        obs, info = env.reset(seed=5)
+        assert info["in_hand_start"] is True
+        assert info["both_pads_contact"]
+        o = split_observation(obs["observation"])
+        assert o["finger_opening_m"][0] < 0.075  # closed on the object, not fully open
+        # Still on the table: the start is not a success.
+        assert info["lift_height_m"] == pytest.approx(0.0, abs=0.01) and not info["is_success"]
+        # Carrying it straight up (closed jaw) reaches the 18 cm goal.
+        for _ in range(30):
+            obs, _, _, _, info = env.step(np.array([0, 0, 0.5, 0, 1], dtype=np.float32))
+            if info["is_success"]:
+                break
+        assert info["is_success"] and info["lift_height_m"] > 0.1
+    finally:
+        env.close()
+    # The default draws nothing: the hover start of the registered task.
+    _, info = box_env.reset(seed=5)
+    assert info["in_hand_start"] is False and not info["both_pads_contact"]
+
+
 def test_action_mapping(box_env):
     box_env.reset(seed=0)
     o0 = split_observation(box_env._observation()["observation"])
@@ -178,6 +231,14 @@ def test_bad_actions(box_env):
         ({"perception_interval": -1}, r"perception_interval must be an int >= 0.*got -1"),
         ({"perception_interval": 1.5}, r"perception_interval must be an int >= 0.*got 1.5"),
         ({"render_mode": "human"}, r"render_mode must be one of .*got 'human'"),
+        ({"goal_height_m": (0.2, 0.1)}, r"goal_height_m must be .*low <= high.*got \(0.2, 0.1\)"),
+        ({"goal_height_m": -0.1}, r"goal_height_m must be .*got -0.1"),
+        ({"goal_height_m": "high"}, r"goal_height_m must be .*got 'high'"),
+        ({"goal_xy_range_m": 0.5}, r"goal_xy_range_m must be a number in \[0, 0.2\] m, got 0.5"),
+        (
+            {"in_hand_start_prob": 1.5},
+            r"in_hand_start_prob must be a probability in \[0, 1\], got 1.5",
+        ),
     ],
 )
 def test_bad_kwargs_name_the_value(kwargs, match):

@@ -216,3 +216,25 @@ def test_zoo_values_train_policy_cannot_honour_are_errors(monkeypatch, entry, ma
 def test_bad_hyperparameters_name_the_value(kwargs, match):
     with pytest.raises(ValueError, match=match):
         PolicyTrainConfig(**kwargs)
+
+
+def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
+    from ambigrasp.policies.train import env_kwargs
+
+    lift = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5)
+    assert env_kwargs(lift, training=True)["in_hand_start_prob"] == 0.5
+    assert "in_hand_start_prob" not in env_kwargs(lift)  # evaluation, curves
+    off = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac")  # default: the registered start
+    assert "in_hand_start_prob" not in env_kwargs(off, training=True)
+    env = make_train_env(PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=1.0))
+    try:
+        env.reset()
+        assert env.get_attr("_in_hand_prob") == [1.0]
+    finally:
+        env.close()
+    # Grasp-v0 has no such start: asking for one is an error.
+    assert "in_hand_start_prob" not in env_kwargs(PolicyTrainConfig(), training=True)
+    with pytest.raises(ValueError, match=r"Grasp-v0 has no in-hand start.*in_hand_start=0.3"):
+        env_kwargs(PolicyTrainConfig(in_hand_start=0.3), training=True)
+    with pytest.raises(ValueError, match=r"in_hand_start must be in \[0, 1\], got 1.5"):
+        PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=1.5)
