@@ -53,10 +53,13 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
 Start-state curriculum (training only, like the goal kwargs): with ``in_hand_start_prob=p``
 an episode starts, with probability p, with the object already held: the open hand descends
 onto the top-down grasp that :func:`~ambigrasp.envs.planner.plan_top_down_grasp` plans on the
-TRUE pose and closes (0.72 s of physics, before the first observation); ``info["in_hand_start"]``
-says which start an episode got. Sparse goal rewards with HER need such a start: from the
-hover start, random exploration rarely lifts the object, HER's relabelled goals are then
-where the object lay still, and the agent learns to keep away from it.
+TRUE pose and closes (0.72 s of physics, before the first observation); with
+``pregrasp_start_prob=q``, with probability q, the open hand starts aligned over that grasp, its
+TCP 0-5 cm (uniform) above it: a rung between the held start and the hover start, as a reverse
+curriculum has. ``info["start"]`` says which start an episode got ("hover", "pregrasp",
+"in_hand"). Sparse goal rewards with HER need such starts: from the hover start, random
+exploration rarely lifts the object, HER's relabelled goals are then where the object lay
+still, and the agent learns to keep away from it.
 
 Success (``info["is_success"]``, :meth:`LiftEnv.evaluate`): ``||achieved_goal - desired_goal||
 < 0.02`` m.
@@ -104,6 +107,7 @@ MAX_GOAL_XY_RANGE_M = 0.2  # the largest goal x, y offset a curriculum may ask f
 _IN_HAND_APPROACH_M = 0.05  # in-hand start: the open hand appears this far above the grasp,
 _IN_HAND_DESCENT_STEPS = 8  # descends onto it in this many control steps (0.32 s)
 _IN_HAND_CLOSE_STEPS = 10  # and closes for this many (0.4 s)
+_PREGRASP_MAX_ABOVE_M = 0.05  # pregrasp start: the open hand's TCP 0-5 cm above the grasp
 NUM_OBS_MODES = 4  # mean-shift modes carried in the observation vector
 _POS_BOUND_M = 2.0
 _VEL_BOUND = 5.0  # m/s, clip of the velocity readouts
@@ -201,7 +205,9 @@ class LiftEnv(PerceivedObjectEnv):
         goal_xy_range_m: the goal's x, y offset from the perceived object is drawn uniformly
             in +-this (m), in [0, 0.2]; 0 puts the goal straight above it.
         in_hand_start_prob: probability in [0, 1] that an episode starts with the object held
-            (module docstring); 0 draws nothing.
+            (module docstring).
+        pregrasp_start_prob: probability that it starts with the open hand over the grasp;
+            the two sum to <= 1, and with both 0 nothing is drawn.
         **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
             ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
             -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
@@ -217,18 +223,23 @@ class LiftEnv(PerceivedObjectEnv):
         goal_height_m: float | Sequence[float] = GOAL_HEIGHT_M,
         goal_xy_range_m: float = 0.0,
         in_hand_start_prob: float = 0.0,
+        pregrasp_start_prob: float = 0.0,
         **kwargs: Any,
     ):
         self._goal_height_range = _goal_height_range(goal_height_m)
-        if (
-            not isinstance(in_hand_start_prob, int | float)
-            or isinstance(in_hand_start_prob, bool)
-            or not 0.0 <= in_hand_start_prob <= 1.0
+        for name, value in (
+            ("in_hand_start_prob", in_hand_start_prob),
+            ("pregrasp_start_prob", pregrasp_start_prob),
         ):
+            if not isinstance(value, int | float) or isinstance(value, bool) or not 0 <= value <= 1:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {value!r}")
+        if in_hand_start_prob + pregrasp_start_prob > 1.0:
             raise ValueError(
-                f"in_hand_start_prob must be a probability in [0, 1], got {in_hand_start_prob!r}"
+                f"in_hand_start_prob + pregrasp_start_prob must be <= 1, got "
+                f"{in_hand_start_prob!r} + {pregrasp_start_prob!r}"
             )
         self._in_hand_prob = float(in_hand_start_prob)
+        self._pregrasp_prob = float(pregrasp_start_prob)
         if (
             not isinstance(goal_xy_range_m, int | float)
             or isinstance(goal_xy_range_m, bool)
@@ -277,7 +288,7 @@ class LiftEnv(PerceivedObjectEnv):
         self._perceived_pos = np.zeros(3)
         self._perception_info: dict[str, Any] = {}
         self._steps = 0
-        self._in_hand = False
+        self._start = "hover"
         self._tmp3 = np.zeros(3)
         self._contype = m.geom_contype.copy()
         self._conaffinity = m.geom_conaffinity.copy()
@@ -299,9 +310,16 @@ class LiftEnv(PerceivedObjectEnv):
         self._goal = np.array([xy[0], xy[1], z], dtype=np.float32)
         tcp = np.array([*rng.uniform(-START_XY_M, START_XY_M, size=2), START_TCP_HEIGHT_M])
         yaw = float(rng.uniform(-START_YAW_RAD, START_YAW_RAD))
-        self._in_hand = bool(self._in_hand_prob > 0.0 and rng.random() < self._in_hand_prob)
-        if not (self._in_hand and self._grasp_object()):
-            self._in_hand = False
+        self._start = "hover"
+        if self._in_hand_prob + self._pregrasp_prob > 0.0:
+            u = float(rng.random())
+            if u < self._in_hand_prob and self._grasp_object(close=True):
+                self._start = "in_hand"
+            elif self._in_hand_prob <= u < self._in_hand_prob + self._pregrasp_prob:
+                above = float(rng.uniform(0.0, _PREGRASP_MAX_ABOVE_M))
+                if self._grasp_object(close=False, above_m=above):
+                    self._start = "pregrasp"
+        if self._start == "hover":
             self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
         self.scene.forward()
         obs = self._observation()
@@ -369,10 +387,14 @@ class LiftEnv(PerceivedObjectEnv):
         return -d
 
     # --------------------------------------------------------- scene setup
-    def _grasp_object(self) -> bool:
-        """Bring the open hand down onto the planned top-down grasp of the object's TRUE pose
-        and close it (the in-hand start); whether both pads hold it. The object may have
-        moved a little; the hand is left closed either way."""
+    def _grasp_object(self, close: bool, above_m: float = 0.0) -> bool:
+        """The curriculum starts, on the planned top-down grasp of the object's TRUE pose.
+
+        ``close``: bring the open hand down onto the grasp and close it (the in-hand start);
+        whether both pads hold it (the object may have moved a little; the hand is left
+        closed either way). Else put the open hand over the grasp, its TCP ``above_m`` above
+        it (the pregrasp start); False only when no grasp fits.
+        """
         sc = self.scene
         assert self._object is not None
         pos, quat = sc.object_pose(self._object)
@@ -381,6 +403,10 @@ class LiftEnv(PerceivedObjectEnv):
             return False
         yaw = float(wrap_half_turn(grasp.yaw_rad))
         tcp = np.asarray(grasp.position_m, dtype=np.float64)
+        if not close:
+            at = tcp + np.array([0.0, 0.0, above_m])
+            sc.teleport_gripper(at - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
+            return True
         above = tcp + np.array([0.0, 0.0, _IN_HAND_APPROACH_M])
         sc.teleport_gripper(above - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
         for k in range(1, _IN_HAND_DESCENT_STEPS + 1):
@@ -472,7 +498,7 @@ class LiftEnv(PerceivedObjectEnv):
             object_position_m=self._object_position(),
             object_quat_wxyz=q / np.linalg.norm(q),
             step=self._steps,
-            in_hand_start=self._in_hand,
+            start=self._start,
         )
         info.update(outcome.info())
         return info

@@ -168,6 +168,9 @@ class PolicyTrainConfig:
     """Lift-v0 training envs only: probability that an episode starts with the object already held
     (the env's in_hand_start_prob, a start-state curriculum); evaluation and curve envs always
     start as registered"""
+    pregrasp_start: float = 0.0
+    """Lift-v0 training envs only: probability that an episode starts with the open hand over the
+    grasp (the env's pregrasp_start_prob); in_hand_start + pregrasp_start <= 1"""
     image_size: int = 128
     """perception image side (px)"""
     total_timesteps: int | None = None
@@ -279,6 +282,7 @@ class PolicyTrainConfig:
             ("gae_lambda", 0.0, 1.0, False),
             ("ent_coef", 0.0, None, False),
             ("in_hand_start", 0.0, 1.0, False),
+            ("pregrasp_start", 0.0, 1.0, False),
         ):
             value = getattr(self, name)
             if value is None:
@@ -297,6 +301,11 @@ class PolicyTrainConfig:
             raise ValueError(
                 "bc_episodes needs algo='ppo' on ambigrasp/Grasp-v0 (the demonstrator is the "
                 f"scripted grasp planner), got algo={self.algo!r}, env={self.env!r}"
+            )
+        if self.in_hand_start + self.pregrasp_start > 1.0:
+            raise ValueError(
+                f"in_hand_start + pregrasp_start must be <= 1, got {self.in_hand_start!r} + "
+                f"{self.pregrasp_start!r}"
             )
         if self.her and self.algo != "sac":
             raise ValueError(
@@ -429,9 +438,13 @@ def env_kwargs(
         "reward_type": cfg.reward_type,
         "image_size": cfg.image_size,
     }
-    start = float(cfg.in_hand_start) if training else 0.0
-    if start > 0.0:
-        wanted["in_hand_start_prob"] = start
+    if training:
+        for name, value in (
+            ("in_hand_start_prob", cfg.in_hand_start),
+            ("pregrasp_start_prob", cfg.pregrasp_start),
+        ):
+            if value > 0.0:
+                wanted[name] = float(value)
     entry = gym.spec(cfg.env).entry_point
     ctor = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     if ctor is None:
@@ -443,9 +456,10 @@ def env_kwargs(
     for name, value in wanted.items():
         if takes_any or name in params:
             kwargs[name] = value
-        elif name == "in_hand_start_prob":
+        elif name in ("in_hand_start_prob", "pregrasp_start_prob"):
+            field = name.removesuffix("_prob")
             raise ValueError(
-                f"{cfg.env} has no in-hand start (in_hand_start_prob); got in_hand_start={value!r} "
+                f"{cfg.env} has no curriculum start ({name}); got {field}={value!r} "
                 "(allowed on ambigrasp/Lift-v0)"
             )
         elif name != "object" and value != defaults.get(name):

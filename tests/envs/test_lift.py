@@ -150,7 +150,7 @@ def test_in_hand_start_holds_the_object_and_a_lift_reaches_the_goal(obj, box_env
     env = LiftEnv(object=obj, in_hand_start_prob=1.0)
     try:
         obs, info = env.reset(seed=5)
-        assert info["in_hand_start"] is True
+        assert info["start"] == "in_hand"
         assert info["both_pads_contact"]
         o = split_observation(obs["observation"])
         assert o["finger_opening_m"][0] < 0.075  # closed on the object, not fully open
@@ -166,7 +166,25 @@ def test_in_hand_start_holds_the_object_and_a_lift_reaches_the_goal(obj, box_env
         env.close()
     # The default draws nothing: the hover start of the registered task.
     _, info = box_env.reset(seed=5)
-    assert info["in_hand_start"] is False and not info["both_pads_contact"]
+    assert info["start"] == "hover" and not info["both_pads_contact"]
+
+
+def test_pregrasp_start_puts_the_open_hand_over_the_grasp():
+    env = LiftEnv(object="box", in_hand_start_prob=0.3, pregrasp_start_prob=0.5)
+    try:
+        starts, heights = [], []
+        for seed in range(40):
+            obs, info = env.reset(seed=seed)
+            starts.append(info["start"])
+            o = split_observation(obs["observation"])
+            if info["start"] == "pregrasp":
+                assert o["finger_opening_m"][0] == pytest.approx(0.08, abs=1e-6)
+                heights.append(o["tcp_position_m"][2] - info["object_position_m"][2])
+        counts = {k: starts.count(k) for k in ("hover", "pregrasp", "in_hand")}
+        assert all(3 <= counts[k] for k in counts), counts  # drawn 20% / 50% / 30% of 40
+        assert max(heights) < 0.12 and min(heights) > -0.05  # around the box, not hovering 16 cm
+    finally:
+        env.close()
 
 
 def test_action_mapping(box_env):

@@ -234,7 +234,15 @@ def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
         env.close()
     # Grasp-v0 has no such start: asking for one is an error.
     assert "in_hand_start_prob" not in env_kwargs(PolicyTrainConfig(), training=True)
-    with pytest.raises(ValueError, match=r"Grasp-v0 has no in-hand start.*in_hand_start=0.3"):
+    with pytest.raises(ValueError, match=r"Grasp-v0 has no curriculum start.*in_hand_start=0.3"):
         env_kwargs(PolicyTrainConfig(in_hand_start=0.3), training=True)
+    both = PolicyTrainConfig(
+        env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5, pregrasp_start=0.3
+    )
+    assert env_kwargs(both, training=True)["pregrasp_start_prob"] == 0.3
+    with pytest.raises(ValueError, match=r"in_hand_start \+ pregrasp_start must be <= 1"):
+        PolicyTrainConfig(
+            env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5, pregrasp_start=0.6
+        )
     with pytest.raises(ValueError, match=r"in_hand_start must be in \[0, 1\], got 1.5"):
         PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=1.5)

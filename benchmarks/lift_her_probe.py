@@ -1,0 +1,145 @@
+"""Why SAC + HER does not learn Lift-v0 from the hover start, and what the curricula change.
+
+Issue 17 asks for SAC + HER on Lift-v0 from scratch. train-policy's zoo recipe (sparse reward,
+HER 'future' k=4, hover start) stays at 0% success to 139k steps: of the episodes it replays,
+those that moved the object 1 cm fall from 11.6% to 0.6% (the agent learns to keep away,
+because HER's relabelled goals are where the object lay still). This script trains SAC + HER
+with the Lift-v0 training curricula (goal heights drawn per episode, in-hand and pregrasp
+starts) and observation normalisation (SB3's VecNormalize, as Fetch's HER baselines
+normalise), and evaluates the deterministic policy every ``--eval-freq`` steps on the
+REGISTERED task (hover start, goal 18 cm above the object; seeds 100000 + i, as train-policy's
+curves) and on in-hand starts (how far it has learned the carry).
+
+    MUJOCO_GL=egl python benchmarks/lift_her_probe.py --steps 150000 --goal-low 0 \
+        --in-hand 0.5 --normalize --json benchmarks/results/lift_her/inhand_goals_norm.json
+
+Figures: AMD EPYC, one core, ~60 env steps/s (one gradient step per 2 env steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import ambigrasp  # noqa: F401  (registers the ids)
+from ambigrasp.fileio import write_json_atomic
+
+
+def evaluate(model: Any, env: gym.Env, norm: Any, episodes: int) -> tuple[float, float]:
+    """(success rate, median over episodes of the highest lift in cm) of the deterministic
+    policy on ``episodes`` episodes reset with seeds 100000 + i."""
+    wins, lifts = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=100_000 + i)
+        best, info = 0.0, {}
+        for _ in range(50):
+            action, _ = model.predict(norm.normalize_obs(obs) if norm else obs, deterministic=True)
+            obs, _, _, trunc, info = env.step(action)
+            best = max(best, float(info["lift_height_m"]))
+            if trunc:
+                break
+        wins.append(float(info["is_success"]))
+        lifts.append(best)
+    return float(np.mean(wins)), float(np.median(lifts) * 100.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from stable_baselines3 import SAC, HerReplayBuffer
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=150_000, help="env steps (default: 150000)")
+    ap.add_argument("--perception", default="oracle", choices=["oracle", "single", "multi"])
+    ap.add_argument("--goal-low", type=float, default=0.18, help="training goal heights drawn "
+                    "in [goal-low, 0.18] m (default 0.18: the registered goal)")  # fmt: skip
+    ap.add_argument("--in-hand", type=float, default=0.0, help="in-hand start probability")
+    ap.add_argument("--pregrasp", type=float, default=0.0, help="pregrasp start probability")
+    ap.add_argument("--normalize", action="store_true", help="VecNormalize the observations")
+    ap.add_argument("--train-freq", type=int, default=2, help="env steps per gradient step")
+    ap.add_argument("--eval-freq", type=int, default=5000)
+    ap.add_argument("--eval-episodes", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", required=True, help="where the curve goes (written atomically)")
+    args = ap.parse_args(argv)
+    if not 0.0 <= args.goal_low <= 0.18:
+        ap.error(f"--goal-low must be in [0, 0.18] m, got {args.goal_low}")
+    torch.set_num_threads(1)
+    train_kwargs = dict(
+        perception=args.perception,
+        goal_height_m=(args.goal_low, 0.18),
+        in_hand_start_prob=args.in_hand,
+        pregrasp_start_prob=args.pregrasp,
+    )
+    env = make_vec_env("ambigrasp/Lift-v0", n_envs=1, seed=args.seed, env_kwargs=train_kwargs)
+    norm = None
+    if args.normalize:
+        norm = env = VecNormalize(env, norm_obs=True, norm_reward=False, clip_obs=5.0, gamma=0.95)
+    registered = gym.make("ambigrasp/Lift-v0", perception=args.perception)
+    in_hand = gym.make("ambigrasp/Lift-v0", perception=args.perception, in_hand_start_prob=1.0)
+    # The zoo entry's SAC + HER (assets/zoo/sac.yml), but one gradient step per train_freq steps.
+    model = SAC(
+        "MultiInputPolicy",
+        env,
+        buffer_size=400_000,
+        learning_starts=1000,
+        batch_size=256,
+        learning_rate=1e-3,
+        gamma=0.95,
+        tau=0.05,
+        train_freq=args.train_freq,
+        gradient_steps=1,
+        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs=dict(goal_selection_strategy="future", n_sampled_goal=4),
+        policy_kwargs=dict(net_arch=[256, 256, 256]),
+        device="cpu",
+        seed=args.seed,
+    )
+    log: dict[str, Any] = {"args": vars(args), "machine_note": "one CPU core", "steps": []}
+    for key in ("success_rate", "median_lift_cm", "in_hand_success_rate", "in_hand_lift_cm"):
+        log[key] = []
+    log["train_success_window"], log["wall_s"] = [], []
+    t0 = time.perf_counter()
+
+    class Curve(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.window: list[float] = []
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:
+                    self.window = [*self.window, float(info["is_success"])][-100:]
+            if self.num_timesteps % args.eval_freq == 0:
+                s, lift = evaluate(model, registered, norm, args.eval_episodes)
+                hs, hlift = evaluate(model, in_hand, norm, 20)
+                for key, v in zip(
+                    ("success_rate", "median_lift_cm", "in_hand_success_rate", "in_hand_lift_cm"),
+                    (s, lift, hs, hlift),
+                    strict=True,
+                ):
+                    log[key].append(round(v, 4))
+                log["steps"].append(self.num_timesteps)
+                log["train_success_window"].append(float(np.mean(self.window or [0.0])))
+                log["wall_s"].append(round(time.perf_counter() - t0, 1))
+                print(json.dumps({k: v[-1] for k, v in log.items() if isinstance(v, list)}))
+                sys.stdout.flush()
+                write_json_atomic(Path(args.json), log)
+            return True
+
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    model.learn(args.steps, callback=Curve())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,29 @@
+"""benchmarks/lift_her_probe.py: the SAC + HER curve it writes, and its argument checks."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from bench_helpers import load_benchmark
+
+
+def test_probe_writes_a_curve_on_the_registered_task(tmp_path):
+    probe = load_benchmark("lift_her_probe")
+    out = tmp_path / "curve.json"
+    argv = ["--steps", "1100", "--eval-freq", "550", "--eval-episodes", "2", "--in-hand", "0.5"]
+    assert probe.main([*argv, "--goal-low", "0.05", "--normalize", "--json", str(out)]) == 0
+    log = json.loads(out.read_text())
+    assert log["steps"] == [550, 1100]
+    assert log["args"]["in_hand"] == 0.5 and log["args"]["normalize"] is True
+    for key in ("success_rate", "in_hand_success_rate", "train_success_window"):
+        assert len(log[key]) == 2 and all(0.0 <= v <= 1.0 for v in log[key])
+    assert all(v >= 0.0 for v in log["median_lift_cm"] + log["in_hand_lift_cm"])
+    assert log["wall_s"][1] > log["wall_s"][0] > 0.0
+
+
+def test_probe_rejects_a_goal_height_outside_the_task(capsys):
+    probe = load_benchmark("lift_her_probe")
+    with pytest.raises(SystemExit):
+        probe.main(["--goal-low", "0.3", "--json", "unused.json"])
+    assert "--goal-low must be in [0, 0.18] m, got 0.3" in capsys.readouterr().err
