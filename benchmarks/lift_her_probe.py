@@ -11,7 +11,9 @@ REGISTERED task (hover start, goal 18 cm above the object; seeds 100000 + i, as 
 curves) and on in-hand starts (how far it has learned the carry).
 
     MUJOCO_GL=egl python benchmarks/lift_her_probe.py --steps 150000 --goal-low 0 \
-        --in-hand 0.5 --normalize --json benchmarks/results/lift_her/inhand_goals_norm.json
+        --in-hand 0.5 --normalize --json benchmarks/results/lift_her/inhand_goals_norm_seed0.json
+    python benchmarks/lift_her_probe.py --plot docs/lift_her.png \
+        --curves benchmarks/results/lift_her/*.json
 
 Figures: AMD EPYC, one core, ~60 env steps/s (one gradient step per 2 env steps).
 """
@@ -51,6 +53,49 @@ def evaluate(model: Any, env: gym.Env, norm: Any, episodes: int) -> tuple[float,
     return float(np.mean(wins)), float(np.median(lifts) * 100.0)
 
 
+def _label(a: dict[str, Any]) -> str:
+    parts = [a["perception"], f"seed {a['seed']}"]
+    if a.get("in_hand"):
+        parts.append(f"in-hand {a['in_hand']:g}")
+    if a.get("pregrasp"):
+        parts.append(f"pregrasp {a['pregrasp']:g}")
+    if a.get("goal_low", 0.18) < 0.18:
+        parts.append(f"goals {100 * a['goal_low']:g}-18 cm")
+    if a.get("goal_xy_range"):
+        parts.append(f"x-y +-{100 * a['goal_xy_range']:g} cm")
+    if a.get("normalize"):
+        parts.append("normalised")
+    return ", ".join(parts)
+
+
+def plot(paths: list[str], png: Path) -> None:
+    """Success on the registered task against env steps, one line per curve JSON."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ambigrasp.fileio import write_bytes_atomic
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for path in paths:
+        log = json.loads(Path(path).read_text())
+        ax.plot(log["steps"], log["success_rate"], marker=".", label=_label(log["args"]))
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success, registered task (hover start)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("SAC + HER on Lift-v0: deterministic policy, 50 episodes per point")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(png, buf.getvalue())
+
+
 def main(argv: list[str] | None = None) -> int:
     from stable_baselines3 import SAC, HerReplayBuffer
     from stable_baselines3.common.callbacks import BaseCallback
@@ -69,8 +114,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eval-freq", type=int, default=5000)
     ap.add_argument("--eval-episodes", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", required=True, help="where the curve goes (written atomically)")
+    ap.add_argument("--json", help="where the curve goes (written atomically)")
+    ap.add_argument("--plot", metavar="PNG", help="train nothing: draw the --curves into PNG")
+    ap.add_argument("--curves", nargs="+", default=[], help="curve JSONs for --plot")
     args = ap.parse_args(argv)
+    if args.plot:
+        if not args.curves:
+            ap.error("--plot needs --curves FILE [FILE ...]")
+        plot(args.curves, Path(args.plot))
+        return 0
+    if not args.json:
+        ap.error("--json is required to train (or --plot PNG --curves ... to draw)")
     if not 0.0 <= args.goal_low <= 0.18:
         ap.error(f"--goal-low must be in [0, 0.18] m, got {args.goal_low}")
     torch.set_num_threads(1)

@@ -27,3 +27,20 @@ def test_probe_rejects_a_goal_height_outside_the_task(capsys):
     with pytest.raises(SystemExit):
         probe.main(["--goal-low", "0.3", "--json", "unused.json"])
     assert "--goal-low must be in [0, 0.18] m, got 0.3" in capsys.readouterr().err
+
+
+def test_plot_draws_the_curves_and_needs_some(tmp_path, capsys):
+    probe = load_benchmark("lift_her_probe")
+    args = {"perception": "oracle", "seed": 0, "in_hand": 0.5, "goal_low": 0.0, "normalize": True}
+    paths = []
+    for i in range(2):
+        p = tmp_path / f"c{i}.json"
+        p.write_text(json.dumps({"args": args, "steps": [5000, 10000], "success_rate": [0.0, 0.5]}))
+        paths.append(str(p))
+    png = tmp_path / "out.png"
+    assert probe.main(["--plot", str(png), "--curves", *paths]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    assert probe._label(args) == "oracle, seed 0, in-hand 0.5, goals 0-18 cm, normalised"
+    with pytest.raises(SystemExit):
+        probe.main(["--plot", str(png)])
+    assert "--plot needs --curves" in capsys.readouterr().err
