@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 from bench_helpers import load_benchmark
 
@@ -44,3 +45,21 @@ def test_plot_draws_the_curves_and_needs_some(tmp_path, capsys):
     with pytest.raises(SystemExit):
         probe.main(["--plot", str(png)])
     assert "--plot needs --curves" in capsys.readouterr().err
+
+
+def test_buffer_interaction_shares_per_chunk():
+    stats = load_benchmark("her_buffer_stats")
+    start = np.zeros((10, 3))
+    still = [np.zeros((50, 3)) for _ in range(5)]
+    pushed = np.zeros((50, 3))
+    pushed[20:, 0] = 0.02  # moved 2 cm in x, never lifted
+    lifted = np.zeros((50, 3))
+    lifted[30:, 2] = 0.05  # lifted 5 cm
+    rows = stats.interaction_by_chunk(start, [*still, pushed, lifted, *still[:3]], chunks=2)
+    assert rows[0] == {"moved_1cm": 0.0, "lifted_1cm": 0.0, "lifted_3cm": 0.0, "lifted_8cm": 0.0,
+                       "max_lift_m": 0.0}  # fmt: skip
+    assert rows[1]["moved_1cm"] == 0.2 and rows[1]["lifted_1cm"] == 0.2
+    assert rows[1]["lifted_3cm"] == 0.2 and rows[1]["lifted_8cm"] == 0.0
+    assert rows[1]["max_lift_m"] == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="need one start per episode and >= 2 episodes"):
+        stats.interaction_by_chunk(start[:1], [pushed], chunks=2)
