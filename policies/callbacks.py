@@ -223,9 +223,13 @@ class EvalCurveCallback(BaseCallback):
 
         assert self._env is not None  # made in _on_training_start
         model = self.model
+        # A normalising training env: the policy acts on the statistics as they stand now
+        # (read, not updated, by the evaluation).
+        norm = model.get_vec_normalize_env()
 
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
-            return model.predict(obs, deterministic=True)[0]
+            seen = norm.normalize_obs(obs) if norm is not None else obs
+            return model.predict(seen, deterministic=True)[0]
 
         wins = sum(
             run_episode(self._env, act, self.eval_seed + i) for i in range(self.eval_episodes)

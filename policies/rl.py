@@ -51,10 +51,17 @@ def algorithm_of(path: str | Path) -> str:
     )
 
 
-def custom_objects(learning_rate: float | None = None) -> dict[str, Any]:
+def custom_objects(learning_rate: float | None = None, acting: bool = False) -> dict[str, Any]:
     """``custom_objects`` for ``Algo.load``: replace the pickled schedules (which may not
-    unpickle across Python/SB3 versions) by constants; nothing else is needed to act."""
+    unpickle across Python/SB3 versions) by constants; nothing else is needed to act.
+
+    ``acting``: the model only acts (evaluation): an off-policy model gets a one-transition
+    plain replay buffer instead of its own (SB3 cannot build a ``HerReplayBuffer`` without the
+    training env, and a 400k-transition buffer would be allocated for nothing).
+    """
     objs: dict[str, Any] = {"lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.2}
+    if acting:
+        objs.update(replay_buffer_class=None, replay_buffer_kwargs={}, buffer_size=1)
     if learning_rate is not None:
         objs["learning_rate"] = learning_rate
         objs["lr_schedule"] = lambda _: learning_rate
@@ -76,9 +83,21 @@ def load_policy_for_env(
     """A callable observation -> action for ``env`` from a trained policy zip.
 
     Raises ValueError when the policy's action or observation space does not match the env's
-    (e.g. a ``world``-frame policy on an ``object``-frame env).
+    (e.g. a ``world``-frame policy on an ``object``-frame env). A policy trained on normalised
+    observations (``train-policy --normalize``) acts through the statistics saved beside it
+    (``<policy>.normalize.json``); a run whose ``config.json`` says it normalised but has no
+    statistics beside the zip is an error.
     """
-    model = load_model(path, custom_objects=custom_objects())
+    from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
+
+    model = load_model(path, custom_objects=custom_objects(acting=True))
+    stats = normalizer_path(path)
+    norm = ObservationNormalizer.load(stats) if stats.is_file() else None
+    if norm is None and _run_normalized(Path(path)):
+        raise ValueError(
+            f"{path} was trained on normalised observations (its run's {RUN_CONFIG_NAME} says "
+            f"normalize: true) but {stats} is missing"
+        )
     if model.action_space.shape != env.action_space.shape:
         raise ValueError(
             f"{path} acts in a {model.action_space.shape} action space but the env's is "
@@ -93,7 +112,18 @@ def load_policy_for_env(
         )
 
     def act(obs: dict[str, np.ndarray]) -> np.ndarray:
-        action, _ = model.predict(obs, deterministic=deterministic)
+        seen = norm.normalize(obs) if norm is not None else obs
+        action, _ = model.predict(seen, deterministic=deterministic)
         return np.asarray(action, dtype=np.float32)
 
     return act
+
+
+def _run_normalized(path: Path) -> bool:
+    """Whether the run folder holding ``path`` (its parent, or grandparent for a checkpoint)
+    trained with ``normalize`` on."""
+    for folder in (path.parent, path.parent.parent):
+        cfg = folder / RUN_CONFIG_NAME
+        if cfg.is_file():
+            return bool(json.loads(cfg.read_text()).get("normalize"))
+    return False

@@ -14,6 +14,9 @@ A run lives in ``<out>/<run name>/``:
                              SB3's, plus episode/* and perception/* (:mod:`.callbacks`)
     curve.json               the learning curve, with ``eval_freq > 0`` (:mod:`.curves`)
     final_model.zip          the trained policy (``eval-policy --policy`` takes it)
+    *.normalize.json         with ``normalize`` (the Lift-v0 zoo recipe): the observation
+                             statistics beside final_model.zip and every checkpoint, JSON
+                             (:mod:`.normalization`); evaluation, curves and resumes use them
     eval.json                success per object, the ``eval-policy --json`` format
 
 Run names encode env, perception, action frame (when not ``world``), algorithm and seed, e.g.
@@ -50,10 +53,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
 
 from ambigrasp.envs.base import PerceivedObjectEnv
 from ambigrasp.envs.grasp import ActionFrame, RewardType
+from ambigrasp.envs.lift import GOAL_HEIGHT_M
 from ambigrasp.envs.perception_modes import PerceptionMode
 from ambigrasp.perception import config_flags
 from ambigrasp.policies.callbacks import EpisodeStatsCallback, EvalCurveCallback, TqdmCallback
@@ -111,6 +115,11 @@ _FALLBACKS: dict[str, Any] = {
     "extractor": "auto",
     "features_dim": 128,
     "net_arch": "",
+    "normalize": False,
+    "clip_obs": 10.0,
+    "in_hand_start": 0.0,
+    "pregrasp_start": 0.0,
+    "goal_height_low": GOAL_HEIGHT_M,
 }
 HYPERPARAMETERS: tuple[str, ...] = tuple(_FALLBACKS)
 """The fields whose default (None) is the zoo file's value: ``assets/zoo/<algo>.yml``'s entry
@@ -164,13 +173,17 @@ class PolicyTrainConfig:
     """Grasp-v0 action frame"""
     reward_type: RewardType = "sparse"
     """env reward"""
-    in_hand_start: float = 0.0
+    in_hand_start: float | None = None
     """Lift-v0 training envs only: probability that an episode starts with the object already held
     (the env's in_hand_start_prob, a start-state curriculum); evaluation and curve envs always
     start as registered"""
-    pregrasp_start: float = 0.0
+    pregrasp_start: float | None = None
     """Lift-v0 training envs only: probability that an episode starts with the open hand over the
     grasp (the env's pregrasp_start_prob); in_hand_start + pregrasp_start <= 1"""
+    goal_height_low: float | None = None
+    """Lift-v0 training envs only: draw each episode's goal height uniformly in [goal_height_low,
+    0.18] m (the env's goal_height_m; 0.18 is the registered goal: no curriculum); evaluation and
+    curve envs always have the registered goal"""
     image_size: int = 128
     """perception image side (px)"""
     total_timesteps: int | None = None
@@ -215,6 +228,12 @@ class PolicyTrainConfig:
     net_arch: str | None = None
     """hidden layer sizes of the policy and value / Q networks, comma list (e.g. 256,256,256); '' =
     SB3's default"""
+    normalize: bool | None = None
+    """normalise the observations by running statistics of the training envs (SB3's VecNormalize,
+    rewards left alone); the statistics are saved as JSON beside every checkpoint and the final
+    model (<model>.normalize.json) and used wherever the policy acts"""
+    clip_obs: float | None = None
+    """normalize: clip the normalised observations to +-clip_obs"""
     bc_episodes: int = 0
     """PPO on Grasp-v0: pretrain the policy by behaviour cloning the successful actions of the
     scripted ambiguity-aware planner on this many episodes (0: none)"""
@@ -283,6 +302,8 @@ class PolicyTrainConfig:
             ("ent_coef", 0.0, None, False),
             ("in_hand_start", 0.0, 1.0, False),
             ("pregrasp_start", 0.0, 1.0, False),
+            ("goal_height_low", 0.0, GOAL_HEIGHT_M, False),
+            ("clip_obs", 0.0, None, True),
         ):
             value = getattr(self, name)
             if value is None:
@@ -302,7 +323,7 @@ class PolicyTrainConfig:
                 "bc_episodes needs algo='ppo' on ambigrasp/Grasp-v0 (the demonstrator is the "
                 f"scripted grasp planner), got algo={self.algo!r}, env={self.env!r}"
             )
-        if self.in_hand_start + self.pregrasp_start > 1.0:
+        if (self.in_hand_start or 0.0) + (self.pregrasp_start or 0.0) > 1.0:
             raise ValueError(
                 f"in_hand_start + pregrasp_start must be <= 1, got {self.in_hand_start!r} + "
                 f"{self.pregrasp_start!r}"
@@ -422,10 +443,13 @@ def env_kwargs(
 
     A field the env does not take is dropped only when it has its default value; a non-default
     value the env cannot honour is an error. ``training``: the kwargs of the training envs,
-    which add the start-state curriculum (``cfg.in_hand_start``) where it is non-zero; every
-    other env (evaluation, curves, demonstrations) is the registered task.
+    which add the curricula (``cfg.in_hand_start``, ``cfg.pregrasp_start``,
+    ``cfg.goal_height_low``; ``cfg.resolved()``'s, so the zoo's ``env_kwargs``) where they
+    differ from the registered task; every other env (evaluation, curves, demonstrations) is
+    the registered task.
     """
     require_registered(cfg.env)
+    cfg = cfg.resolved()
     objects = cfg.objects
     obj: str | list[str] = (
         object_ if object_ is not None else (objects[0] if len(objects) == 1 else objects)
@@ -438,13 +462,19 @@ def env_kwargs(
         "reward_type": cfg.reward_type,
         "image_size": cfg.image_size,
     }
+    curriculum: dict[str, str] = {}  # env kwarg -> config field
     if training:
-        for name, value in (
-            ("in_hand_start_prob", cfg.in_hand_start),
-            ("pregrasp_start_prob", cfg.pregrasp_start),
+        for name, field, value in (
+            ("in_hand_start_prob", "in_hand_start", cfg.in_hand_start),
+            ("pregrasp_start_prob", "pregrasp_start", cfg.pregrasp_start),
         ):
-            if value > 0.0:
+            if value:
                 wanted[name] = float(value)
+                curriculum[name] = field
+        low = cfg.goal_height_low
+        if low is not None and low < GOAL_HEIGHT_M:
+            wanted["goal_height_m"] = (float(low), GOAL_HEIGHT_M)
+            curriculum["goal_height_m"] = "goal_height_low"
     entry = gym.spec(cfg.env).entry_point
     ctor = gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
     if ctor is None:
@@ -456,11 +486,11 @@ def env_kwargs(
     for name, value in wanted.items():
         if takes_any or name in params:
             kwargs[name] = value
-        elif name in ("in_hand_start_prob", "pregrasp_start_prob"):
-            field = name.removesuffix("_prob")
+        elif name in curriculum:
+            field = curriculum[name]
             raise ValueError(
-                f"{cfg.env} has no curriculum start ({name}); got {field}={value!r} "
-                "(allowed on ambigrasp/Lift-v0)"
+                f"{cfg.env} has no training curriculum {name!r}; got {field}="
+                f"{getattr(cfg, field)!r} (allowed on ambigrasp/Lift-v0)"
             )
         elif name != "object" and value != defaults.get(name):
             raise ValueError(f"{cfg.env} has no {name!r} kwarg; got {name}={value!r}")
@@ -472,13 +502,21 @@ def make_train_env(cfg: PolicyTrainConfig) -> VecEnv:
     cfg = cfg.resolved()
     assert cfg.n_envs is not None  # resolved
     vec_cls = SubprocVecEnv if cfg.vec_env == "subproc" else DummyVecEnv
-    return make_vec_env(
+    env = make_vec_env(
         cfg.env,
         n_envs=cfg.n_envs,
         seed=cfg.seed,
         vec_env_cls=vec_cls,
         env_kwargs=env_kwargs(cfg, training=True),
     )
+    if cfg.normalize:
+        # Observations only; the reward is the env's (HER recomputes it from the raw goals:
+        # SB3 stores unnormalised observations in the replay buffer and normalises samples).
+        assert cfg.clip_obs is not None and cfg.gamma is not None  # resolved
+        env = VecNormalize(
+            env, norm_obs=True, norm_reward=False, clip_obs=float(cfg.clip_obs), gamma=cfg.gamma
+        )
+    return env
 
 
 def _is_goal_space(space: gym.Space) -> bool:
@@ -576,14 +614,23 @@ class TrainResult:
 class LatestBufferCheckpointCallback(CheckpointCallback):
     """SB3's ``CheckpointCallback`` that keeps only the newest replay buffer.
 
-    A SAC buffer is pickled at its allocated size (Lift-v0's 1M transitions: ~650 MB at every
+    A SAC buffer is pickled at its allocated size (1M transitions of Lift-v0: ~650 MB at every
     checkpoint, however full), and a resume reads only the newest one
     (:func:`_load_for_resume`); the model checkpoints, a few hundred kB each, are all kept.
+    With an observation-normalising training env the statistics go beside each checkpoint as
+    JSON (:func:`~ambigrasp.policies.normalization.normalizer_path`).
     """
 
     def _on_step(self) -> bool:
         saved = self.n_calls % self.save_freq == 0
         result = super()._on_step()
+        vec_normalize = self.model.get_vec_normalize_env()
+        if saved and vec_normalize is not None:
+            from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
+
+            ObservationNormalizer.from_vec_normalize(vec_normalize).save(
+                normalizer_path(self._checkpoint_path(extension="zip"))
+            )
         if saved and self.save_replay_buffer:
             newest = Path(self._checkpoint_path("replay_buffer_", extension="pkl"))
             for old in Path(self.save_path).glob(f"{self.name_prefix}_replay_buffer_*_steps.pkl"):
@@ -593,6 +640,16 @@ class LatestBufferCheckpointCallback(CheckpointCallback):
 
 
 def _load_for_resume(cfg: PolicyTrainConfig, ckpt: Path, steps: int, env: VecEnv) -> BaseAlgorithm:
+    if isinstance(env, VecNormalize):
+        from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
+
+        stats = normalizer_path(ckpt)
+        if not stats.is_file():
+            raise ValueError(
+                f"cannot resume {ckpt} with normalize=True: its observation statistics {stats} "
+                "are missing (was the run trained without --normalize?)"
+            )
+        ObservationNormalizer.load(stats).load_into(env)
     model = ALGORITHMS[cfg.algo].load(
         ckpt, env=env, device="cpu", custom_objects=custom_objects(cfg.learning_rate)
     )
@@ -672,6 +729,10 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
         seconds = time.perf_counter() - t0
         model_path = run_dir / "final_model.zip"
         model.save(model_path)
+        if isinstance(env, VecNormalize):
+            from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
+
+            ObservationNormalizer.from_vec_normalize(env).save(normalizer_path(model_path))
     finally:
         env.close()
     evaluation = None
@@ -1048,15 +1109,17 @@ def evaluate_trained(
 ) -> dict[str, Any]:
     """Success per object of ``model`` (deterministic actions), in the eval-policy JSON format."""
     from ambigrasp.envs.objects import OBJECT_NAMES
+    from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
 
     objects = list(OBJECT_NAMES) if cfg.objects in (["random"], ["all"]) else cfg.objects
+    norm = ObservationNormalizer.load(normalizer_path(model_path)) if cfg.normalize else None
 
     def make_env(name: str) -> gym.Env:
         return gym.make(cfg.env, **env_kwargs(cfg, object_=name))
 
     def policy_for_env(_env: gym.Env):
         def act(obs: dict[str, np.ndarray]) -> np.ndarray:
-            return model.predict(obs, deterministic=True)[0]
+            return model.predict(norm.normalize(obs) if norm else obs, deterministic=True)[0]
 
         return act
 

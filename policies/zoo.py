@@ -9,6 +9,15 @@ reader that accepts ``dict(...)``, lists, numbers, strings and ``__import__('m',
 fromlist=[...]).Name`` class references, and evaluates nothing. A key or value train-policy
 cannot reproduce (a schedule string, an unknown extractor, a zoo key without a config field)
 is a ValueError naming it, never silently dropped.
+
+Two zoo keys configure the training env rather than the algorithm, both as the zoo applies
+them: ``normalize`` (SB3's ``VecNormalize`` on the training env; the zoo's string form
+``"dict(norm_obs=True, norm_reward=False, clip_obs=X)"``, since a bare ``true`` makes the zoo
+normalise rewards too) and ``env_kwargs`` (a mapping the zoo passes to the training env's
+constructor only: its evaluation env is built without them unless ``--eval-env-kwargs`` says
+otherwise). train-policy reads the start-state and goal curricula of Lift-v0 from
+``env_kwargs`` (``in_hand_start_prob``, ``pregrasp_start_prob``, ``goal_height_m``) and
+applies them to its training envs only, exactly as the zoo does.
 """
 
 from __future__ import annotations
@@ -48,7 +57,20 @@ _SCALARS: dict[str, tuple[str, type]] = {
     "train_freq": ("train_freq", int),
     "gradient_steps": ("gradient_steps", int),
 }
-_STRUCTURED = ("policy", "policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs")
+_STRUCTURED = (
+    "policy",
+    "policy_kwargs",
+    "replay_buffer_class",
+    "replay_buffer_kwargs",
+    "normalize",
+    "env_kwargs",
+)
+# env kwarg of the zoo's ``env_kwargs`` -> config field (see _env_fields)
+_ENV_FIELDS = {
+    "in_hand_start_prob": "in_hand_start",
+    "pregrasp_start_prob": "pregrasp_start",
+    "goal_height_m": "goal_height_low",
+}
 
 
 @dataclass(frozen=True)
@@ -123,6 +145,75 @@ def zoo_hyperparameters(env_id: str, algo: str) -> dict[str, Any]:
         out.update(_her_fields(entry.get("replay_buffer_kwargs", "dict()"), where))
     elif "replay_buffer_kwargs" in entry:
         raise ValueError(f"{where}: replay_buffer_kwargs without replay_buffer_class")
+    if "normalize" in entry:
+        out.update(_normalize_fields(entry["normalize"], where))
+    if "env_kwargs" in entry:
+        out.update(_env_fields(entry["env_kwargs"], where))
+    return out
+
+
+def _normalize_fields(value: Any, where: str) -> dict[str, Any]:
+    """``normalize`` -> ``normalize`` (+ ``clip_obs``): observations only, as
+    ``dict(norm_obs=True, norm_reward=False[, clip_obs=X])`` says."""
+    what = f"{where} normalize"
+    if value is False:
+        return {"normalize": False}
+    if value is True:
+        raise ValueError(
+            f"{what}: true makes the zoo normalise rewards as well, which train-policy does not; "
+            'write "dict(norm_obs=True, norm_reward=False)" (optionally clip_obs=X)'
+        )
+    kwargs = _literal_kwargs(value, what)
+    allowed = {"norm_obs", "norm_reward", "clip_obs"}
+    if set(kwargs) - allowed:
+        raise ValueError(
+            f"{what}: train-policy has no setting for {sorted(set(kwargs) - allowed)}; "
+            f"allowed: {sorted(allowed)}"
+        )
+    if kwargs.get("norm_reward", True) is not False or kwargs.get("norm_obs", True) is not True:
+        raise ValueError(
+            f"{what}: train-policy normalises observations only: norm_obs must be True and "
+            f"norm_reward given as False, got {kwargs!r}"
+        )
+    out: dict[str, Any] = {"normalize": True}
+    if "clip_obs" in kwargs:
+        out["clip_obs"] = _number(kwargs["clip_obs"], float, f"{what} clip_obs")
+    return out
+
+
+def _env_fields(value: Any, where: str) -> dict[str, Any]:
+    """``env_kwargs`` -> the training-env curriculum fields (:data:`_ENV_FIELDS`)."""
+    from ambigrasp.envs.lift import GOAL_HEIGHT_M
+
+    what = f"{where} env_kwargs"
+    if not isinstance(value, dict):
+        raise ValueError(f"{what} must be a mapping of env kwargs, got {value!r}")
+    unknown = sorted(set(value) - set(_ENV_FIELDS))
+    if unknown:
+        raise ValueError(
+            f"{what}: train-policy has no setting for {unknown}; allowed: {sorted(_ENV_FIELDS)}"
+        )
+    out: dict[str, Any] = {}
+    for key, item in value.items():
+        if key == "goal_height_m":
+            pair = item if isinstance(item, list) and len(item) == 2 else None
+            numbers = pair is not None and all(
+                isinstance(v, int | float) and not isinstance(v, bool) for v in pair
+            )
+            if (
+                pair is None
+                or not numbers
+                or float(pair[1]) != GOAL_HEIGHT_M
+                or not 0.0 <= float(pair[0]) <= GOAL_HEIGHT_M
+            ):
+                raise ValueError(
+                    f"{what} goal_height_m must be [low, {GOAL_HEIGHT_M}] (training goals from "
+                    f"low up to the registered height) with 0 <= low <= {GOAL_HEIGHT_M}, "
+                    f"got {item!r}"
+                )
+            out["goal_height_low"] = float(pair[0])
+        else:
+            out[_ENV_FIELDS[key]] = _number(item, float, f"{what} {key}")
     return out
 
 

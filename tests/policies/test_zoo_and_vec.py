@@ -53,7 +53,7 @@ def test_zoo_files_name_our_ids_and_valid_arguments(algo):
 
     accepted = set(inspect.signature(cls.__init__).parameters)
     for env_id, hp in conf.items():
-        zoo_only = {"n_timesteps", "n_envs", "policy", "normalize", "env_wrapper"}
+        zoo_only = {"n_timesteps", "n_envs", "policy", "normalize", "env_wrapper", "env_kwargs"}
         assert set(hp) - zoo_only <= accepted, (env_id, set(hp) - zoo_only - accepted)
         assert float(hp["n_timesteps"]) > 0
         if isinstance(hp.get("policy_kwargs"), str):

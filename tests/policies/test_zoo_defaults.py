@@ -33,8 +33,10 @@ _SAME_NAME = {
 }  # fmt: skip
 
 
-def _zoo_view(algo: str, env_id: str) -> tuple[dict, dict, int, int]:
-    """(raw entry, entry as the zoo passes it to the algorithm, n_envs, n_timesteps)."""
+def _zoo_view(algo: str, env_id: str) -> tuple[dict, dict, int, int, dict]:
+    """(raw entry, entry as the zoo passes it to the algorithm, n_envs, n_timesteps, the env
+    settings: ``normalize_kwargs`` ({} without normalize), ``env_kwargs`` and
+    ``eval_env_kwargs`` as the zoo builds its training and evaluation envs with them)."""
     path = zoo.zoo_path(algo)
     try:
         from rl_zoo3.exp_manager import ExperimentManager
@@ -43,16 +45,28 @@ def _zoo_view(algo: str, env_id: str) -> tuple[dict, dict, int, int]:
         from stable_baselines3 import HerReplayBuffer  # noqa: F401  (the zoo's eval namespace)
 
         raw = yaml.safe_load(path.read_text())[env_id]
-        processed = {k: v for k, v in raw.items() if k not in ("n_envs", "n_timesteps")}
+        drop = ("n_envs", "n_timesteps", "normalize", "env_kwargs")
+        processed = {k: v for k, v in raw.items() if k not in drop}
         for key in ("policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs"):
             if isinstance(processed.get(key), str):
                 processed[key] = eval(processed[key])  # what the zoo does with these strings
-        return dict(raw), processed, int(raw.get("n_envs", 1)), int(raw["n_timesteps"])
+        normalize = raw.get("normalize", False)
+        env = {
+            "normalize_kwargs": eval(normalize) if isinstance(normalize, str) else {},
+            "env_kwargs": dict(raw.get("env_kwargs", {})),
+            "eval_env_kwargs": {},  # the zoo's, without --eval-env-kwargs / --env-kwargs
+        }
+        return dict(raw), processed, int(raw.get("n_envs", 1)), int(raw["n_timesteps"]), env
     manager = ExperimentManager(argparse.Namespace(), algo, env_id, "unused", config=str(path))
     raw, _ = manager.read_hyperparameters()
     raw = dict(raw)
     processed = manager._preprocess_hyperparams(dict(raw))[0]
-    return raw, processed, int(manager.n_envs), int(manager.n_timesteps)
+    env = {
+        "normalize_kwargs": dict(manager.normalize_kwargs) if manager.normalize else {},
+        "env_kwargs": dict(manager.env_kwargs),
+        "eval_env_kwargs": dict(manager.eval_env_kwargs),
+    }
+    return raw, processed, int(manager.n_envs), int(manager.n_timesteps), env
 
 
 def _train_policy_config(*flags: str) -> PolicyTrainConfig:
@@ -65,8 +79,10 @@ def _train_policy_config(*flags: str) -> PolicyTrainConfig:
     ("algo", "env_id"), [("ppo", "ambigrasp/Grasp-v0"), ("sac", "ambigrasp/Lift-v0")]
 )
 def test_train_policy_config_is_the_zoo_entry(algo, env_id):
+    from ambigrasp.policies.train import env_kwargs
+
     cfg = _train_policy_config("--env", env_id, "--algo", algo)
-    raw, processed, n_envs, n_timesteps = _zoo_view(algo, env_id)
+    raw, processed, n_envs, n_timesteps, zoo_env = _zoo_view(algo, env_id)
     checked = {"policy", "n_envs", "n_timesteps", "policy_kwargs"}
     assert cfg.total_timesteps == n_timesteps
     assert cfg.n_envs == n_envs
@@ -87,6 +103,21 @@ def test_train_policy_config_is_the_zoo_entry(algo, env_id):
         checked |= {"replay_buffer_class", "replay_buffer_kwargs"}
     else:
         assert cfg.her is False
+    # Observation normalisation: the VecNormalize the zoo wraps its training env in.
+    norm = zoo_env["normalize_kwargs"]
+    assert cfg.normalize is bool(norm)
+    if norm:
+        assert norm["norm_obs"] is True and norm["norm_reward"] is False
+        assert cfg.clip_obs == norm.get("clip_obs", 10.0)
+        checked.add("normalize")
+    # The training env's kwargs are the zoo's env_kwargs; both evaluate on the registered task.
+    ours_train, ours_eval = env_kwargs(cfg, training=True), env_kwargs(cfg)
+    for key, value in zoo_env["env_kwargs"].items():
+        got = ours_train[key]
+        assert (list(got) if isinstance(got, tuple) else got) == value, key
+        assert key not in ours_eval
+        checked.add("env_kwargs")
+    assert zoo_env["eval_env_kwargs"] == {}
     assert set(raw) <= checked, set(raw) - checked  # every zoo entry is honoured
     assert all(src == "zoo" for k, src in _sources(env_id, algo).items() if k in _zoo_fields(raw))
 
@@ -113,7 +144,7 @@ def test_the_model_matches_the_one_the_zoo_builds(algo, env_id):
     cfg = _train_policy_config(
         "--env", env_id, "--algo", algo, "--object", "box", "--no-tensorboard", *small
     )
-    _, processed, _, _ = _zoo_view(algo, env_id)
+    _, processed, _, _, _ = _zoo_view(algo, env_id)
     if algo == "sac":
         processed["buffer_size"] = 512
     venv = make_train_env(cfg)
@@ -184,7 +215,16 @@ def test_help_says_where_each_default_comes_from(capsys):
 @pytest.mark.parametrize(
     ("entry", "match"),
     [
-        ({"n_timesteps": 1e3, "normalize": True}, r"no setting for \['normalize'\]"),
+        ({"n_timesteps": 1e3, "frame_stack": 4}, r"no setting for \['frame_stack'\]"),
+        ({"n_timesteps": 1e3, "normalize": True}, "true makes the zoo normalise rewards"),
+        (
+            {"normalize": "dict(norm_obs=True)"},
+            "norm_obs must be True and norm_reward given as False",
+        ),
+        ({"normalize": "dict(norm_obs=True, norm_reward=False, gamma=0.9)"}, "no setting for"),
+        ({"env_kwargs": {"perception_interval": 5}}, r"no setting for \['perception_interval'\]"),
+        ({"env_kwargs": {"goal_height_m": [0.0, 0.3]}}, r"goal_height_m must be \[low, 0.18\]"),
+        ({"env_kwargs": "dict(in_hand_start_prob=0.5)"}, "env_kwargs must be a mapping"),
         ({"n_timesteps": 1e3, "learning_rate": "lin_3e-4"}, "schedules are not supported"),
         ({"n_timesteps": 1e3, "n_steps": 64.5}, "n_steps must be an integer"),
         ({"policy": "CnnPolicy"}, "policy must be 'MultiInputPolicy'"),
@@ -224,8 +264,13 @@ def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
     lift = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5)
     assert env_kwargs(lift, training=True)["in_hand_start_prob"] == 0.5
     assert "in_hand_start_prob" not in env_kwargs(lift)  # evaluation, curves
-    off = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac")  # default: the registered start
+    off = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.0)
     assert "in_hand_start_prob" not in env_kwargs(off, training=True)
+    # Unset, the zoo's recipe (assets/zoo/sac.yml env_kwargs): in-hand starts, goals 0-18 cm.
+    zoo_kwargs = env_kwargs(PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac"), training=True)
+    assert zoo_kwargs["in_hand_start_prob"] == 0.5 and zoo_kwargs["goal_height_m"] == (0.0, 0.18)
+    registered = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", goal_height_low=0.18)
+    assert "goal_height_m" not in env_kwargs(registered, training=True)
     env = make_train_env(PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=1.0))
     try:
         env.reset()
@@ -234,8 +279,12 @@ def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
         env.close()
     # Grasp-v0 has no such start: asking for one is an error.
     assert "in_hand_start_prob" not in env_kwargs(PolicyTrainConfig(), training=True)
-    with pytest.raises(ValueError, match=r"Grasp-v0 has no curriculum start.*in_hand_start=0.3"):
+    with pytest.raises(ValueError, match=r"Grasp-v0 has no training curriculum.*in_hand_start=0.3"):
         env_kwargs(PolicyTrainConfig(in_hand_start=0.3), training=True)
+    with pytest.raises(ValueError, match=r"no training curriculum 'goal_height_m'.*=0.05"):
+        env_kwargs(PolicyTrainConfig(goal_height_low=0.05), training=True)
+    with pytest.raises(ValueError, match=r"goal_height_low must be in \[0, 0.18\], got 0.3"):
+        PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", goal_height_low=0.3)
     both = PolicyTrainConfig(
         env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5, pregrasp_start=0.3
     )
