@@ -10,10 +10,19 @@ normalise), and evaluates the deterministic policy every ``--eval-freq`` steps o
 REGISTERED task (hover start, goal 18 cm above the object; seeds 100000 + i, as train-policy's
 curves) and on in-hand starts (how far it has learned the carry).
 
-    MUJOCO_GL=egl python benchmarks/lift_her_probe.py --steps 150000 --goal-low 0 \
-        --in-hand 0.5 --normalize --json benchmarks/results/lift_her/inhand_goals_norm_seed0.json
+    MUJOCO_GL=egl python benchmarks/lift_her_probe.py --steps 300000 --goal-low 0 \
+        --in-hand 0.5 --normalize --json benchmarks/results/lift_her/recipe_300k_seed0.json
     python benchmarks/lift_her_probe.py --plot docs/lift_her.png \
-        --curves benchmarks/results/lift_her/*.json
+        --curves benchmarks/results/lift_her/{goals,inhand,recipe}*.json
+    python benchmarks/lift_her_probe.py --merge-into benchmarks/results/rl_curves.json \
+        --png docs/rl_curves.png --curves benchmarks/results/lift_her/recipe_300k_seed*.json
+
+The setting ``--goal-low 0 --in-hand 0.5 --normalize`` (train-freq 2) is the zoo recipe that
+``train-policy --env ambigrasp/Lift-v0 --algo sac`` trains with by default (assets/zoo/sac.yml):
+the same model, envs and seed, so the same training, parameter for parameter. ``--merge-into``
+adds such curves (the registered task's success) to train-policy's learning-curve file
+(``rl_curves.json`` + CSV + PNG, replacing a run of the same arm and seed); curves of any other
+setting are refused.
 
 Figures: AMD EPYC, one core, ~60 env steps/s (one gradient step per 2 env steps).
 """
@@ -68,6 +77,48 @@ def _label(a: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
+RECIPE = {"goal_low": 0.0, "in_hand": 0.5, "pregrasp": 0.0, "normalize": True, "train_freq": 2}
+"""The probe arguments of the zoo's Lift-v0 recipe (train-policy's defaults)."""
+CURVES_TITLE = "deterministic policy, 50 episodes per point; mean and min-max over seeds"
+
+
+def merge_into(paths: list[str], target: Path, png: Path | None = None) -> list[Path]:
+    """Add the recipe curves at ``paths`` to the learning-curve file ``target``
+    (:mod:`ambigrasp.policies.curves`: JSON, CSV and PNG beside it) as
+    ``ambigrasp/Lift-v0 / sac / <perception> / world`` runs (the PNG at ``png`` when given);
+    returns the paths written."""
+    from ambigrasp.policies.curves import _run_key, default_paths, write_curves
+
+    runs = json.loads(target.read_text())["runs"] if target.is_file() else []
+    new = []
+    for path in paths:
+        log = json.loads(Path(path).read_text())
+        a = log["args"]
+        off = {k: a.get(k) for k, v in RECIPE.items() if a.get(k) != v}
+        if off:
+            raise ValueError(
+                f"{path} was not trained with the zoo recipe {RECIPE} (differs in {off}); "
+                "only recipe curves are train-policy's curves"
+            )
+        new.append(
+            {
+                "env": "ambigrasp/Lift-v0",
+                "algo": "sac",
+                "perception": a["perception"],
+                "action_frame": "world",
+                "seed": int(a["seed"]),
+                "steps": [int(x) for x in log["steps"]],
+                "success_rate": [float(x) for x in log["success_rate"]],
+            }
+        )
+    keys = {_run_key(r) for r in new}
+    if len(keys) < len(new):
+        raise ValueError(f"two of {paths} are the same arm and seed")
+    merged = sorted([r for r in runs if _run_key(r) not in keys] + new, key=_run_key)
+    csv_path, png_path = default_paths(target)
+    return write_curves({"runs": merged}, target, csv_path, png or png_path, title=CURVES_TITLE)
+
+
 def plot(paths: list[str], png: Path) -> None:
     """Success on the registered task against env steps, one line per curve JSON."""
     import matplotlib
@@ -80,6 +131,8 @@ def plot(paths: list[str], png: Path) -> None:
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for path in paths:
         log = json.loads(Path(path).read_text())
+        if "steps" not in log or "args" not in log:
+            raise ValueError(f"{path} is not a probe curve (it has no 'steps' and 'args')")
         ax.plot(log["steps"], log["success_rate"], marker=".", label=_label(log["args"]))
     ax.set_xlabel("env steps")
     ax.set_ylabel("success, registered task (hover start)")
@@ -117,11 +170,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="where the curve goes (written atomically)")
     ap.add_argument("--plot", metavar="PNG", help="train nothing: draw the --curves into PNG")
     ap.add_argument("--curves", nargs="+", default=[], help="curve JSONs for --plot")
+    ap.add_argument("--merge-into", metavar="JSON", help="train nothing: add the recipe --curves "
+                    "to this rl_curves.json (and its CSV, PNG)")  # fmt: skip
+    ap.add_argument("--png", help="--merge-into: where the PNG goes (default: beside the JSON)")
     args = ap.parse_args(argv)
+    if args.merge_into:
+        if not args.curves:
+            ap.error("--merge-into needs --curves FILE [FILE ...]")
+        try:
+            merge_into(args.curves, Path(args.merge_into), Path(args.png) if args.png else None)
+        except ValueError as exc:
+            ap.error(str(exc))
+        return 0
     if args.plot:
         if not args.curves:
             ap.error("--plot needs --curves FILE [FILE ...]")
-        plot(args.curves, Path(args.plot))
+        try:
+            plot(args.curves, Path(args.plot))
+        except ValueError as exc:
+            ap.error(str(exc))
         return 0
     if not args.json:
         ap.error("--json is required to train (or --plot PNG --curves ... to draw)")

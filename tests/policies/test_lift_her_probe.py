@@ -47,6 +47,39 @@ def test_plot_draws_the_curves_and_needs_some(tmp_path, capsys):
     assert "--plot needs --curves" in capsys.readouterr().err
 
 
+def test_merge_adds_recipe_curves_to_the_learning_curve_file_and_refuses_others(tmp_path, capsys):
+    probe = load_benchmark("lift_her_probe")
+    target = tmp_path / "rl_curves.json"
+    grasp = {"env": "ambigrasp/Grasp-v0", "algo": "ppo", "perception": "multi",
+             "action_frame": "object", "seed": 0, "steps": [0, 100], "success_rate": [0.1, 0.9]}  # fmt: skip
+    target.write_text(json.dumps({"runs": [grasp]}))
+    args = {"perception": "oracle", "seed": 1, **probe.RECIPE}
+    curve = tmp_path / "c.json"
+    curve.write_text(json.dumps({"args": args, "steps": [5000, 10000], "success_rate": [0, 0.25]}))
+    assert probe.main(["--merge-into", str(target), "--curves", str(curve)]) == 0
+    runs = json.loads(target.read_text())["runs"]
+    assert runs[0] == grasp
+    assert runs[1] == {
+        "env": "ambigrasp/Lift-v0", "algo": "sac", "perception": "oracle",
+        "action_frame": "world", "seed": 1, "steps": [5000, 10000], "success_rate": [0.0, 0.25],
+    }  # fmt: skip
+    assert (
+        "ambigrasp/Lift-v0,sac,oracle,world,1,10000,0.25" in target.with_suffix(".csv").read_text()
+    )
+    assert target.with_suffix(".png").read_bytes()[:4] == b"\x89PNG"
+    # Merging again replaces the run of that arm and seed.
+    curve.write_text(json.dumps({"args": args, "steps": [5000], "success_rate": [0.5]}))
+    assert probe.main(["--merge-into", str(target), "--curves", str(curve)]) == 0
+    assert json.loads(target.read_text())["runs"][1]["success_rate"] == [0.5]
+    other = tmp_path / "o.json"
+    other.write_text(
+        json.dumps({"args": {**args, "in_hand": 0.0}, "steps": [1], "success_rate": [0]})
+    )
+    with pytest.raises(SystemExit):
+        probe.main(["--merge-into", str(target), "--curves", str(other)])
+    assert "not trained with the zoo recipe" in capsys.readouterr().err
+
+
 def test_buffer_interaction_shares_per_chunk():
     stats = load_benchmark("her_buffer_stats")
     start = np.zeros((10, 3))
