@@ -21,20 +21,28 @@ if TYPE_CHECKING:  # imported where used: the CLI starts without torch or MuJoCo
 def _cmd_render_dataset(args: argparse.Namespace) -> int:
     from ambigrasp.envs.dataset import DatasetConfig, default_cache_dir, render_dataset
 
-    out = (
-        Path(args.out)
-        if args.out
-        else default_cache_dir() / f"dataset-seed{args.seed}" / args.split
-    )
-    cfg = DatasetConfig(
-        objects=tuple(args.objects),
-        image_size=args.image_size,
-        max_objects=min(args.max_objects, len(args.objects)),
-        ground_truth=args.ground_truth or args.split != "train",
-    )
-    result = render_dataset(
-        out, args.split, args.num_images, args.seed, cfg, args.shard_size, progress=not args.quiet
-    )
+    folder = args.split + ("-pairs" if args.pair_turn_deg > 0 else "")
+    out = Path(args.out) if args.out else default_cache_dir() / f"dataset-seed{args.seed}" / folder
+    try:
+        cfg = DatasetConfig(
+            objects=tuple(args.objects),
+            image_size=args.image_size,
+            max_objects=min(args.max_objects, len(args.objects)),
+            ground_truth=args.ground_truth or args.split != "train",
+            pair_turn_deg=args.pair_turn_deg,
+        )
+        result = render_dataset(
+            out,
+            args.split,
+            args.num_images,
+            args.seed,
+            cfg,
+            args.shard_size,
+            progress=not args.quiet,
+        )
+    except ValueError as exc:
+        print(f"render-dataset: {exc}", file=sys.stderr)
+        return 2
     print(f"rendered {args.num_images} {args.split} images (seed {args.seed}) into {out}")
     if args.json:
         write_json_atomic(args.json, result)
@@ -58,7 +66,19 @@ def add_render_dataset(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="add ambiguity labels/equivalent poses/masks (always on for val/test)",
     )
-    p.add_argument("--out", default=None, help="default: $AMBIGRASP_CACHE/dataset-seed<S>/<split>")
+    p.add_argument(
+        "--pair-turn-deg",
+        type=float,
+        default=0.0,
+        help="render each scene twice, the objects turned about their vertical by up to this "
+        "(degrees) the second time: pairs for train-pose-stage --consistency-weight "
+        "(default: 0, no pairs)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        help="default: $AMBIGRASP_CACHE/dataset-seed<S>/<split> (<split>-pairs with pairs)",
+    )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_render_dataset)

@@ -28,7 +28,12 @@ from ambigrasp.envs.ground_truth import view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
-from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+from ambigrasp.perception.rotations import (
+    axis_angle_to_quat,
+    matrix_to_quat,
+    quat_multiply,
+    quat_to_matrix,
+)
 
 if TYPE_CHECKING:  # perception.data imports torch; the sampler itself does not need it
     from ambigrasp.perception.data import Sample
@@ -55,6 +60,12 @@ class DatasetConfig:
         camera_distance_jitter_m: camera moved along its optical axis by up to this.
         camera_jitter_m, camera_jitter_rad: further position/rotation jitter of the camera.
         ground_truth: add the evaluation-only ambiguity labels, equivalent poses and masks.
+        pair_turn_deg: > 0 renders every scene twice, the second time with each object turned
+            about the vertical through its origin by an angle drawn uniformly in
+            +-``pair_turn_deg`` (it stays at rest on the table); the two images are consecutive
+            samples (``2k``, ``2k + 1``) with the same objects in the same order. Their known
+            relative rotation (from the two labels, no symmetry knowledge) trains the pose
+            stage's motion consistency (``PoseStageTrainConfig.consistency_weight``).
     """
 
     objects: tuple[str, ...] = OBJECT_NAMES
@@ -64,8 +75,13 @@ class DatasetConfig:
     camera_jitter_m: float = 0.02
     camera_jitter_rad: float = 0.06
     ground_truth: bool = False
+    pair_turn_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.pair_turn_deg <= 90.0:
+            raise ValueError(
+                f"pair_turn_deg={self.pair_turn_deg!r}; allowed: [0, 90] degrees (0: no pairs)"
+            )
         bad = [o for o in self.objects if o not in OBJECT_NAMES]
         if bad or not self.objects:
             raise ValueError(f"unknown objects {bad}; allowed: {list(OBJECT_NAMES)}")
@@ -105,7 +121,44 @@ class SceneSampler:
             raise ValueError(f"split must be one of {list(SPLIT_IDS)}, got {split!r}")
         return self(np.random.default_rng([seed, SPLIT_IDS[split], index]))
 
+    def sample_pair(self, seed: int, split: str, index: int) -> tuple[Sample, Sample]:
+        """Pair ``index`` of ``split`` (``DatasetConfig.pair_turn_deg`` > 0): the scene and
+        the same scene with each object turned about its vertical (see :class:`DatasetConfig`);
+        both samples label the same objects in the same order."""
+        if split not in SPLIT_IDS:
+            raise ValueError(f"split must be one of {list(SPLIT_IDS)}, got {split!r}")
+        return self.pair(np.random.default_rng([seed, SPLIT_IDS[split], index]))
+
     def __call__(self, rng: np.random.Generator) -> Sample:
+        names = self._compose(rng)
+        sample = self._label(names)
+        if not len(sample["classes"]):
+            return self(rng)
+        return sample
+
+    def pair(self, rng: np.random.Generator) -> tuple[Sample, Sample]:
+        """A scene and its turned twin (:meth:`sample_pair`), drawn from ``rng``."""
+        if self.config.pair_turn_deg <= 0.0:
+            raise ValueError("pair_turn_deg=0 renders no pairs; allowed: (0, 90] degrees")
+        sc = self.scene
+        limit = np.deg2rad(self.config.pair_turn_deg)
+        while True:
+            names = self._visible(self._compose(rng))
+            if not names:
+                continue
+            turns = rng.uniform(-limit, limit, len(names))
+            first = self._label(names)
+            for name, turn in zip(names, turns, strict=True):
+                pos, quat = sc.object_pose(name)
+                spin = axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), turn)
+                sc.set_object_pose(name, pos, quat_multiply(spin, quat))
+            sc.forward()
+            # A turn may push an object into a neighbour or hide it: draw another scene.
+            if sc.max_penetration(names) < 0.004 and self._visible(names) == names:
+                return first, self._label(names)
+
+    def _compose(self, rng: np.random.Generator) -> list[str]:
+        """Reset, randomise and place a scene; the names of the placed objects."""
         cfg = self.config
         sc = self.scene
         while True:
@@ -117,14 +170,21 @@ class SceneSampler:
             shift = rng.uniform(-1.0, 1.0) * cfg.camera_distance_jitter_m
             sc.model.cam_pos[self._cam_id] = sc.model.cam_pos[self._cam_id] - shift * mj_R[:, 2]
             n = int(rng.choice([1, 2, 3][: cfg.max_objects], p=_count_probs(cfg.max_objects)))
-            names = list(rng.choice(cfg.objects, size=n, replace=False))
+            names = [str(x) for x in rng.choice(cfg.objects, size=n, replace=False)]
             if self._place(names, rng):
                 break
         sc.forward()
-        sample = self._label(names)
-        if not len(sample["classes"]):
-            return self(rng)
-        return sample
+        return names
+
+    def _visible(self, names: Sequence[str]) -> list[str]:
+        """Those of ``names`` seen by at least ``MIN_VISIBLE_PIXELS`` pixels (the labelled ones)."""
+        seg = self.renderer.segmentation(self.scene.data)
+        out = []
+        for name in names:
+            ids = list(self.scene.handles[name].visual_geom_ids.values())
+            if np.isin(seg, ids).sum() >= MIN_VISIBLE_PIXELS:
+                out.append(name)
+        return out
 
     def _place(self, names: Sequence[str], rng: np.random.Generator) -> bool:
         sc = self.scene
@@ -232,6 +292,12 @@ def render_dataset(
         raise ValueError(f"num_images must be >= 1, got {num_images}")
     if shard_size < 1:
         raise ValueError(f"shard_size must be >= 1, got {shard_size}")
+    pairs = config.pair_turn_deg > 0.0
+    if pairs and (num_images % 2 or shard_size % 2):
+        raise ValueError(
+            f"pair_turn_deg={config.pair_turn_deg} renders pairs: num_images ({num_images}) "
+            f"and shard_size ({shard_size}) must be even"
+        )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sampler = SceneSampler(config)
@@ -242,6 +308,7 @@ def render_dataset(
         "objects": list(config.objects),
         "ground_truth": config.ground_truth,
         "generator": "ambigrasp.envs.dataset",
+        **({"pair_turn_deg": config.pair_turn_deg} if pairs else {}),
     }
     shards = []
     try:
@@ -250,7 +317,14 @@ def render_dataset(
             stop = min(num_images, start + shard_size)
             path = out_dir / f"{split}_{start:07d}.npz"
             if not path.exists():
-                samples = [sampler.sample(seed, split, i) for i in range(start, stop)]
+                if pairs:  # images 2k and 2k + 1 are pair k
+                    samples = [
+                        s
+                        for k in range(start // 2, stop // 2)
+                        for s in sampler.sample_pair(seed, split, k)
+                    ]
+                else:
+                    samples = [sampler.sample(seed, split, i) for i in range(start, stop)]
                 write_shard(path, samples, {**meta, "first_index": start})
             shards.append(path.name)
             bar.update(stop - start)

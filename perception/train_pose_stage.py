@@ -80,6 +80,7 @@ from .pose_stage import (
     allocentric_targets,
     box_depth_prior_m,
     crop_boxes,
+    quat_multiply_t,
     resample_slots,
     to_camera,
 )
@@ -89,8 +90,10 @@ __all__ = [
     "CropSet",
     "PoseStageTrainConfig",
     "evaluate_pose_stage",
+    "motion_consistency",
     "object_sampling_probabilities",
     "parse_class_weights",
+    "slot_spread",
     "train_pose_stage",
 ]
 
@@ -183,6 +186,26 @@ class PoseStageTrainConfig:
     """Relative sampling weights of classes, ``"name=w,name=w"`` (unnamed classes 1): each
     object of a class of weight w is drawn w times as often, for objects whose pose hangs on a
     small cue (the marked cylinder's mark). Empty: every training object equally likely."""
+    consistency_weight: float = 0.0
+    """Weight of the motion-consistency term (needs training shards rendered in pairs,
+    ``render-dataset --pair-turn-deg``): half of each batch are pairs of crops of one object
+    turned by a known rotation D between the two renders (from their two labels, no symmetry
+    knowledge), and every slot of the second crop is pulled to D times the same slot of the
+    first. The meta-loss alone is as low for slots that stand apart about a symmetry axis
+    whatever the view as for slots that follow the object's turn; this asks each slot to
+    follow it. 0: off (the paper's loss alone)."""
+    consistency_scale_deg: float = 15.0
+    """Scale tau of the consistency term's robust penalty ``tau (1 - exp(-angle / tau))``:
+    near-linear below tau, flat far above it, so the few pairs that straddle a slot's
+    unavoidable jump between two equivalent poses (e.g. 60 deg on a 6-fold part) cost at most
+    tau."""
+    consistency_gate_deg: float = 0.0
+    """> 0: weight each pair's consistency by ``exp(-((s_a - s_b) / gate)^2)``, ``s`` the RMS
+    angle of a crop's slots about their mean (no gradient). The term assumes the set of poses
+    the image allows turns with the object, which fails where the turn shows or hides a cue (a
+    cup's handle coming into view: one pose on the second crop, a circle of them on the first);
+    there the estimator's own slot sets differ in spread, and the pair is left out. 0: every
+    pair counts."""
     checkpoint_interval: int = 500
     """Steps between training checkpoints (and at the end)."""
     eval_interval: int = 2000
@@ -220,6 +243,14 @@ class PoseStageTrainConfig:
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
             ("lam", self.lam >= 0.0, ">= 0"),
             ("score_weight", self.score_weight >= 0.0, ">= 0"),
+            ("consistency_weight", self.consistency_weight >= 0.0, ">= 0"),
+            ("consistency_scale_deg", 0.0 < self.consistency_scale_deg <= 180.0, "(0, 180]"),
+            ("consistency_gate_deg", self.consistency_gate_deg >= 0.0, ">= 0"),
+            (
+                "batch_size",
+                self.consistency_weight == 0.0 or self.batch_size % 2 == 0,
+                "even when consistency_weight > 0 (pairs of crops)",
+            ),
             ("all_win_until", 0.0 <= self.all_win_until < 1.0, "[0, 1)"),
             (
                 "single_win_from",
@@ -254,12 +285,18 @@ class CropSet:
     ``images`` ``(S, H, W, 3)`` uint8 and ``K`` ``(S, 3, 3)`` per image; per object ``image``
     (its image's index), ``classes``, ``boxes`` (xyxy px), ``centers_px``, ``quaternions``
     (camera frame), ``depths_m``; with ground truth also ``ambiguous`` and the equivalent poses
-    (``equivalent`` rows ``[eq_offsets[i], eq_offsets[i + 1])`` for object i).
+    (``equivalent`` rows ``[eq_offsets[i], eq_offsets[i + 1])`` for object i). ``partner``
+    (per object) is, for shards rendered in pairs (``render-dataset --pair-turn-deg``), the
+    index of the same object in the pair's other image, else -1; ``pair_first`` marks the
+    objects of each pair's first image.
     """
 
     def __init__(self, directory: str | Path, max_objects: int | None = None) -> None:
         data = ShardDataset(directory)
         self.class_names = list(data.class_names)
+        self.pair_turn_deg = float(data.meta.get("pair_turn_deg", 0.0))
+        source: list[int] = []  # dataset index of each kept image
+        first_object: list[int] = []
         images, ks = [], []
         per: dict[str, list[Any]] = {
             k: [] for k in ("image", "classes", "boxes", "centers_px", "quaternions", "depths_m")
@@ -275,6 +312,8 @@ class CropSet:
                 continue
             images.append(s["image"])
             ks.append(s["K"])
+            source.append(i)
+            first_object.append(count)
             img = len(images) - 1
             per["image"].append(np.full(n, img, np.int64))
             for key in ("classes", "boxes", "centers_px", "quaternions", "depths_m"):
@@ -301,10 +340,30 @@ class CropSet:
             self.ambiguous = np.asarray(amb, dtype=bool)
             self.equivalent = np.concatenate(eq)
             self.eq_offsets = np.concatenate([[0], np.cumsum([len(e) for e in eq])])
+        self.partner = np.full(len(self.classes), -1, np.int64)
+        self.pair_first = np.zeros(len(self.classes), bool)
+        if self.pair_turn_deg > 0.0:
+            counts = np.bincount(self.image, minlength=len(images))
+            by_source = {src: k for k, src in enumerate(source)}
+            for k, src in enumerate(source):
+                other = by_source.get(src + 1) if src % 2 == 0 else None
+                if other is None or counts[other] != counts[k]:
+                    continue  # the renderer labels the same objects in both images
+                a = np.arange(first_object[k], first_object[k] + counts[k])
+                b = np.arange(first_object[other], first_object[other] + counts[other])
+                if not np.array_equal(self.classes[a], self.classes[b]):
+                    raise ValueError(
+                        f"{directory}: images {src} and {src + 1} of a pair label different "
+                        "objects; allowed: shards written by render-dataset --pair-turn-deg"
+                    )
+                self.partner[a], self.partner[b] = b, a
+                self.pair_first[a] = True
         if max_objects is not None:
             self.truncate(max_objects)
 
     image: np.ndarray
+    partner: np.ndarray
+    pair_first: np.ndarray
     classes: np.ndarray
     boxes: np.ndarray
     centers_px: np.ndarray
@@ -315,6 +374,9 @@ class CropSet:
         """Keep the first ``n`` objects."""
         for key in ("image", "classes", "boxes", "centers_px", "quaternions", "depths_m"):
             setattr(self, key, getattr(self, key)[:n])
+        partner = self.partner[:n]
+        self.partner = np.where((partner >= 0) & (partner < n), partner, -1)
+        self.pair_first = self.pair_first[:n] & (self.partner >= 0)
         if self.has_ground_truth:
             self.ambiguous = self.ambiguous[:n]
             self.eq_offsets = self.eq_offsets[: n + 1]
@@ -436,6 +498,46 @@ def evaluate_pose_stage(net: CropPoseNet, val: CropSet) -> dict[str, Any]:
     return out
 
 
+def motion_consistency(
+    q_a: torch.Tensor,
+    q_b: torch.Tensor,
+    target_a: torch.Tensor,
+    target_b: torch.Tensor,
+    scale: float,
+    gate: float = 0.0,
+) -> torch.Tensor:
+    """Mean robust angle between each slot of the second crops and the same slot of the first
+    moved by the pairs' known rotation (:class:`PoseStageTrainConfig.consistency_weight`);
+    with ``gate`` > 0 (radians) each pair weighted by how alike its two slot sets' spreads are
+    (:class:`PoseStageTrainConfig.consistency_gate_deg`).
+
+    ``q_a``, ``q_b``: ``(N, M, 4)`` unit quaternions of pairs' first and second crops (the same
+    frame as the targets); ``target_a``, ``target_b``: ``(N, 4)`` their labels, so that
+    ``D = target_b target_a^-1`` is the rotation between the renders (applied on the left: the
+    object turns in the camera's or the ray's frame, which leaves its symmetries, applied on the
+    right, in place). Penalty ``scale (1 - exp(-angle / scale))`` per slot, radians.
+    """
+    conj = target_a * target_a.new_tensor([1.0, -1.0, -1.0, -1.0])
+    delta = quat_multiply_t(target_b, conj)
+    moved = quat_multiply_t(delta[:, None, :], q_a)
+    angle = rotation_angle(q_b, moved)
+    per_pair = (scale * (1.0 - torch.exp(-angle / scale))).mean(dim=1)
+    if gate <= 0.0:
+        return per_pair.mean()
+    with torch.no_grad():
+        diff = slot_spread(q_a) - slot_spread(q_b)
+        weight = torch.exp(-((diff / gate) ** 2))
+    return (weight * per_pair).mean()
+
+
+def slot_spread(q: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` RMS angle (radians) of ``(N, M, 4)`` unit quaternions about their chordal mean
+    (the top eigenvector of the mean outer product, sign-free)."""
+    scatter = torch.einsum("nmi,nmj->nij", q, q) / q.shape[1]
+    mean = torch.linalg.eigh(scatter).eigenvectors[..., -1]
+    return rotation_angle(q, mean[:, None, :]).pow(2).mean(dim=1).sqrt()
+
+
 def _widened(
     state: Mapping[str, torch.Tensor],
     source: PoseStageConfig,
@@ -537,7 +639,17 @@ def _train_pose_stage(
         raise ValueError(
             f"train classes {train.class_names} differ from val classes {val.class_names}"
         )
-    draw_p = object_sampling_probabilities(train.classes, train.class_names, cfg.class_weights)
+    pairs = cfg.consistency_weight > 0.0
+    if pairs and not train.pair_first.any():
+        raise ValueError(
+            f"consistency_weight={cfg.consistency_weight} needs training shards rendered in "
+            f"pairs; {train_dir} has none (allowed: render-dataset --pair-turn-deg D, or "
+            "consistency_weight=0)"
+        )
+    pool = np.flatnonzero(train.pair_first) if pairs else np.arange(len(train))
+    draw_p = object_sampling_probabilities(
+        train.classes[pool], train.class_names, cfg.class_weights
+    )
     arch = arch or PoseStageConfig(
         num_classes=len(train.class_names),
         num_hypotheses=cfg.num_hypotheses,
@@ -641,10 +753,13 @@ def _train_pose_stage(
         for g in opt.param_groups:
             g["lr"] = _lr_at(cfg, step)
         # The whole (global) batch is drawn as one process would; this rank trains on its shard.
+        draws = cfg.batch_size * world // (2 if pairs else 1)
         if draw_p is None:
-            index = rng.integers(0, len(train), cfg.batch_size * world)
+            index = pool[rng.integers(0, len(pool), draws)]
         else:
-            index = rng.choice(len(train), cfg.batch_size * world, p=draw_p)
+            index = pool[rng.choice(len(pool), draws, p=draw_p)]
+        if pairs:  # each pair side by side (2j, 2j + 1), so a rank's shard holds whole pairs
+            index = np.stack([index, train.partner[index]], axis=1).reshape(-1)
         x, cls, q_t, d_t = _inputs(train, index, arch, cfg.box_jitter, gen)
         x = _photometric(x, gen)
         if cfg.dropout_p > 0.0 and m > 1:
@@ -664,6 +779,17 @@ def _train_pose_stage(
         eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
         top_k = _top_k(cfg, step, m)
         loss = meta_loss(per_hyp, active, eps, cfg.wta, top_k).mean()
+        consistency = None
+        if pairs:
+            consistency = motion_consistency(
+                q[0::2],
+                q[1::2],
+                q_t[0::2],
+                q_t[1::2],
+                math.radians(cfg.consistency_scale_deg),
+                math.radians(cfg.consistency_gate_deg),
+            )
+            loss = loss + cfg.consistency_weight * consistency
         score_ce = None
         if arch.slot_scores:
             # The score learns which slot is nearest the label over all M (the mixture
@@ -687,6 +813,11 @@ def _train_pose_stage(
                     "lr": _lr_at(cfg, step),
                     "best_angle_deg_median": float(torch.rad2deg(best).median()),
                     **({"score_ce": float(score_ce.detach())} if score_ce is not None else {}),
+                    **(
+                        {"consistency_deg": math.degrees(float(consistency.detach()))}
+                        if consistency is not None
+                        else {}
+                    ),
                     "crops_per_s": seen / (time.perf_counter() - t0),
                 }
             )
