@@ -21,8 +21,10 @@ The setting ``--goal-low 0 --in-hand 0.5 --normalize`` (train-freq 2) is the zoo
 ``train-policy --env ambigrasp/Lift-v0 --algo sac`` trains with by default (assets/zoo/sac.yml):
 the same model, envs and seed, so the same training, parameter for parameter. ``--merge-into``
 adds such curves (the registered task's success) to train-policy's learning-curve file
-(``rl_curves.json`` + CSV + PNG, replacing a run of the same arm and seed); curves of any other
-setting are refused.
+(``rl_curves.json`` + CSV + PNG, replacing a run of the same arm and seed), as it does
+train-policy's own ``curve.json`` of a Lift-v0 SAC run (``benchmarks/rl_curves.py --arms
+Lift-v0:sac:oracle:world``; its ``config.json`` beside it must show the recipe); curves of any
+other setting are refused.
 
 Figures: AMD EPYC, one core, ~60 env steps/s (one gradient step per 2 env steps).
 """
@@ -93,6 +95,9 @@ def merge_into(paths: list[str], target: Path, png: Path | None = None) -> list[
     new = []
     for path in paths:
         log = json.loads(Path(path).read_text())
+        if "args" not in log:
+            new.append(_train_policy_run(Path(path), log))
+            continue
         a = log["args"]
         off = {k: a.get(k) for k, v in RECIPE.items() if a.get(k) != v}
         if off:
@@ -117,6 +122,37 @@ def merge_into(paths: list[str], target: Path, png: Path | None = None) -> list[
     merged = sorted([r for r in runs if _run_key(r) not in keys] + new, key=_run_key)
     csv_path, png_path = default_paths(target)
     return write_curves({"runs": merged}, target, csv_path, png or png_path, title=CURVES_TITLE)
+
+
+TRAIN_POLICY_RECIPE = {
+    "goal_height_low": 0.0,
+    "in_hand_start": 0.5,
+    "pregrasp_start": 0.0,
+    "normalize": True,
+    "train_freq": 2,
+}
+"""The same recipe as train-policy's resolved config fields (its ``config.json``)."""
+
+
+def _train_policy_run(path: Path, curve: dict[str, object]) -> dict[str, object]:
+    """A train-policy ``curve.json`` (its ``config.json`` beside it) as a learning-curve run;
+    ValueError unless it is SAC on Lift-v0 trained with the recipe."""
+    config_path = path.parent / "config.json"
+    if "env" not in curve or not config_path.is_file():
+        raise ValueError(
+            f"{path} is neither a probe curve (no 'args') nor a train-policy curve.json with "
+            "its config.json beside it"
+        )
+    cfg = json.loads(config_path.read_text())
+    off = {k: cfg.get(k) for k, v in TRAIN_POLICY_RECIPE.items() if cfg.get(k) != v}
+    if curve["env"] != "ambigrasp/Lift-v0" or curve["algo"] != "sac" or off:
+        raise ValueError(
+            f"{path} is {curve['env']} / {curve['algo']}, differing from the zoo recipe "
+            f"{TRAIN_POLICY_RECIPE} in {off}; only Lift-v0 SAC recipe curves are merged"
+        )
+    from ambigrasp.policies.curves import read_curve
+
+    return read_curve(path)
 
 
 def plot(paths: list[str], png: Path) -> None:

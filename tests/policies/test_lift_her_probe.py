@@ -80,6 +80,32 @@ def test_merge_adds_recipe_curves_to_the_learning_curve_file_and_refuses_others(
     assert "not trained with the zoo recipe" in capsys.readouterr().err
 
 
+def test_merge_takes_train_policy_curves_of_the_recipe_only(tmp_path, capsys):
+    probe = load_benchmark("lift_her_probe")
+    target = tmp_path / "rl_curves.json"
+    run = tmp_path / "seed_2"
+    run.mkdir()
+    curve = {"env": "ambigrasp/Lift-v0", "algo": "sac", "perception": "oracle",
+             "action_frame": "world", "seed": 2, "object": "random", "eval_freq": 5000,
+             "steps": [0, 5000], "success_rate": [0.0, 0.3]}  # fmt: skip
+    (run / "curve.json").write_text(json.dumps(curve))
+    config = {"env": "ambigrasp/Lift-v0", "algo": "sac", **probe.TRAIN_POLICY_RECIPE}
+    (run / "config.json").write_text(json.dumps(config))
+    assert probe.main(["--merge-into", str(target), "--curves", str(run / "curve.json")]) == 0
+    (merged,) = json.loads(target.read_text())["runs"]
+    assert merged == {k: curve[k] for k in merged} and merged["seed"] == 2
+    assert set(merged) == {"env", "algo", "perception", "action_frame", "seed", "steps",
+                           "success_rate"}  # fmt: skip
+    (run / "config.json").write_text(json.dumps({**config, "normalize": False}))
+    with pytest.raises(SystemExit):
+        probe.main(["--merge-into", str(target), "--curves", str(run / "curve.json")])
+    assert "differing from the zoo recipe" in capsys.readouterr().err
+    (run / "config.json").unlink()
+    with pytest.raises(SystemExit):
+        probe.main(["--merge-into", str(target), "--curves", str(run / "curve.json")])
+    assert "nor a train-policy curve.json with its config.json" in capsys.readouterr().err
+
+
 def test_buffer_interaction_shares_per_chunk():
     stats = load_benchmark("her_buffer_stats")
     start = np.zeros((10, 3))
