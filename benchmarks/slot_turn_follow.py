@@ -37,8 +37,10 @@ def turn_offsets(q: np.ndarray, equivalents: np.ndarray) -> np.ndarray:
         raise ValueError("the view has no equivalent pose but the truth; allowed: ambiguous views")
     k = int(np.argmin(np.where(others, angle, np.inf)))
     step = float(angle[k])
-    axis = rel[k, 1:] * np.sign(rel[k, 0] or 1.0)
-    axis = axis / np.linalg.norm(axis)
+    axis = rel[k, 1:] / np.linalg.norm(rel[k, 1:])
+    # The object-frame axis is the same on every view; fix its sign (a turn of -60 deg is one
+    # of +60 about the opposite axis) so that offsets of different views compare.
+    axis = axis * np.sign(axis[np.argmax(np.abs(axis))])
     r = quat_multiply(quat_conjugate(truth)[None], q)
     twist = 2.0 * np.arctan2(r[:, 1:] @ axis, r[:, 0])
     return np.mod(twist, step) / step

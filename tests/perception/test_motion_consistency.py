@@ -223,3 +223,35 @@ def test_training_with_consistency_draws_pairs_and_logs_the_term(tmp_path: Path)
         PoseStageTrainConfig(batch_size=7, consistency_weight=1.0)
     with pytest.raises(ValueError, match=r"consistency_scale_deg=0\.0; allowed"):
         PoseStageTrainConfig(consistency_scale_deg=0.0)
+
+
+def test_slot_turn_follow_tells_slots_that_follow_the_turn_from_slots_that_stand_still() -> None:
+    from bench_helpers import load_benchmark
+
+    bench = load_benchmark("slot_turn_follow")
+    rng = np.random.default_rng(4)
+    axis = np.array([0.0, 0.0, 1.0])
+    six = axis_angle_to_quat(np.tile(axis, (6, 1)), np.radians(60.0 * np.arange(6)))
+    base = np.array([1.0, 0.0, 0.0, 0.0])
+    offsets = np.radians(12.0 * np.arange(5))  # five slots 12 deg apart
+    follow, still = [], []
+    for _ in range(40):
+        turn = rng.uniform(0.0, 2 * np.pi)
+        truth = quat_multiply(base, axis_angle_to_quat(axis, turn))
+        equivalents = quat_multiply(truth[None], six)
+        # Slots that follow: the truth turned by a fixed offset (and any of the six poses).
+        k = rng.integers(0, 6, len(offsets))
+        q_follow = quat_multiply(
+            equivalents[k], axis_angle_to_quat(np.tile(axis, (len(offsets), 1)), offsets)
+        )
+        # Slots that stand still about the axis whatever the view.
+        q_still = axis_angle_to_quat(np.tile(axis, (len(offsets), 1)), offsets)
+        follow.append(bench.turn_offsets(q_follow, equivalents))
+        still.append(bench.turn_offsets(q_still, equivalents))
+    gap = np.abs(follow[0] - np.arange(5) * 0.2)
+    np.testing.assert_allclose(np.minimum(gap, 1.0 - gap), 0.0, atol=1e-6)  # on the circle
+    f, s = bench.follow_stats(np.stack(follow)), bench.follow_stats(np.stack(still))
+    assert f["slot_follow_median"] > 0.999 and s["slot_follow_median"] < 0.4
+    assert f["views"] == 40 and f["slots"] == 5
+    with pytest.raises(ValueError, match="no equivalent pose but the truth"):
+        bench.turn_offsets(q_still, equivalents[:1])
