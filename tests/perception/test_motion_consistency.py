@@ -155,6 +155,18 @@ def _pair_shards(directory: Path, pairs: int, seed: int, turn_deg: float = 20.0)
     )
 
 
+def _plain_shards(directory: Path, images: int, seed: int) -> Path:
+    """Unpaired toy shards (two objects per image)."""
+    directory.mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    write_shard(
+        directory / "s_0000.npz",
+        [toy_sample(rng, num_objects=2) for _ in range(images)],
+        {"class_names": list(TOY_CLASSES), "seed": seed},
+    )
+    return directory
+
+
 def test_crop_set_pairs_the_objects_of_each_pair_of_images(tmp_path: Path) -> None:
     _pair_shards(tmp_path / "pairs", 3, 0)
     crops = CropSet(tmp_path / "pairs")
@@ -171,28 +183,13 @@ def test_crop_set_pairs_the_objects_of_each_pair_of_images(tmp_path: Path) -> No
     assert len(cut) == 7 and cut.partner[5] == -1 and not cut.pair_first[5]
     assert cut.partner[4] == 6 and cut.pair_first[4]
     # Unpaired shards have no partners.
-    _toy = tmp_path / "plain"
-    _toy.mkdir()
-    rng = np.random.default_rng(2)
-    write_shard(
-        _toy / "s_0000.npz",
-        [toy_sample(rng, num_objects=2) for _ in range(2)],
-        {"class_names": list(TOY_CLASSES), "seed": 2},
-    )
-    plain = CropSet(_toy)
+    plain = CropSet(_plain_shards(tmp_path / "plain", 2, 2))
     assert plain.pair_turn_deg == 0.0 and (plain.partner == -1).all() and not plain.pair_first.any()
 
 
 def test_training_with_consistency_draws_pairs_and_logs_the_term(tmp_path: Path) -> None:
     _pair_shards(tmp_path / "train", 6, 0)
-    val = tmp_path / "val"
-    val.mkdir()
-    rng = np.random.default_rng(1)
-    write_shard(
-        val / "s_0000.npz",
-        [toy_sample(rng, num_objects=2) for _ in range(4)],
-        {"class_names": list(TOY_CLASSES), "seed": 1},
-    )
+    val = _plain_shards(tmp_path / "val", 4, 1)
     arch = PoseStageConfig(
         num_classes=2,
         num_hypotheses=3,
