@@ -206,6 +206,12 @@ class PoseStageTrainConfig:
     cup's handle coming into view: one pose on the second crop, a circle of them on the first);
     there the estimator's own slot sets differ in spread, and the pair is left out. 0: every
     pair counts."""
+    consistency_min_spread_deg: float = 0.0
+    """> 0: weight each pair's consistency also by ``1 - exp(-(min(s_a, s_b) / s0)^2)``, ``s0``
+    this value (no gradient): the term is for slot sets spread along a symmetry, and on
+    collapsed sets (an unambiguous view, spread of a few degrees) it only adds noise to the
+    regression the meta-loss's winner is trained by, so such pairs are left out. 0: every pair
+    counts."""
     checkpoint_interval: int = 500
     """Steps between training checkpoints (and at the end)."""
     eval_interval: int = 2000
@@ -246,6 +252,7 @@ class PoseStageTrainConfig:
             ("consistency_weight", self.consistency_weight >= 0.0, ">= 0"),
             ("consistency_scale_deg", 0.0 < self.consistency_scale_deg <= 180.0, "(0, 180]"),
             ("consistency_gate_deg", self.consistency_gate_deg >= 0.0, ">= 0"),
+            ("consistency_min_spread_deg", self.consistency_min_spread_deg >= 0.0, ">= 0"),
             (
                 "batch_size",
                 self.consistency_weight == 0.0 or self.batch_size % 2 == 0,
@@ -505,11 +512,14 @@ def motion_consistency(
     target_b: torch.Tensor,
     scale: float,
     gate: float = 0.0,
+    min_spread: float = 0.0,
 ) -> torch.Tensor:
     """Mean robust angle between each slot of the second crops and the same slot of the first
     moved by the pairs' known rotation (:class:`PoseStageTrainConfig.consistency_weight`);
     with ``gate`` > 0 (radians) each pair weighted by how alike its two slot sets' spreads are
-    (:class:`PoseStageTrainConfig.consistency_gate_deg`).
+    (:class:`PoseStageTrainConfig.consistency_gate_deg`), and with ``min_spread`` > 0
+    (radians) by how spread the less spread of the two is
+    (:class:`PoseStageTrainConfig.consistency_min_spread_deg`).
 
     ``q_a``, ``q_b``: ``(N, M, 4)`` unit quaternions of pairs' first and second crops (the same
     frame as the targets); ``target_a``, ``target_b``: ``(N, 4)`` their labels, so that
@@ -522,11 +532,15 @@ def motion_consistency(
     moved = quat_multiply_t(delta[:, None, :], q_a)
     angle = rotation_angle(q_b, moved)
     per_pair = (scale * (1.0 - torch.exp(-angle / scale))).mean(dim=1)
-    if gate <= 0.0:
+    if gate <= 0.0 and min_spread <= 0.0:
         return per_pair.mean()
     with torch.no_grad():
-        diff = slot_spread(q_a) - slot_spread(q_b)
-        weight = torch.exp(-((diff / gate) ** 2))
+        s_a, s_b = slot_spread(q_a), slot_spread(q_b)
+        weight = torch.ones_like(s_a)
+        if gate > 0.0:
+            weight = weight * torch.exp(-(((s_a - s_b) / gate) ** 2))
+        if min_spread > 0.0:
+            weight = weight * -torch.expm1(-((torch.minimum(s_a, s_b) / min_spread) ** 2))
     return (weight * per_pair).mean()
 
 
@@ -788,6 +802,7 @@ def _train_pose_stage(
                 q_t[1::2],
                 math.radians(cfg.consistency_scale_deg),
                 math.radians(cfg.consistency_gate_deg),
+                math.radians(cfg.consistency_min_spread_deg),
             )
             loss = loss + cfg.consistency_weight * consistency
         score_ce = None

@@ -135,6 +135,45 @@ def test_gate_leaves_out_pairs_whose_slot_sets_differ_in_spread() -> None:
         PoseStageTrainConfig(consistency_gate_deg=-1.0)
 
 
+def test_min_spread_leaves_out_collapsed_pairs_and_keeps_spread_ones() -> None:
+    """``min_spread``: a pair of collapsed slot sets (an unambiguous view, slots 10 deg off the
+    turn) weighs ``1 - exp(-(s / s0)^2)`` ~ 0; a pair of sets spread on a circle counts fully."""
+    rng = np.random.default_rng(4)
+    m = 12
+    target_a = _random_quats(rng, 2)
+    target_b = target_a.clone()
+    circle = torch.from_numpy(
+        axis_angle_to_quat(np.tile([0.0, 0.0, 1.0], (m, 1)), np.linspace(0, 2 * np.pi, m + 1)[:-1])
+    ).float()
+    spread = quat_multiply_t(target_a[:1, None, :], circle[None])
+    collapsed = target_a[1:, None, :].expand(1, m, 4)
+    # Pair 0: a circle and the same circle turned 10 deg about another axis; pair 1: one pose
+    # and the same pose 10 deg off.
+    q_a = torch.cat([spread, collapsed])
+    q_b = torch.cat(
+        [_turned(spread, 10.0, rng), _turned(collapsed[:, :1], 10.0, rng).expand(1, m, 4)]
+    )
+    scale, s0 = math.radians(15.0), math.radians(20.0)
+    per = [
+        float(
+            motion_consistency(
+                q_a[i : i + 1], q_b[i : i + 1], target_a[i : i + 1], target_b[i : i + 1], scale
+            )
+        )
+        for i in range(2)
+    ]
+    assert min(per) > 0.3 * scale  # both pairs pay without the gate
+    gated = float(motion_consistency(q_a, q_b, target_a, target_b, scale, min_spread=s0))
+    s_spread = float(torch.minimum(slot_spread(q_a[:1]), slot_spread(q_b[:1])))
+    w0 = 1.0 - math.exp(-((s_spread / s0) ** 2))
+    w1 = 1.0 - math.exp(-((float(slot_spread(q_a[1:])) / s0) ** 2))
+    assert w0 > 0.99 and w1 < 1e-3
+    assert gated == pytest.approx((w0 * per[0] + w1 * per[1]) / 2, rel=1e-3)
+    assert gated == pytest.approx(per[0] / 2, rel=1e-2)
+    with pytest.raises(ValueError, match=r"consistency_min_spread_deg=-2\.0; allowed: >= 0"):
+        PoseStageTrainConfig(consistency_min_spread_deg=-2.0)
+
+
 def _pair_shards(directory: Path, pairs: int, seed: int, turn_deg: float = 20.0) -> None:
     """Toy pairs: each image twice (the same objects in the same order), the second labelled
     with every object turned about the camera's z by a known angle (the image is the toy's
