@@ -206,12 +206,13 @@ class PoseStageTrainConfig:
     cup's handle coming into view: one pose on the second crop, a circle of them on the first);
     there the estimator's own slot sets differ in spread, and the pair is left out. 0: every
     pair counts."""
-    consistency_min_spread_deg: float = 0.0
+    consistency_min_spread_deg: float = 20.0
     """> 0: weight each pair's consistency also by ``1 - exp(-(min(s_a, s_b) / s0)^2)``, ``s0``
     this value (no gradient): the term is for slot sets spread along a symmetry, and on
     collapsed sets (an unambiguous view, spread of a few degrees) it only adds noise to the
-    regression the meta-loss's winner is trained by, so such pairs are left out. 0: every pair
-    counts."""
+    regression the meta-loss's winner is trained by, so such pairs are left out. The default
+    20 is the shipped protocol's (without it, ``consistency_weight`` 5 cost the unambiguous
+    validation views 16 points); 0: every pair counts. Inert while ``consistency_weight`` is 0."""
     checkpoint_interval: int = 500
     """Steps between training checkpoints (and at the end)."""
     eval_interval: int = 2000
