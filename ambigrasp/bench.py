@@ -216,7 +216,7 @@ def _pose_stage_seconds(detector: Any, image: np.ndarray, det: Any) -> float:
     ``Estimator.detect`` runs it for the top detection; 0.0 for an estimator without one."""
     import torch
 
-    from ambigrasp.perception.inference import fixed_threads
+    from ambigrasp.perception.inference import fixed_threads, in_memory_format_of
     from ambigrasp.perception.model import preprocess
     from ambigrasp.perception.pose_stage import crop_boxes
 
@@ -230,7 +230,7 @@ def _pose_stage_seconds(detector: Any, image: np.ndarray, det: Any) -> float:
         box = torch.as_tensor(np.asarray(det.box_xyxy, np.float32)[None], device=dev)
         index = torch.zeros(1, dtype=torch.long, device=dev)
         crops, _ = crop_boxes(x, index, box, stage.config.crop_size, stage.config.context)
-        stage(crops, torch.tensor([det.class_id], device=dev))
+        stage(in_memory_format_of(stage, crops), torch.tensor([det.class_id], device=dev))
     return time.perf_counter() - t0
 
 

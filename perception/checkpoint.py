@@ -184,13 +184,22 @@ def save_estimator(
     return weights, meta
 
 
-def load_estimator(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> Estimator:
+def load_estimator(
+    path: str | os.PathLike[str],
+    device: str | torch.device = "cpu",
+    channels_last: bool = True,
+) -> Estimator:
     """Load an estimator exported by :func:`save_estimator`.
 
     Args:
         path: the stem, ``<stem>.safetensors`` or ``<stem>.json``.
         device: where it runs (:meth:`~.inference.Estimator.to`): ``"cpu"`` (default),
             ``"cuda"``, ``"cuda:N"`` or ``"auto"``. The files are the same for every device.
+        channels_last: keep the convolution weights in channels-last (NHWC) memory, and run
+            the images and crops in it too (:func:`~.inference.in_memory_format_of`): the same
+            values, other kernels; oneDNN's NHWC convolutions take ~1 ms off each frame on one
+            CPU core (``benchmarks/perception_memory_format.py``). Outputs differ from the
+            contiguous layout's by float rounding only (~1e-6). False: contiguous (NCHW).
 
     Raises:
         OSError: a file is missing or unreadable; the message names it.
@@ -199,6 +208,8 @@ def load_estimator(path: str | os.PathLike[str], device: str | torch.device = "c
             do not match the config); the message names the file; or a device that is not
             available here (the message says which are).
     """
+    if not isinstance(channels_last, bool):
+        raise ValueError(f"channels_last={channels_last!r}; allowed: True or False")
     if not isinstance(device, torch.device):
         device = resolve_device(device)
     stem = _stem(path)
@@ -253,6 +264,10 @@ def load_estimator(path: str | os.PathLike[str], device: str | torch.device = "c
         _load_state_checked(pose_stage, pose_tensors, weights)
     elif pose_tensors:
         raise ValueError(f"{weights} holds pose_stage tensors but {meta} has no pose_stage config")
+    if channels_last:
+        for net in (model, pose_stage):
+            if net is not None:
+                net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # documented; torch's stubs omit this overload
     return Estimator(model, cfg, pose_stage=pose_stage).to(device)
 
 

@@ -140,6 +140,16 @@ perception bit-identical whatever ``torch.set_num_threads`` the caller uses; one
 what the RL loops run with (the CNN at batch 1 gains little from a second core)."""
 
 
+def in_memory_format_of(net: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``x`` in the memory format of ``net``'s convolution weights (its first 4-D parameter's):
+    channels-last (NHWC) when they are, as :func:`~.checkpoint.load_estimator` makes them, else
+    unchanged. The values are the same either way; only the kernels that run differ."""
+    weight = next((p for p in net.parameters() if p.dim() == 4), None)
+    if weight is not None and weight.is_contiguous(memory_format=torch.channels_last):
+        return x.contiguous(memory_format=torch.channels_last)
+    return x
+
+
 @contextlib.contextmanager
 def fixed_threads(n: int | None) -> Iterator[None]:
     """Run the block with ``torch.set_num_threads(n)`` and restore the caller's count
@@ -293,7 +303,8 @@ class Estimator:
         batch, _ = self._check_images(images)
         dev = self.device
         with torch.inference_mode(), fixed_threads(self.num_threads):
-            out = self.model(preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev)))
+            x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev))
+            out = self.model(in_memory_format_of(self.model, x))
         if dev.type == "cpu":
             return out
         return ModelOutput(*(t.cpu() for t in out))
@@ -317,7 +328,7 @@ class Estimator:
         model, cfg, dev = self.model, self.config, self.device
         with torch.inference_mode(), fixed_threads(self.num_threads):
             x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev))
-            feats = model.head_features(x)
+            feats = model.head_features(in_memory_format_of(model, x))
             det = [
                 pred(f).permute(0, 2, 3, 1).reshape(x.shape[0], -1, model.num_det)
                 for f, pred in zip(feats, model.det_predictors, strict=True)
@@ -376,6 +387,7 @@ class Estimator:
         if crops.shape[0] == 0:
             m = pc.num_hypotheses
             return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)
+        crops = in_memory_format_of(stage, crops)
         q_allo, d_enc, logits = stage(crops, cand.class_id.to(dev), with_scores=True)
         q_allo, d_enc, side = q_allo.cpu(), d_enc.cpu(), side.cpu()
         if pc.slot_scores:

@@ -49,7 +49,8 @@ def test_round_trip_identical_outputs(tmp_path: Path) -> None:
     ref_dense = est.forward(images)
     ref = est.detect(images)
     for path in (tmp_path / "est", weights, meta, str(meta)):
-        loaded = load_estimator(path)
+        # The in-memory model is contiguous (NCHW): the same layout loads to the same bits.
+        loaded = load_estimator(path, channels_last=False)
         assert loaded.config == model.config
         dense = loaded.forward(images)
         for a, b in zip(ref_dense, dense, strict=True):
@@ -151,3 +152,30 @@ def test_training_state_round_trip(tmp_path: Path) -> None:
         for key, value in st.items():
             assert torch.equal(torch.as_tensor(value), torch.as_tensor(s2["state"][pid][key]))
     assert latest_training_state(tmp_path / "none") is None
+
+
+def test_channels_last_by_default_same_outputs_to_rounding(tmp_path: Path) -> None:
+    """load_estimator keeps the convolutions in channels-last memory by default (a faster
+    kernel on the CPU): the weights' values and the detections are the contiguous layout's, to
+    float rounding; a non-bool is refused by name."""
+    model = _model()
+    save_estimator(Estimator(model), model.config, tmp_path / "est", command="test")
+    fast = load_estimator(tmp_path / "est")
+    plain = load_estimator(tmp_path / "est", channels_last=False)
+    conv = fast.model.stages[0][0].weight
+    assert conv.is_contiguous(memory_format=torch.channels_last) and not conv.is_contiguous()
+    assert plain.model.stages[0][0].weight.is_contiguous()
+    fast_state, plain_state = fast.model.state_dict(), plain.model.state_dict()
+    assert list(fast_state) == list(plain_state)
+    for name, a in fast_state.items():
+        torch.testing.assert_close(a, plain_state[name], rtol=0, atol=0)  # values, not layouts
+    images = np.stack([toy_sample(np.random.default_rng(i))["image"] for i in range(2)])
+    for a, b in zip(fast.forward(images), plain.forward(images), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    dets_fast, dets_plain = fast.detect(images), plain.detect(images)
+    assert [len(d) for d in dets_fast] == [len(d) for d in dets_plain] == [3, 3]
+    for da, db in zip(dets_fast[0] + dets_fast[1], dets_plain[0] + dets_plain[1], strict=True):
+        np.testing.assert_allclose(da.quaternions, db.quaternions, atol=1e-4)
+        assert abs(da.score - db.score) < 1e-4
+    with pytest.raises(ValueError, match=r"channels_last='yes'; allowed: True or False"):
+        load_estimator(tmp_path / "est", channels_last="yes")  # type: ignore[arg-type]
