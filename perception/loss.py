@@ -181,12 +181,17 @@ def meta_loss(
     epsilon: float,
     wta: WTASchedule = "relaxed",
     top_k: int = 1,
+    soft_scale: float = 0.0,
 ) -> torch.Tensor:
     """Meta-loss over hypotheses for each target.
 
     ``"relaxed"`` is Eq. 7 over the active hypotheses (M' of them):
     ``(1 - eps M'/(M'-1)) min_j L_j + eps/(M'-1) sum_j L_j``; with M' = 1 it is ``L_1``.
-    ``"annealed"`` averages the ``top_k`` smallest active losses (EWTA).
+    With ``soft_scale`` s > 0 the winner term ``min_j L_j`` becomes ``sum_j r_j L_j``, the
+    responsibilities ``r = softmax_j(-(L_j / s)^2 / 2)`` over the active hypotheses (no
+    gradient; an EM E-step): every hypothesis within ~s of the target is pulled to it as the
+    winner is, those far from it (at another pose the view allows) are not. s -> 0 gives
+    Eq. 7 again. ``"annealed"`` averages the ``top_k`` smallest active losses (EWTA).
 
     Args:
         losses: ``(P, M)`` per-hypothesis losses L_j.
@@ -194,10 +199,14 @@ def meta_loss(
         epsilon: relaxation weight in [0, 1).
         wta: schedule, see above.
         top_k: winners for ``"annealed"``.
+        soft_scale: ``"relaxed"``: the responsibilities' scale s in the losses' units
+            (radians for the rotation term); 0: the hard minimum (the paper).
 
     Returns:
         ``(P,)`` meta-loss per target.
     """
+    if not soft_scale >= 0.0:
+        raise ValueError(f"soft_scale={soft_scale!r}; allowed: >= 0 (0: the hard minimum)")
     inf = torch.full_like(losses, float("inf"))
     masked = torch.where(active, losses, inf)
     m_eff = active.sum(dim=1).to(losses.dtype)
@@ -209,7 +218,13 @@ def meta_loss(
         return total / valid.sum(dim=1).to(losses.dtype)
     if wta != "relaxed":
         raise ValueError(f"wta={wta!r}; allowed: 'relaxed', 'annealed'")
-    best = masked.min(dim=1).values
+    if soft_scale > 0.0:
+        with torch.no_grad():
+            z2 = (masked / soft_scale).square()  # inactive: inf, so exp(-inf) = 0
+            resp = torch.softmax(-0.5 * (z2 - z2.min(dim=1, keepdim=True).values), dim=1)
+        best = (resp * torch.where(active, losses, torch.zeros_like(losses))).sum(dim=1)
+    else:
+        best = masked.min(dim=1).values
     summed = torch.where(active, losses, torch.zeros_like(losses)).sum(dim=1)
     single = m_eff <= 1
     denom = torch.where(single, torch.ones_like(m_eff), m_eff - 1.0)

@@ -71,6 +71,44 @@ def test_relaxed_gradient_split() -> None:
     torch.testing.assert_close(losses.grad, torch.tensor([[0.9, 0.05, 0.05]]))
 
 
+def test_soft_winner_pulls_every_near_hypothesis_and_not_the_far_ones() -> None:
+    """``soft_scale`` s: the winner term is sum_j r_j L_j with r = softmax(-(L/s)^2 / 2)
+    (no gradient through r); two hypotheses 0.10 and 0.12 rad from the label share the pull,
+    one at 1.0 rad (another pose the view allows) gets only eps / (M - 1); s -> 0 is Eq. 7."""
+    losses = torch.tensor([[0.10, 0.12, 1.0]], requires_grad=True)
+    active = torch.ones(1, 3, dtype=torch.bool)
+    s, eps = 0.15, 0.1
+    value = meta_loss(losses, active, eps, soft_scale=s)
+    value.backward()
+    z = torch.tensor([0.10, 0.12, 1.0]) / s
+    r = torch.softmax(-0.5 * z**2, dim=0)
+    w_min, w_sum = 1 - eps * 3 / 2, eps / 2
+    assert value.item() == pytest.approx(w_min * float((r * losses[0]).sum()) + w_sum * 1.22)
+    torch.testing.assert_close(losses.grad[0], w_min * r + w_sum)
+    g = losses.grad[0]
+    assert g[0] > 0.4 and g[1] > 0.35 and g[2] < eps / 2 + 1e-6
+    # Dropped hypotheses take no responsibility; a tiny scale is the hard minimum.
+    drop = torch.tensor([[False, True, True]])
+    r2 = torch.softmax(-0.5 * (torch.tensor([0.12, 1.0]) / s) ** 2, dim=0)
+    assert meta_loss(losses.detach(), drop, 0.0, soft_scale=s).item() == pytest.approx(
+        float(r2[0] * 0.12 + r2[1] * 1.0)
+    )
+    hard = meta_loss(losses.detach(), active, eps)
+    torch.testing.assert_close(meta_loss(losses.detach(), active, eps, soft_scale=1e-4), hard)
+    with pytest.raises(ValueError, match=r"soft_scale=-1\.0; allowed: >= 0"):
+        meta_loss(losses, active, eps, soft_scale=-1.0)
+
+
+def test_soft_wta_config_is_checked() -> None:
+    from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig
+
+    assert PoseStageTrainConfig(wta_soft_deg=8.0).wta_soft_deg == 8.0
+    with pytest.raises(ValueError, match=r"wta_soft_deg=8\.0; allowed: 0 unless wta='relaxed'"):
+        PoseStageTrainConfig(wta="annealed", wta_soft_deg=8.0)
+    with pytest.raises(ValueError, match=r"wta_soft_deg=-1\.0; allowed: \[0, 90\]"):
+        PoseStageTrainConfig(wta_soft_deg=-1.0)
+
+
 def test_annealed_top_k() -> None:
     losses = torch.tensor([[4.0, 1.0, 3.0, 2.0]])
     active = torch.ones(1, 4, dtype=torch.bool)
