@@ -165,14 +165,15 @@ class PoseStageTrainConfig:
     single_win_from: float = 0.5
     """``"annealed"``: fraction of training from which one hypothesis wins (k falls
     geometrically from M to 1 between ``all_win_until`` and this)."""
-    wta_soft_deg: float = 0.0
+    wta_soft_deg: float = 10.0
     """``"relaxed"``, > 0: the winner term of Eq. 7 becomes the mean of the hypotheses' losses
     weighted by their responsibilities ``softmax_j(-(L_j / s)^2 / 2)``, s this many degrees
     (``loss.meta_loss``'s ``soft_scale``; no gradient through the weights): all the slots
     within ~s of the label are pulled to it, not only the nearest, so the slots of a view that
     fixes the pose regress it together instead of being left ~10 deg apart by the one winner
     each step has; slots at another pose the view allows (tens of degrees away) get nothing.
-    0: the paper's hard minimum."""
+    The default 10 is the shipped protocol's; 0: the paper's hard minimum. Inert for M = 1
+    and for ``"annealed"`` (its top-k winners are a hard choice by design)."""
     epsilon_start: float = 0.5
     """Relaxed-WTA weight of the losing hypotheses (Eq. 7) at the first step."""
     epsilon_end: float = 0.01
@@ -254,11 +255,6 @@ class PoseStageTrainConfig:
             ("batch_size", self.batch_size >= 1, ">= 1"),
             ("lr", 0.0 < self.lr < 1.0, "(0, 1)"),
             ("wta_soft_deg", 0.0 <= self.wta_soft_deg <= 90.0, "[0, 90]"),
-            (
-                "wta_soft_deg",
-                self.wta_soft_deg == 0.0 or self.wta == "relaxed",
-                "0 unless wta='relaxed'",
-            ),
             ("epsilon_start", 0.0 <= self.epsilon_start <= 0.5, "[0, 0.5]"),
             ("epsilon_end", 0.0 <= self.epsilon_end <= 0.5, "[0, 0.5]"),
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
@@ -807,9 +803,8 @@ def _train_pose_stage(
         per_hyp = angles + cfg.lam * depth_err
         eps = cfg.epsilon_start + (cfg.epsilon_end - cfg.epsilon_start) * step / cfg.steps
         top_k = _top_k(cfg, step, m)
-        loss = meta_loss(
-            per_hyp, active, eps, cfg.wta, top_k, soft_scale=math.radians(cfg.wta_soft_deg)
-        ).mean()
+        soft = math.radians(cfg.wta_soft_deg) if cfg.wta == "relaxed" else 0.0
+        loss = meta_loss(per_hyp, active, eps, cfg.wta, top_k, soft_scale=soft).mean()
         consistency = None
         if pairs:
             consistency = motion_consistency(

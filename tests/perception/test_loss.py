@@ -103,8 +103,8 @@ def test_soft_wta_config_is_checked() -> None:
     from ambigrasp.perception.train_pose_stage import PoseStageTrainConfig
 
     assert PoseStageTrainConfig(wta_soft_deg=8.0).wta_soft_deg == 8.0
-    with pytest.raises(ValueError, match=r"wta_soft_deg=8\.0; allowed: 0 unless wta='relaxed'"):
-        PoseStageTrainConfig(wta="annealed", wta_soft_deg=8.0)
+    assert PoseStageTrainConfig().wta_soft_deg == 10.0  # the shipped protocol's
+    assert PoseStageTrainConfig(wta="annealed").wta == "annealed"  # inert there, not refused
     with pytest.raises(ValueError, match=r"wta_soft_deg=-1\.0; allowed: \[0, 90\]"):
         PoseStageTrainConfig(wta_soft_deg=-1.0)
 
