@@ -24,6 +24,7 @@ Use it through ``policy_kwargs``::
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -160,6 +161,82 @@ class HypothesisSetExtractor(BaseFeaturesExtractor):
             dim=-1,
         )
         return self.head(torch.cat([hyp_pooled, mode_pooled, self.other_net(other)], dim=-1))
+
+
+LIFT_POLICY_SLICES: tuple[str, ...] = (
+    "tcp_position_m",
+    "tcp_velocity_m_s",
+    "finger_opening_m",
+    "finger_velocity_m_s",
+    "yaw_sin_cos",
+    "object_rel_tcp_m",
+    "pose",
+    "object_class",
+)
+"""The slices of ``Lift-v0``'s ``observation`` :class:`RobustPoseExtractor` reads by default:
+the hand's state, the perceived object's offset and its robust pose, and the detected class.
+Left out: the mode slots and their weights, the ambiguity entries and the detection entries."""
+
+
+class RobustPoseExtractor(BaseFeaturesExtractor):
+    """``Lift-v0``'s hand state and perceived robust pose, with the goals; no learned layers.
+
+    Lifting needs where the object is and how it lies, which the robust pose (Algorithm 1's
+    output) carries; the other perceived slices of the flat ``observation`` vector (the mode
+    slots, their weights, the ambiguity vector, the detection score) vary from reset to reset
+    under estimated perception while they are constant under ``oracle``, and VecNormalize
+    scales each of them to unit variance. SB3's ``CombinedExtractor`` hands them all to the
+    networks; this extractor keeps only ``slices`` of ``observation`` (names of
+    :data:`ambigrasp.envs.lift.OBSERVATION_LAYOUT`, in layout order) and flattens every other
+    key (``achieved_goal``, ``desired_goal``) beside them, in sorted order. It selects, so it
+    is equally right on raw and on VecNormalize-d observations.
+
+    Args:
+        observation_space: ``Lift-v0``'s ``spaces.Dict`` (an ``observation`` Box of
+            :data:`ambigrasp.envs.lift.OBSERVATION_DIM` values).
+        slices: the layout names to keep (default :data:`LIFT_POLICY_SLICES`).
+    """
+
+    def __init__(
+        self, observation_space: gym.spaces.Dict, slices: Sequence[str] = LIFT_POLICY_SLICES
+    ):
+        from ambigrasp.envs.lift import OBSERVATION_DIM, OBSERVATION_LAYOUT
+
+        spaces_ = getattr(observation_space, "spaces", {})
+        if "observation" not in spaces_:
+            raise ValueError(
+                "RobustPoseExtractor needs Lift-v0's observation Dict (an 'observation' key); "
+                f"got keys {sorted(spaces_)}"
+            )
+        shape = _shape(spaces_["observation"])
+        if shape != (OBSERVATION_DIM,):
+            raise ValueError(
+                f"RobustPoseExtractor: 'observation' must have shape ({OBSERVATION_DIM},) "
+                f"(Lift-v0's layout), got {shape}"
+            )
+        names = [name for name, _ in OBSERVATION_LAYOUT]
+        if isinstance(slices, str) or not slices:
+            raise ValueError(f"slices must be a non-empty sequence of names from {names}")
+        unknown = [s for s in slices if s not in names]
+        if unknown or len(set(slices)) != len(slices):
+            raise ValueError(
+                f"slices {list(slices)!r}: unknown {unknown} or repeated names; allowed: {names}"
+            )
+        index: list[int] = []
+        start = 0
+        for name, size in OBSERVATION_LAYOUT:
+            if name in slices:
+                index.extend(range(start, start + size))
+            start += size
+        self.slices = tuple(n for n in names if n in slices)
+        self.extra_keys = tuple(sorted(k for k in spaces_ if k != "observation"))
+        extra = sum(int(np.prod(_shape(spaces_[k]))) for k in self.extra_keys)
+        super().__init__(observation_space, len(index) + extra)
+        self.register_buffer("index", torch.as_tensor(index, dtype=torch.long), persistent=False)
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        kept = observations["observation"].index_select(1, self.index)
+        return torch.cat([kept] + [observations[k].flatten(1) for k in self.extra_keys], dim=1)
 
 
 def default_policy_kwargs(observation_space: gym.spaces.Space) -> dict:

@@ -62,7 +62,11 @@ from ambigrasp.envs.perception_modes import PerceptionMode
 from ambigrasp.perception import config_flags
 from ambigrasp.policies.callbacks import EpisodeStatsCallback, EvalCurveCallback, TqdmCallback
 from ambigrasp.policies.evaluate import EvalResult, evaluate_policy
-from ambigrasp.policies.extractor import HypothesisSetExtractor, default_policy_kwargs
+from ambigrasp.policies.extractor import (
+    HypothesisSetExtractor,
+    RobustPoseExtractor,
+    default_policy_kwargs,
+)
 from ambigrasp.policies.rl import ALGORITHMS, RUN_CONFIG_NAME, AlgoName, custom_objects
 
 GOAL_KEYS = frozenset({"observation", "achieved_goal", "desired_goal"})
@@ -73,7 +77,7 @@ _CHECKPOINT_PREFIX = "model"
 
 VecEnvName = Literal["dummy", "subproc"]
 """SB3 vector env classes of ``PolicyTrainConfig.vec_env``."""
-ExtractorName = Literal["auto", "set", "flatten"]
+ExtractorName = Literal["auto", "set", "flatten", "pose"]
 """Features extractors of ``PolicyTrainConfig.extractor`` (see :func:`policy_kwargs`)."""
 
 
@@ -222,7 +226,8 @@ class PolicyTrainConfig:
     """SAC: gradient steps per update"""
     extractor: ExtractorName | None = None
     """features extractor: 'set' (DeepSets over the pose set), 'flatten' (SB3's CombinedExtractor),
-    'auto' (set where the observation has the pose-set keys)"""
+    'pose' (Lift-v0: the hand state and the robust pose, without the mode slots), 'auto' (set
+    where the observation has the pose-set keys)"""
     features_dim: int | None = None
     """'set' extractor output size"""
     net_arch: str | None = None
@@ -533,6 +538,8 @@ def policy_kwargs(cfg: PolicyTrainConfig, observation_space: gym.Space) -> dict[
         kwargs = default_policy_kwargs(observation_space)
     if kwargs:
         kwargs["features_extractor_kwargs"] = {"features_dim": cfg.features_dim}
+    if cfg.extractor == "pose":  # no learned layers: features_dim is the kept slices' size
+        kwargs["features_extractor_class"] = RobustPoseExtractor
     arch = parse_net_arch(cfg.net_arch or "")
     if arch:
         kwargs["net_arch"] = arch

@@ -35,6 +35,7 @@ ZOO_DIR = Path(str(files("ambigrasp.assets"))) / "zoo"
 """Folder of the shipped zoo files (package data)."""
 
 SET_EXTRACTOR = "ambigrasp.policies.extractor.HypothesisSetExtractor"
+POSE_EXTRACTOR = "ambigrasp.policies.extractor.RobustPoseExtractor"
 _POLICY = "MultiInputPolicy"  # the only SB3 policy of Dict observations
 
 # zoo key -> (config field, type); both algorithms read the keys they define.
@@ -113,7 +114,8 @@ def zoo_hyperparameters(env_id: str, algo: str) -> dict[str, Any]:
     """The ``PolicyTrainConfig`` field values of ``env_id``'s entry in
     ``assets/zoo/<algo>.yml`` (``{}`` without one).
 
-    ``policy_kwargs`` becomes ``extractor`` ("set" for the DeepSets extractor, else "flatten":
+    ``policy_kwargs`` becomes ``extractor`` ("set" for the DeepSets extractor, "pose" for
+    :class:`~ambigrasp.policies.extractor.RobustPoseExtractor`, else "flatten":
     SB3's ``CombinedExtractor``, what the zoo then uses), ``features_dim`` and ``net_arch``
     (comma list); ``replay_buffer_class: HerReplayBuffer`` becomes ``her=True`` with
     ``her_goals`` / ``her_strategy`` from ``replay_buffer_kwargs``.
@@ -242,10 +244,12 @@ def _policy_fields(text: Any, where: str) -> dict[str, Any]:
         out["extractor"] = "flatten"
     elif cls == ClassRef(SET_EXTRACTOR):
         out["extractor"] = "set"
+    elif cls == ClassRef(POSE_EXTRACTOR):
+        out["extractor"] = "pose"
     else:
         raise ValueError(
-            f"{where} policy_kwargs: features_extractor_class must be {SET_EXTRACTOR} (or "
-            f"absent: SB3's CombinedExtractor), got {cls!r}"
+            f"{where} policy_kwargs: features_extractor_class must be {SET_EXTRACTOR} or "
+            f"{POSE_EXTRACTOR} (or absent: SB3's CombinedExtractor), got {cls!r}"
         )
     extractor_kwargs = kwargs.get("features_extractor_kwargs", {})
     if not isinstance(extractor_kwargs, dict) or set(extractor_kwargs) - {"features_dim"}:
@@ -254,8 +258,11 @@ def _policy_fields(text: Any, where: str) -> dict[str, Any]:
             f"got {extractor_kwargs!r}"
         )
     if "features_dim" in extractor_kwargs:
-        if cls is None:
-            raise ValueError(f"{where} policy_kwargs: features_dim needs features_extractor_class")
+        if cls is None or out["extractor"] == "pose":
+            raise ValueError(
+                f"{where} policy_kwargs: features_dim needs a learned features_extractor_class "
+                f"({SET_EXTRACTOR}), got {cls!r}"
+            )
         out["features_dim"] = _number(
             extractor_kwargs["features_dim"], int, f"{where} features_dim"
         )

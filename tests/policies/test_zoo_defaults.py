@@ -232,6 +232,14 @@ def test_help_says_where_each_default_comes_from(capsys):
             {"policy_kwargs": "dict(features_extractor_class=__import__('x').Y)"},
             "features_extractor_class must be ambigrasp.policies.extractor",
         ),
+        (
+            {
+                "policy_kwargs": "dict(features_extractor_class=__import__("
+                "'ambigrasp.policies.extractor', fromlist=['RobustPoseExtractor'])"
+                ".RobustPoseExtractor, features_extractor_kwargs=dict(features_dim=64))"
+            },
+            "features_dim needs a learned features_extractor_class",
+        ),
         ({"policy_kwargs": "dict(net_arch=__import__('os').system('true'))"}, "cannot read"),
         ({"policy_kwargs": "dict(net_arch=dict(pi=[64], vf=[64]))"}, "net_arch must be a list"),
         ({"replay_buffer_class": "DictReplayBuffer"}, "must be 'HerReplayBuffer'"),
@@ -295,3 +303,14 @@ def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
         )
     with pytest.raises(ValueError, match=r"in_hand_start must be in \[0, 1\], got 1.5"):
         PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", in_hand_start=1.5)
+
+
+def test_the_robust_pose_extractor_reads_as_extractor_pose(monkeypatch):
+    text = (
+        "dict(features_extractor_class=__import__('ambigrasp.policies.extractor', "
+        "fromlist=['RobustPoseExtractor']).RobustPoseExtractor, net_arch=[64, 64])"
+    )
+    monkeypatch.setattr(zoo, "zoo_entry", lambda env_id, algo: {"policy_kwargs": text})
+    got = zoo.zoo_hyperparameters("ambigrasp/Lift-v0", "sac")
+    assert got["extractor"] == "pose" and got["net_arch"] == "64,64"
+    assert "features_dim" not in got
