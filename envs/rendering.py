@@ -31,13 +31,23 @@ class SceneRenderer:
         model: the compiled model.
         camera: camera name.
         width, height: image size in pixels.
+        window_px: the largest :meth:`rgb_windows` side wanted (the offscreen buffer is made
+            at least this large; 0: the image size).
     """
 
-    def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int):
+    def __init__(
+        self, model: mujoco.MjModel, camera: str, width: int, height: int, window_px: int = 0
+    ):
         if not (16 <= width <= 1024 and 16 <= height <= 1024):
             raise ValueError(f"image size must be within 16..1024 px, got {width}x{height}")
-        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
-        model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+        if (
+            isinstance(window_px, bool)
+            or not isinstance(window_px, int)
+            or not 0 <= window_px <= 1024
+        ):
+            raise ValueError(f"window_px={window_px!r}; allowed: an int in 0..1024")
+        model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width, window_px)
+        model.vis.global_.offheight = max(int(model.vis.global_.offheight), height, window_px)
         # The GL context is created on first use, in the process that renders: a context
         # created before a fork (Gymnasium's AsyncVectorEnv builds a dummy env in the parent
         # with the default "fork" start method) makes EGL hang in the children.
@@ -243,35 +253,84 @@ class SceneRenderer:
         viewport: mujoco.MjrRect,
     ) -> None:
         """Draw the updated scene's id colours of the image ``window`` into ``viewport``."""
-        scene = r.scene
         r0, c0, r1, c1 = window
-        cams = (scene.camera[0], scene.camera[1])
-        saved_frusta = [
-            (c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams
-        ]
-        for c in cams:
-            # The full image's frustum (MuJoCo's, for a width / height aspect) cut to the
-            # window's pixels; GL's y runs up, image rows down.
-            top, bottom = c.frustum_top, c.frustum_bottom
-            half = (
-                c.frustum_width
-                if c.frustum_width
-                else 0.5 * self.width / self.height * (top - bottom)
-            )
-            px, py = 2.0 * half / self.width, (top - bottom) / self.height
-            left = c.frustum_center - half
-            c.frustum_center = left + px * 0.5 * (c0 + c1)
-            c.frustum_width = px * 0.5 * (c1 - c0)
-            c.frustum_top = top - py * r0
-            c.frustum_bottom = top - py * r1
-        try:
-            with _id_colours(scene):
+        with _narrowed_frustum(r.scene, self.width, self.height, (c0, r0, c1, r1)):
+            with _id_colours(r.scene):
                 if r._gl_context:
                     r._gl_context.make_current()
-                mujoco.mjr_render(viewport, scene, ctx)
-        finally:
-            for c, f in zip(cams, saved_frusta, strict=True):
-                c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = f
+                mujoco.mjr_render(viewport, r.scene, ctx)
+
+    def rgb_windows(
+        self, data: mujoco.MjData, windows_xyxy: np.ndarray | Sequence[Sequence[float]], size: int
+    ) -> np.ndarray:
+        """RGB renders ``(N, size, size, 3)`` uint8 of square windows of the image, each drawn
+        natively at ``size`` x ``size`` pixels: a region-of-interest render.
+
+        The camera's frustum is narrowed to each window ``(x0, y0, x1, y1)`` (image pixels of
+        this renderer, sub-pixel values allowed; it may reach past the image, where the scene
+        goes on) and the viewport is ``size`` pixels wide, so a window of ``w`` image pixels
+        is sampled as a ``size / w`` times finer sensor would sample it: the same pixels as
+        the matching crop of a render at that finer resolution, up to the rounding of the
+        narrowed projection, at about the cost of one ``size``-pixel render. Lights, shadows
+        and colours are those of :meth:`rgb`. The windows are tiled into the offscreen buffer
+        and read back with one wait per full buffer.
+
+        Raises:
+            ValueError: windows that are not finite ``(N, 4)`` with ``x1 > x0``, ``y1 > y0``
+                and square (``x1 - x0 == y1 - y0``), or ``size`` outside 8..the offscreen
+                buffer's side.
+            RuntimeError: a MuJoCo renderer without the internals this needs.
+        """
+        self._check()
+        win = np.asarray(windows_xyxy, dtype=np.float64).reshape(-1, 4)
+        if np.ndim(windows_xyxy) != 2 or not np.all(np.isfinite(win)):
+            raise ValueError(
+                f"windows_xyxy has shape {np.shape(windows_xyxy)}; allowed: finite (N, 4) "
+                "x0, y0, x1, y1 image pixels"
+            )
+        w, h = win[:, 2] - win[:, 0], win[:, 3] - win[:, 1]
+        if np.any(w <= 0) or np.any(h <= 0) or not np.allclose(w, h, rtol=1e-6, atol=1e-6):
+            raise ValueError(
+                f"windows {win[(w <= 0) | (h <= 0) | ~np.isclose(w, h)].tolist()}; allowed: "
+                "square windows with x1 > x0 and y1 > y0"
+            )
+        r = self._renderer
+        ctx = getattr(r, "_mjr_context", None)
+        if ctx is None or not hasattr(r, "_gl_context"):
+            raise RuntimeError(
+                "this MuJoCo renderer lacks the context rgb_windows draws into "
+                f"(mujoco {mujoco.__version__}); allowed: a mujoco.Renderer with _mjr_context"
+            )
+        fb_w, fb_h = int(ctx.offWidth), int(ctx.offHeight)
+        if isinstance(size, bool) or not isinstance(size, (int, np.integer)):
+            raise ValueError(f"size={size!r}; allowed: an int in 8..{min(fb_w, fb_h)}")
+        if not 8 <= int(size) <= min(fb_w, fb_h):
+            raise ValueError(
+                f"size={size}; allowed: 8..{min(fb_w, fb_h)} (the offscreen buffer's side; "
+                "construct the renderer with a larger window_px for larger windows)"
+            )
+        size = int(size)
+        out = np.empty((len(win), size, size, 3), dtype=np.uint8)
+        per_row, rows = fb_w // size, fb_h // size
+        r.update_scene(data, self.camera, self.option)
+        if r._gl_context:
+            r._gl_context.make_current()
+        flipped = bool(r._gl_context)
+        for first in range(0, len(win), per_row * rows):
+            chunk = win[first : first + per_row * rows]
+            for k, window in enumerate(chunk):
+                x, y = (k % per_row) * size, (k // per_row) * size
+                with _narrowed_frustum(r.scene, self.width, self.height, tuple(window)):
+                    mujoco.mjr_render(mujoco.MjrRect(x, y, size, size), r.scene, ctx)
+            used_rows = -(-len(chunk) // per_row)
+            width = size * min(len(chunk), per_row)
+            buf = np.empty((used_rows * size, width, 3), dtype=np.uint8)
+            mujoco.mjr_readPixels(buf, None, mujoco.MjrRect(0, 0, width, used_rows * size), ctx)
+            for k in range(len(chunk)):
+                x, y = (k % per_row) * size, (k // per_row) * size
+                tile = buf[y : y + size, x : x + size]
+                out[first + k] = tile[::-1] if flipped else tile
+        return out
 
     def _read_windows(
         self,
@@ -344,6 +403,33 @@ def _segid_mask(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
     seg = pixels.astype(np.int32)
     ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
     return lut[np.minimum(ids, lut.size - 1)]
+
+
+@contextlib.contextmanager
+def _narrowed_frustum(
+    scene: mujoco.MjvScene, width: int, height: int, window_xyxy: tuple[float, ...]
+) -> Iterator[None]:
+    """Inside the block the scene's cameras see only the image window ``(x0, y0, x1, y1)``
+    (pixels of a ``width`` x ``height`` image; sub-pixel and out-of-image values allowed):
+    MuJoCo's full-image frustum for that aspect, cut to the window. Restored after."""
+    x0, y0, x1, y1 = (float(v) for v in window_xyxy)
+    cams = (scene.camera[0], scene.camera[1])
+    saved = [(c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top) for c in cams]
+    try:
+        for c in cams:
+            # GL's y runs up, image rows down.
+            top, bottom = c.frustum_top, c.frustum_bottom
+            half = c.frustum_width if c.frustum_width else 0.5 * width / height * (top - bottom)
+            px, py = 2.0 * half / width, (top - bottom) / height
+            left = c.frustum_center - half
+            c.frustum_center = left + px * 0.5 * (x0 + x1)
+            c.frustum_width = px * 0.5 * (x1 - x0)
+            c.frustum_top = top - py * y0
+            c.frustum_bottom = top - py * y1
+        yield
+    finally:
+        for c, f in zip(cams, saved, strict=True):
+            c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = f
 
 
 @contextlib.contextmanager
