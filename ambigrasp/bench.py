@@ -181,7 +181,7 @@ def perception_breakdown(
         if not dets:
             raise ValueError(f"nothing detected in env's scene of {target!r}: no frame to time")
         det = max(dets, key=lambda d: d.score)
-        pose_stage_s = _pose_stage_seconds(perceiver.detector, image, det)
+        pose_stage_s = _pose_stage_seconds(perceiver.detector, image, det, perceiver.roi_renderer)
         t3 = pc()
         ps = est.analyze(det, K, None)
         t4 = pc()
@@ -211,25 +211,35 @@ def perception_breakdown(
     return out
 
 
-def _pose_stage_seconds(detector: Any, image: np.ndarray, det: Any) -> float:
-    """Seconds of the crop pose stage (crop + network) on ``det``'s box, as
-    ``Estimator.detect`` runs it for the top detection; 0.0 for an estimator without one."""
+def _pose_stage_seconds(
+    detector: Any, image: np.ndarray, det: Any, roi_renderer: Any = None
+) -> float:
+    """Seconds of the crop pose stage (crop + network; with ``roi_size`` the window's render
+    by ``roi_renderer`` too) on ``det``'s box, as ``Estimator.detect`` runs it for the top
+    detection; 0.0 for an estimator without one."""
     import torch
 
     from ambigrasp.perception.inference import fixed_threads, in_memory_format_of
     from ambigrasp.perception.model import preprocess
-    from ambigrasp.perception.pose_stage import crop_boxes
+    from ambigrasp.perception.pose_stage import crop_boxes, roi_boxes, roi_windows
 
     stage = detector.pose_stage
     if stage is None:
         return 0.0
+    pc = stage.config
     dev = detector.device
     t0 = time.perf_counter()
     with torch.inference_mode(), fixed_threads(detector.num_threads):
-        x = preprocess(torch.from_numpy(np.ascontiguousarray(image[None])).to(dev))
         box = torch.as_tensor(np.asarray(det.box_xyxy, np.float32)[None], device=dev)
         index = torch.zeros(1, dtype=torch.long, device=dev)
-        crops, _ = crop_boxes(x, index, box, stage.config.crop_size, stage.config.context)
+        if pc.roi_size:
+            win = roi_windows(box.double().cpu(), pc.context, pc.roi_margin)
+            renders = roi_renderer(np.zeros(1, np.int64), win.numpy(), pc.roi_size)
+            x = preprocess(torch.from_numpy(renders).to(dev))
+            box = roi_boxes(box.double().cpu(), win, pc.roi_size).float().to(dev)
+        else:
+            x = preprocess(torch.from_numpy(np.ascontiguousarray(image[None])).to(dev))
+        crops, _ = crop_boxes(x, index, box, pc.crop_size, pc.context)
         stage(in_memory_format_of(stage, crops), torch.tensor([det.class_id], device=dev))
     return time.perf_counter() - t0
 
@@ -275,7 +285,12 @@ def bench_perception(quick: bool) -> dict[str, float]:
         est, trained[kind] = _estimator(kind)
 
         def detect(est: Estimator = est) -> object:
-            return est.detect(image, env.renderer.K)
+            roi = env.renderer.rgb_windows if est.roi_size else None
+            return est.detect(
+                image,
+                env.renderer.K,
+                roi_renderer=None if roi is None else (lambda i, w, s: roi(env.scene.data, w, s)),
+            )
 
         out[key] = median_ms(detect, reps)
     analysis = run_analysis_benchmark(quick=quick)

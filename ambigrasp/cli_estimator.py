@@ -21,7 +21,11 @@ if TYPE_CHECKING:  # imported where used: the CLI starts without torch or MuJoCo
 def _cmd_render_dataset(args: argparse.Namespace) -> int:
     from ambigrasp.envs.dataset import DatasetConfig, default_cache_dir, render_dataset
 
-    folder = args.split + ("-pairs" if args.pair_turn_deg > 0 else "")
+    folder = (
+        args.split
+        + ("-pairs" if args.pair_turn_deg > 0 else "")
+        + (f"-roi{args.roi_size}" if args.roi_size else "")
+    )
     out = Path(args.out) if args.out else default_cache_dir() / f"dataset-seed{args.seed}" / folder
     try:
         cfg = DatasetConfig(
@@ -30,6 +34,9 @@ def _cmd_render_dataset(args: argparse.Namespace) -> int:
             max_objects=min(args.max_objects, len(args.objects)),
             ground_truth=args.ground_truth or args.split != "train",
             pair_turn_deg=args.pair_turn_deg,
+            roi_size=args.roi_size,
+            roi_context=args.roi_context,
+            roi_margin=args.roi_margin,
         )
         result = render_dataset(
             out,
@@ -75,9 +82,30 @@ def add_render_dataset(sub: argparse._SubParsersAction) -> None:
         "(default: 0, no pairs)",
     )
     p.add_argument(
+        "--roi-size",
+        type=int,
+        default=0,
+        help="add a region-of-interest render of each object's window at this many px (the "
+        "data of a pose stage trained with --roi-size; default: 0, none)",
+    )
+    p.add_argument(
+        "--roi-context",
+        type=float,
+        default=1.25,
+        help="with --roi-size: the pose stage's crop context (default: 1.25)",
+    )
+    p.add_argument(
+        "--roi-margin",
+        type=float,
+        default=0.1,
+        help="with --roi-size: the window's margin around the crop, a fraction of its side "
+        "(>= train-pose-stage's box jitter; default: 0.1)",
+    )
+    p.add_argument(
         "--out",
         default=None,
-        help="default: $AMBIGRASP_CACHE/dataset-seed<S>/<split> (<split>-pairs with pairs)",
+        help="default: $AMBIGRASP_CACHE/dataset-seed<S>/<split> (<split>-pairs with pairs, "
+        "-roi<S> with --roi-size)",
     )
     p.add_argument("--json", default=None)
     p.add_argument("--quiet", action="store_true")

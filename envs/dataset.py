@@ -66,6 +66,12 @@ class DatasetConfig:
             samples (``2k``, ``2k + 1``) with the same objects in the same order. Their known
             relative rotation (from the two labels, no symmetry knowledge) trains the pose
             stage's motion consistency (``PoseStageTrainConfig.consistency_weight``).
+        roi_size: > 0 adds, per labelled object, a region-of-interest render of its box's
+            window drawn natively at ``roi_size`` px (``roi_images``, ``roi_windows``; see
+            :func:`~ambigrasp.perception.pose_stage.roi_windows` with ``roi_context`` and
+            ``roi_margin``): what a pose stage with that ``roi_size`` crops.
+        roi_context, roi_margin: the window's geometry; they must be the pose stage's
+            ``context`` and ``roi_margin``.
     """
 
     objects: tuple[str, ...] = OBJECT_NAMES
@@ -76,8 +82,19 @@ class DatasetConfig:
     camera_jitter_rad: float = 0.06
     ground_truth: bool = False
     pair_turn_deg: float = 0.0
+    roi_size: int = 0
+    roi_context: float = 1.25
+    roi_margin: float = 0.1
 
     def __post_init__(self) -> None:
+        if isinstance(self.roi_size, bool) or not isinstance(self.roi_size, int):
+            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
+        if self.roi_size != 0 and not 16 <= self.roi_size <= 512:
+            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
+        if not 1.0 <= self.roi_context <= 3.0:
+            raise ValueError(f"roi_context={self.roi_context!r}; allowed: [1.0, 3.0]")
+        if not 0.0 <= self.roi_margin <= 0.5:
+            raise ValueError(f"roi_margin={self.roi_margin!r}; allowed: [0, 0.5]")
         if not 0.0 <= self.pair_turn_deg <= 90.0:
             raise ValueError(
                 f"pair_turn_deg={self.pair_turn_deg!r}; allowed: [0, 90] degrees (0: no pairs)"
@@ -100,11 +117,15 @@ class SceneSampler:
     :meth:`sample` with ``(seed, split, index)``.
     """
 
-    def __init__(self, config: DatasetConfig = DatasetConfig()):
+    def __init__(self, config: DatasetConfig = DatasetConfig(), window_px: int = 0):
         self.config = config
         self.scene = Scene([load_object(n) for n in config.objects])
         self.renderer = SceneRenderer(
-            self.scene.model, "perception", config.image_size, config.image_size
+            self.scene.model,
+            "perception",
+            config.image_size,
+            config.image_size,
+            window_px=max(config.roi_size, window_px),
         )
         self.randomization = AppearanceRandomization(
             camera_jitter_m=config.camera_jitter_m, camera_jitter_rad=config.camera_jitter_rad
@@ -128,6 +149,11 @@ class SceneSampler:
         if split not in SPLIT_IDS:
             raise ValueError(f"split must be one of {list(SPLIT_IDS)}, got {split!r}")
         return self.pair(np.random.default_rng([seed, SPLIT_IDS[split], index]))
+
+    def roi_renderer(self, index: np.ndarray, windows: np.ndarray, size: int) -> np.ndarray:
+        """Region-of-interest renders of the scene of the last sample drawn
+        (:data:`~ambigrasp.perception.inference.RoiRenderer`; one image)."""
+        return self.renderer.rgb_windows(self.scene.data, windows, size)
 
     def __call__(self, rng: np.random.Generator) -> Sample:
         names = self._compose(rng)
@@ -248,6 +274,23 @@ class SceneSampler:
             "depths_m": np.asarray(cols["depths_m"], np.float32).reshape(n),
             "centers_px": np.asarray(cols["centers_px"], np.float32).reshape(n, 2),
         }
+        if self.config.roi_size:
+            import torch
+
+            from ambigrasp.perception.pose_stage import roi_windows
+
+            cfg = self.config
+            windows = roi_windows(
+                torch.from_numpy(sample["boxes"].astype(np.float64)),
+                cfg.roi_context,
+                cfg.roi_margin,
+            ).numpy()
+            sample["roi_windows"] = windows.astype(np.float32)
+            sample["roi_images"] = (
+                self.renderer.rgb_windows(sc.data, windows, cfg.roi_size)
+                if n
+                else np.zeros((0, cfg.roi_size, cfg.roi_size, 3), np.uint8)
+            )
         if self.config.ground_truth:
             sample["ambiguous"] = np.asarray(extra["ambiguous"], bool).reshape(n)
             sample["axes"] = np.asarray(extra["axes"], np.float32).reshape(n, 3)
@@ -263,6 +306,73 @@ class SceneSampler:
 
     def close(self) -> None:
         self.renderer.close()
+
+
+class ReRenderedShards:
+    """Shards of ``render-dataset`` whose scenes can be drawn again: ``data[i]`` is the shard's
+    sample i, and :meth:`roi_renderer` then draws windows of that sample's scene (rebuilt from
+    ``(seed, split, i)``, every sample being a pure function of them), which an estimator
+    whose pose stage crops region-of-interest renders needs (calibration on validation shards,
+    :func:`~ambigrasp.perception.calibration.calibrate`). The rebuilt scene is checked
+    against the shard's labels.
+
+    Args:
+        data: a :class:`~ambigrasp.perception.data.ShardDataset` of one split, written in order
+            from index 0 (not in pairs).
+        window_px: the largest window side that will be asked for.
+    """
+
+    def __init__(self, data: Any, window_px: int) -> None:
+        meta = dict(getattr(data, "meta", {}))
+        missing = [k for k in ("seed", "split", "objects", "generator") if k not in meta]
+        if missing or meta.get("generator") != "ambigrasp.envs.dataset":
+            raise ValueError(
+                f"shards without {missing or ['generator=ambigrasp.envs.dataset']} in their meta "
+                "cannot be drawn again; allowed: shards written by `ambigrasp render-dataset`"
+            )
+        if meta.get("pair_turn_deg", 0.0):
+            raise ValueError(
+                "shards rendered in pairs cannot be drawn again here; allowed: unpaired"
+            )
+        objects = tuple(meta["objects"])
+        self.data = data
+        self.seed, self.split = int(meta["seed"]), str(meta["split"])
+        self.sampler = SceneSampler(
+            DatasetConfig(
+                objects=objects,
+                image_size=int(meta["image_size"]),
+                max_objects=int(meta.get("max_objects", min(3, len(objects)))),
+            ),
+            window_px=window_px,
+        )
+        self._last = -1
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, index: int) -> Sample:
+        s = self.data[index]
+        again = self.sampler.sample(self.seed, self.split, int(index))
+        if again["boxes"].shape != s["boxes"].shape or not np.allclose(
+            again["boxes"], s["boxes"], atol=1.0
+        ):
+            raise ValueError(
+                f"sample {index} of {self.split} seed {self.seed} drawn again does not match its "
+                "shard (another dataset config or generator version); allowed: shards written "
+                "by this version of `ambigrasp render-dataset`"
+            )
+        self._last = int(index)
+        return s
+
+    def roi_renderer(self, index: np.ndarray, windows: np.ndarray, size: int) -> np.ndarray:
+        """Windows of the scene of the sample indexed last
+        (:data:`~ambigrasp.perception.inference.RoiRenderer`)."""
+        if self._last < 0:
+            raise RuntimeError("index a sample first: the windows are drawn from its scene")
+        return self.sampler.roi_renderer(index, windows, size)
+
+    def close(self) -> None:
+        self.sampler.close()
 
 
 def _count_probs(max_objects: int) -> np.ndarray:
@@ -307,8 +417,18 @@ def render_dataset(
         "split": split,
         "objects": list(config.objects),
         "ground_truth": config.ground_truth,
+        "max_objects": config.max_objects,
         "generator": "ambigrasp.envs.dataset",
         **({"pair_turn_deg": config.pair_turn_deg} if pairs else {}),
+        **(
+            {
+                "roi_size": config.roi_size,
+                "roi_context": config.roi_context,
+                "roi_margin": config.roi_margin,
+            }
+            if config.roi_size
+            else {}
+        ),
     }
     shards = []
     try:

@@ -359,7 +359,8 @@ def iterate_views(
             s = sampler.sample(seed, split, int(i))
             image = s["image"]
             cam = sampler.renderer.camera_pose(sampler.scene.data)
-            dets = estimator.detect(image, s["K"])[0]
+            roi = sampler.roi_renderer if estimator.roi_size else None
+            dets = estimator.detect(image, s["K"], roi_renderer=roi)[0]
             own = [d for d in dets if d.class_id == class_id]
             ps, masks = None, None
             if own:

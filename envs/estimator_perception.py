@@ -299,7 +299,15 @@ class EstimatorPerceiver:
         else by this perceiver's own networks."""
         if self._detect_fn is not None:
             return self._detect_fn(image, K)
-        return self._detector.detect(image, K, per_image=1)[0]
+        roi = self.roi_renderer if self._detector.roi_size else None
+        return self._detector.detect(image, K, per_image=1, roi_renderer=roi)[0]
+
+    def roi_renderer(self, index: np.ndarray, windows: np.ndarray, size: int) -> np.ndarray:
+        """Region-of-interest renders of the env's scene as it is (the state the perception
+        image shows) for a pose stage with ``roi_size`` > 0
+        (:data:`~ambigrasp.perception.inference.RoiRenderer`; one image, so ``index`` is all
+        zeros)."""
+        return self.env.renderer.rgb_windows(self.env.scene.data, windows, size)
 
     def attach_detection(self, detect: DetectFn | None) -> None:
         """Detect through ``detect`` (e.g. a client of a service that batches the networks'
@@ -309,6 +317,13 @@ class EstimatorPerceiver:
         checks both)."""
         if detect is not None and not callable(detect):
             raise ValueError(f"detect must be callable or None, got {detect!r}")
+        if detect is not None and self._detector.roi_size:
+            raise ValueError(
+                f"this estimator's pose stage crops region-of-interest renders of the env's "
+                f"scene (roi_size={self._detector.roi_size}), which a detection service in "
+                "another process cannot draw; allowed: detect=None (each env detects with its "
+                "own networks, as in SB3's DummyVecEnv / SubprocVecEnv)"
+            )
         self._detect_fn = detect
 
     def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:

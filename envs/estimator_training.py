@@ -199,6 +199,10 @@ def calibrate_checkpoint(
     if ambiguity_test not in CALIBRATION_TESTS:
         raise ValueError(f"ambiguity_test={ambiguity_test!r}; allowed: {list(CALIBRATION_TESTS)}")
     est = load_estimator(stem)
+    if est.roi_size:
+        from ambigrasp.envs.dataset import ReRenderedShards
+
+        data = ReRenderedShards(data, est.roi_size)
     calibrated, figures = calibrate(est, data, limit)
     if ambiguity_test in ("render", "both"):
         pca_only = calibrated.with_analysis(mode_check="contour", ambiguity_test="pca")

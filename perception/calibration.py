@@ -97,7 +97,18 @@ def _matched_detections(
             raise ValueError(
                 "validation data lacks ground-truth ambiguity labels (render val/test splits)"
             )
-        dets = estimator.detect(s["image"], s.get("K"))[0]
+        roi_size = getattr(estimator, "roi_size", 0)
+        if roi_size:
+            roi = getattr(data, "roi_renderer", None)
+            if roi is None:
+                raise ValueError(
+                    f"this estimator's pose stage crops region-of-interest renders (roi_size="
+                    f"{roi_size}), which shards cannot give; allowed: data whose scenes can be "
+                    "drawn again (ambigrasp.envs.dataset.ReRenderedShards)"
+                )
+            dets = estimator.detect(s["image"], s.get("K"), roi_renderer=roi)[0]
+        else:
+            dets = estimator.detect(s["image"], s.get("K"))[0]
         for j in range(len(s["classes"])):
             same = [d for d in dets if d.class_id == int(s["classes"][j])]
             if not same:

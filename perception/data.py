@@ -104,6 +104,11 @@ class Sample(_SampleRequired, total=False):
     """float32 (E, 4) every pose equivalent to the ground truth, objects concatenated."""
     equivalent_offsets: np.ndarray
     """int64 (N + 1,): object i owns rows [off[i], off[i+1]) of ``equivalent_quaternions``."""
+    roi_images: np.ndarray
+    """uint8 (N, S, S, 3) region-of-interest render of each object's window (data for a pose
+    stage with ``roi_size`` S; ``DatasetConfig.roi_size``)."""
+    roi_windows: np.ndarray
+    """float32 (N, 4) the window of each ``roi_images`` render, x0, y0, x1, y1 image pixels."""
 
 
 class SampleSequence(Protocol):
@@ -127,6 +132,8 @@ _OPTIONAL_PER_OBJECT: dict[str, Any] = {
     "ambiguous": np.bool_,
     "axes": np.float32,
     "masks": np.bool_,
+    "roi_images": np.uint8,
+    "roi_windows": np.float32,
 }
 
 
@@ -165,6 +172,19 @@ def validate_sample(sample: Mapping[str, Any], image_size: int | None = None) ->
     classes = np.asarray(sample["classes"])
     if n and not np.issubdtype(classes.dtype, np.integer):
         raise ValueError(f"sample['classes'] has dtype {classes.dtype}; allowed: integers")
+    if ("roi_images" in sample) != ("roi_windows" in sample):
+        raise ValueError("sample has one of 'roi_images' and 'roi_windows'; allowed: both or none")
+    if "roi_images" in sample:
+        roi, win = np.asarray(sample["roi_images"]), np.asarray(sample["roi_windows"])
+        if roi.dtype != np.uint8 or roi.ndim != 4 or roi.shape[0] != n or roi.shape[3] != 3:
+            raise ValueError(
+                f"sample['roi_images'] is {_describe(roi)}; allowed: uint8 ({n}, S, S, 3)"
+            )
+        if roi.shape[1] != roi.shape[2] or win.shape != (n, 4):
+            raise ValueError(
+                f"sample['roi_images'] {roi.shape} with roi_windows {win.shape}; allowed: "
+                f"square renders with windows ({n}, 4)"
+            )
     if "equivalent_quaternions" in sample:
         off = np.asarray(sample.get("equivalent_offsets"))
         eq = np.asarray(sample["equivalent_quaternions"])

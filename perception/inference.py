@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -26,16 +26,31 @@ from .anchors import batched_nms, decode_boxes, decode_centers
 from .config import ANALYSIS_FIELDS, ARCHITECTURE_FIELDS, AnalysisConfig
 from .device import resolve_device
 from .model import EstimatorConfig, ModelOutput, MultiHypothesisSSD, preprocess
-from .pose_stage import CropPoseNet, box_depth_prior_m, crop_boxes, resample_slots, to_camera
+from .pose_stage import (
+    CropPoseNet,
+    box_depth_prior_m,
+    crop_boxes,
+    resample_slots,
+    roi_boxes,
+    roi_windows,
+    to_camera,
+)
 
 if TYPE_CHECKING:  # analyze() imports poseset where it runs
     from .poseset import ModeScorer, PoseSet
+
+RoiRenderer = Callable[[np.ndarray, np.ndarray, int], np.ndarray]
+"""Region-of-interest renders for a pose stage with ``roi_size`` S > 0: called with each
+candidate's image index ``(N,)``, its window ``(N, 4)`` x0, y0, x1, y1 in image pixels
+(:func:`~.pose_stage.roi_windows`) and S, it returns ``(N, S, S, 3)`` uint8 RGB of those
+windows drawn natively at S px (``SceneRenderer.rgb_windows`` of the image's scene)."""
 
 __all__ = [
     "PERCEPTION_THREADS",
     "Candidates",
     "Estimator",
     "RawDetection",
+    "RoiRenderer",
     "fixed_threads",
     "select_candidates",
 ]
@@ -310,7 +325,11 @@ class Estimator:
         return ModelOutput(*(t.cpu() for t in out))
 
     def detect(
-        self, images: np.ndarray, K: np.ndarray | None = None, per_image: int | None = None
+        self,
+        images: np.ndarray,
+        K: np.ndarray | None = None,
+        per_image: int | None = None,
+        roi_renderer: RoiRenderer | None = None,
     ) -> list[list[RawDetection]]:
         """Detections with their M pose hypotheses.
 
@@ -320,6 +339,8 @@ class Estimator:
                 rotations are relative to the viewing ray and its depth prior uses ``fx``).
             per_image: keep only this many of each image's most confident detections (and
                 compute no hypotheses for the rest); None keeps ``max_detections``.
+            roi_renderer: required with a pose stage that crops region-of-interest renders
+                (:attr:`roi_size` > 0; :data:`RoiRenderer`); ignored otherwise.
 
         Returns:
             Per image (one list even for a single image), detections by decreasing score.
@@ -343,7 +364,9 @@ class Estimator:
             if per_image is not None:
                 cand = _first_per_image(cand, per_image)
             if self.pose_stage is not None:
-                quats, depths = self._pose_stage_hypotheses(x, cand, self._intrinsics(K, len(x)))
+                quats, depths = self._pose_stage_hypotheses(
+                    x, cand, self._intrinsics(K, len(x)), roi_renderer
+                )
             else:
                 # Only the kept anchors need their 5 M pose outputs (MultiHypothesisSSD.pose_at).
                 quats, depth_enc = model.pose_at(
@@ -371,8 +394,53 @@ class Estimator:
             )
         return torch.from_numpy(np.array(k))
 
+    @property
+    def roi_size(self) -> int:
+        """Side of the region-of-interest renders the pose stage crops (0: none; it crops the
+        perception image). With S > 0, :meth:`detect` needs a ``roi_renderer``."""
+        return self.pose_stage.config.roi_size if self.pose_stage is not None else 0
+
+    def _roi_crops(
+        self, cand: Candidates, roi_renderer: RoiRenderer | None, dev: torch.device
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pose stage's crops from region-of-interest renders of the candidates' windows,
+        and the boxes' larger sides in image pixels (for the depth prior)."""
+        stage = self.pose_stage
+        assert stage is not None
+        pc = stage.config
+        if roi_renderer is None:
+            raise ValueError(
+                f"this estimator's pose stage crops region-of-interest renders (roi_size="
+                f"{pc.roi_size}): detect() needs roi_renderer; allowed: a callable (image "
+                "index (N,), windows (N, 4), size) -> (N, size, size, 3) uint8, e.g. "
+                "SceneRenderer.rgb_windows of each image's scene"
+            )
+        boxes = cand.box_xyxy.to(torch.float64)
+        n, s = boxes.shape[0], pc.roi_size
+        windows = roi_windows(boxes, pc.context, pc.roi_margin)
+        renders = roi_renderer(cand.image_index.numpy(), windows.numpy(), s)
+        if (
+            not isinstance(renders, np.ndarray)
+            or renders.dtype != np.uint8
+            or renders.shape != (n, s, s, 3)
+        ):
+            got = (type(renders).__name__, getattr(renders, "dtype", None), np.shape(renders))
+            raise ValueError(
+                f"roi_renderer returned {got}; allowed: uint8 ({n}, {s}, {s}, 3) (one render "
+                "per window)"
+            )
+        rx = preprocess(torch.from_numpy(np.ascontiguousarray(renders)).to(dev))
+        inner = roi_boxes(boxes, windows, s).to(rx.dtype).to(dev)
+        crops, _ = crop_boxes(rx, torch.arange(n, device=dev), inner, pc.crop_size, pc.context)
+        side = torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]).clamp(min=1.0)
+        return crops, side.to(rx.dtype)
+
     def _pose_stage_hypotheses(
-        self, x: torch.Tensor, cand: Candidates, K: torch.Tensor
+        self,
+        x: torch.Tensor,
+        cand: Candidates,
+        K: torch.Tensor,
+        roi_renderer: RoiRenderer | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Camera-frame ``(K, M, 4)`` hypotheses and ``(K, M)`` depths (m) of the candidates
         from the crop pose stage: crops and the network on ``x``'s device, the rest (CPU
@@ -381,9 +449,12 @@ class Estimator:
         assert stage is not None
         pc = stage.config
         dev = x.device
-        crops, side = crop_boxes(
-            x, cand.image_index.to(dev), cand.box_xyxy.to(dev), pc.crop_size, pc.context
-        )
+        if pc.roi_size and cand.box_xyxy.shape[0]:
+            crops, side = self._roi_crops(cand, roi_renderer, dev)
+        else:
+            crops, side = crop_boxes(
+                x, cand.image_index.to(dev), cand.box_xyxy.to(dev), pc.crop_size, pc.context
+            )
         if crops.shape[0] == 0:
             m = pc.num_hypotheses
             return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)

@@ -48,6 +48,8 @@ __all__ = [
     "quat_multiply_t",
     "ray_quaternions",
     "resample_slots",
+    "roi_boxes",
+    "roi_windows",
     "slot_weights",
     "to_camera",
 ]
@@ -80,6 +82,14 @@ class PoseStageConfig:
     camera-frame targets, for images drawn without perspective (the unit tests' toys)."""
     depth_variance: float = 0.2
     """Variance of the encoded log-depth."""
+    roi_size: int = 0
+    """0: crops are resampled from the perception image. S > 0: from a region-of-interest
+    render (:func:`roi_windows`) of each box's window, drawn natively at S x S pixels (the
+    pipeline renders it; a finer sensor's crop), so small cues (a printed mark) keep the
+    pixels the perception image lacks."""
+    roi_margin: float = 0.1
+    """With ``roi_size``: the render's window is ``1 + 2 roi_margin`` times the crop's side,
+    so that training's jittered crops (``box_jitter`` <= ``roi_margin``) stay inside it."""
     slot_scores: bool = False
     """A learned score per slot: the logit of the probability that it is the hypothesis
     nearest the truth (a softmax over the M slots, trained on the winner; multiple choice
@@ -112,6 +122,12 @@ class PoseStageConfig:
             raise ValueError(f"allocentric={self.allocentric!r}; allowed: True or False")
         if not 1e-3 <= self.depth_variance <= 10.0:
             raise ValueError(f"depth_variance={self.depth_variance!r}; allowed: [1e-3, 10]")
+        if isinstance(self.roi_size, bool) or not isinstance(self.roi_size, int):
+            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
+        if self.roi_size != 0 and not 16 <= self.roi_size <= 512:
+            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
+        if not 0.0 <= self.roi_margin <= 0.5:
+            raise ValueError(f"roi_margin={self.roi_margin!r}; allowed: [0, 0.5]")
         if not isinstance(self.slot_scores, bool):
             raise ValueError(f"slot_scores={self.slot_scores!r}; allowed: True or False")
 
@@ -284,6 +300,26 @@ def crop_boxes(
         images[image_index], grid, mode="bilinear", padding_mode="zeros", align_corners=False
     )
     return crops, side
+
+
+def roi_windows(boxes_xyxy: torch.Tensor, context: float, margin: float) -> torch.Tensor:
+    """Square render windows ``(N, 4)`` x0, y0, x1, y1 (image pixels) around boxes: centred on
+    each box, side ``context * (1 + 2 margin)`` x its larger side (at least 1 px), i.e. the
+    crop :func:`crop_boxes` takes with ``context`` plus a ``margin`` of that side all round."""
+    boxes = boxes_xyxy.to(torch.float64)
+    cx = 0.5 * (boxes[:, 0] + boxes[:, 2])
+    cy = 0.5 * (boxes[:, 1] + boxes[:, 3])
+    side = torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]).clamp(min=1.0)
+    half = 0.5 * float(context) * (1.0 + 2.0 * float(margin)) * side
+    return torch.stack([cx - half, cy - half, cx + half, cy + half], dim=1)
+
+
+def roi_boxes(boxes_xyxy: torch.Tensor, windows_xyxy: torch.Tensor, roi_size: int) -> torch.Tensor:
+    """``boxes_xyxy`` (image pixels) in the pixels of their windows' ``roi_size`` renders."""
+    w = windows_xyxy.to(boxes_xyxy.dtype)
+    scale = float(roi_size) / (w[:, 2] - w[:, 0])
+    origin = w[:, :2].repeat(1, 2)
+    return (boxes_xyxy - origin) * scale[:, None]
 
 
 def quat_multiply_t(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

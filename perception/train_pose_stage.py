@@ -82,6 +82,7 @@ from .pose_stage import (
     crop_boxes,
     quat_multiply_t,
     resample_slots,
+    roi_boxes,
     to_camera,
 )
 from .train import append_jsonl, cosine_lr, truncate_log
@@ -191,6 +192,13 @@ class PoseStageTrainConfig:
     """Weight of the score cross-entropy beside the meta-loss."""
     box_jitter: float = 0.08
     """Crop centre and side jitter, a fraction of the box side (detector boxes are not exact)."""
+    roi_size: int = 0
+    """> 0: the pose stage crops region-of-interest renders of each box's window drawn at this
+    many px (``PoseStageConfig.roi_size``; the training shards must carry them:
+    ``render-dataset --roi-size``) instead of the perception image; 0: the image."""
+    roi_margin: float = 0.15
+    """With ``roi_size``: the window's margin around the crop (``PoseStageConfig.roi_margin``;
+    at least ``box_jitter / 2 + box_jitter / 1.25``)."""
     class_weights: str = ""
     """Relative sampling weights of classes, ``"name=w,name=w"`` (unnamed classes 1): each
     object of a class of weight w is drawn w times as often, for objects whose pose hangs on a
@@ -276,6 +284,8 @@ class PoseStageTrainConfig:
                 "[all_win_until, 1]",
             ),
             ("box_jitter", 0.0 <= self.box_jitter <= 0.5, "[0, 0.5]"),
+            ("roi_size", self.roi_size == 0 or 16 <= self.roi_size <= 512, "0 or [16, 512]"),
+            ("roi_margin", 0.0 <= self.roi_margin <= 0.5, "[0, 0.5]"),
             ("checkpoint_interval", self.checkpoint_interval >= 1, ">= 1"),
             ("eval_interval", self.eval_interval >= 1, ">= 1"),
             ("log_interval", self.log_interval >= 1, ">= 1"),
@@ -321,6 +331,8 @@ class CropSet:
         }
         amb: list[bool] = []
         eq: list[np.ndarray] = []
+        rois: list[np.ndarray] = []
+        windows: list[np.ndarray] = []
         has_gt = True
         count = 0
         for i in range(len(data)):
@@ -336,6 +348,9 @@ class CropSet:
             per["image"].append(np.full(n, img, np.int64))
             for key in ("classes", "boxes", "centers_px", "quaternions", "depths_m"):
                 per[key].append(np.asarray(s[key]))
+            if "roi_images" in s:
+                rois.append(np.asarray(s["roi_images"]))
+                windows.append(np.asarray(s["roi_windows"], np.float32))
             if "ambiguous" in s and "equivalent_quaternions" in s:
                 off = s["equivalent_offsets"]
                 amb.extend(bool(a) for a in s["ambiguous"])
@@ -353,6 +368,19 @@ class CropSet:
         self.K = np.stack(ks).astype(np.float64)
         for key, parts in per.items():
             setattr(self, key, np.concatenate(parts))
+        self.roi_size = int(data.meta.get("roi_size", 0))
+        self.roi_context = float(data.meta.get("roi_context", 0.0))
+        self.roi_margin = float(data.meta.get("roi_margin", 0.0))
+        self.roi_images: np.ndarray | None = None
+        self.roi_windows: np.ndarray | None = None
+        if self.roi_size:
+            if len(rois) != len(images):
+                raise ValueError(
+                    f"{directory}: meta says roi_size={self.roi_size} but some shards lack "
+                    "roi_images; allowed: shards written by one render-dataset --roi-size run"
+                )
+            self.roi_images = np.concatenate(rois)
+            self.roi_windows = np.concatenate(windows)
         self.has_ground_truth = has_gt and bool(eq)
         if self.has_ground_truth:
             self.ambiguous = np.asarray(amb, dtype=bool)
@@ -392,6 +420,8 @@ class CropSet:
         """Keep the first ``n`` objects."""
         for key in ("image", "classes", "boxes", "centers_px", "quaternions", "depths_m"):
             setattr(self, key, getattr(self, key)[:n])
+        if self.roi_images is not None and self.roi_windows is not None:
+            self.roi_images, self.roi_windows = self.roi_images[:n], self.roi_windows[:n]
         partner = self.partner[:n]
         self.partner = np.where((partner >= 0) & (partner < n), partner, -1)
         self.pair_first = self.pair_first[:n] & (self.partner >= 0)
@@ -435,10 +465,10 @@ def _inputs(
     jitter: float,
     gen: torch.Generator | None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Crops, classes, allocentric targets and encoded depths of objects ``index``."""
+    """Crops, classes, allocentric targets and encoded depths of objects ``index``; with
+    ``cfg.roi_size`` the crops come from the objects' region-of-interest renders (the boxes
+    placed in their windows' pixels), as the pipeline crops them (:func:`check_roi_data`)."""
     img_idx = crops.image[index]
-    uniq, inv = np.unique(img_idx, return_inverse=True)
-    images = torch.from_numpy(crops.images[uniq]).permute(0, 3, 1, 2).float() / 127.5 - 1.0
     boxes = torch.from_numpy(crops.boxes[index].astype(np.float32))
     if jitter > 0.0 and gen is not None:
         side = torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
@@ -447,9 +477,21 @@ def _inputs(
         c = 0.5 * (boxes[:, :2] + boxes[:, 2:]) + shift
         half = 0.5 * (boxes[:, 2:] - boxes[:, :2]) * scale[:, None]
         boxes = torch.cat([c - half, c + half], dim=1)
-    x, side_px = crop_boxes(
-        images, torch.from_numpy(inv.astype(np.int64)), boxes, cfg.crop_size, cfg.context
-    )
+    if cfg.roi_size:
+        assert crops.roi_images is not None and crops.roi_windows is not None
+        renders = torch.from_numpy(crops.roi_images[index]).permute(0, 3, 1, 2).float()
+        windows = torch.from_numpy(crops.roi_windows[index].astype(np.float64))
+        inner = roi_boxes(boxes.double(), windows, cfg.roi_size).float()
+        x, _ = crop_boxes(
+            renders / 127.5 - 1.0, torch.arange(len(index)), inner, cfg.crop_size, cfg.context
+        )
+        side_px = torch.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]).clamp(min=1.0)
+    else:
+        uniq, inv = np.unique(img_idx, return_inverse=True)
+        images = torch.from_numpy(crops.images[uniq]).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+        x, side_px = crop_boxes(
+            images, torch.from_numpy(inv.astype(np.int64)), boxes, cfg.crop_size, cfg.context
+        )
     K = torch.from_numpy(crops.K[img_idx])
     centers = torch.from_numpy(crops.centers_px[index].astype(np.float32))
     q = torch.from_numpy(crops.quaternions[index].astype(np.float32))
@@ -459,6 +501,33 @@ def _inputs(
     d_enc = torch.log(depth / prior) / cfg.depth_variance
     cls = torch.from_numpy(crops.classes[index].astype(np.int64))
     return x, cls, q_allo, d_enc
+
+
+def check_roi_data(crops: CropSet, cfg: PoseStageConfig, jitter: float, where: str) -> None:
+    """ValueError unless ``crops`` carry the region-of-interest renders that a pose stage
+    ``cfg`` with ``roi_size`` > 0 crops: the same size and window geometry as the pipeline
+    renders at inference, with a margin that holds crops jittered by ``jitter``."""
+    if not cfg.roi_size:
+        return
+    if crops.roi_images is None:
+        raise ValueError(
+            f"{where}: roi_size={cfg.roi_size} crops region-of-interest renders, and these "
+            f"shards have none; allowed: shards from `ambigrasp render-dataset --roi-size "
+            f"{cfg.roi_size} --roi-context {cfg.context:g} --roi-margin {cfg.roi_margin:g}`"
+        )
+    got = (crops.roi_size, crops.roi_context, crops.roi_margin)
+    want = (cfg.roi_size, cfg.context, cfg.roi_margin)
+    if not np.allclose(got, want):
+        raise ValueError(
+            f"{where}: the shards' renders have (roi_size, context, margin) = {got}; allowed: "
+            f"{want}, the pose stage's (the pipeline renders its windows so)"
+        )
+    need = jitter / 2 + jitter / cfg.context
+    if cfg.roi_margin + 1e-9 < need:
+        raise ValueError(
+            f"roi_margin={cfg.roi_margin:g} cannot hold crops jittered by box_jitter={jitter:g}; "
+            f"allowed: roi_margin >= {need:.3f} (box_jitter / 2 + box_jitter / context)"
+        )
 
 
 def predict_crops(
@@ -679,7 +748,11 @@ def _train_pose_stage(
         num_classes=len(train.class_names),
         num_hypotheses=cfg.num_hypotheses,
         slot_scores=cfg.slot_scores and cfg.num_hypotheses > 1,
+        roi_size=cfg.roi_size,
+        roi_margin=cfg.roi_margin,
     )
+    check_roi_data(train, arch, cfg.box_jitter, f"training shards {train_dir}")
+    check_roi_data(val, arch, 0.0, f"validation shards {val_dir}")
     if arch.num_hypotheses != cfg.num_hypotheses:
         raise ValueError(
             f"arch.num_hypotheses={arch.num_hypotheses} differs from cfg.num_hypotheses="
@@ -694,7 +767,11 @@ def _train_pose_stage(
         widen = (
             source is not None
             and dataclasses.replace(
-                source.config, num_hypotheses=arch.num_hypotheses, slot_scores=arch.slot_scores
+                source.config,
+                num_hypotheses=arch.num_hypotheses,
+                slot_scores=arch.slot_scores,
+                roi_size=arch.roi_size,
+                roi_margin=arch.roi_margin,
             )
             == arch
             and source.config.num_hypotheses in (1, arch.num_hypotheses)

@@ -232,6 +232,7 @@ class RobustPoseExtractor(BaseFeaturesExtractor):
         self.extra_keys = tuple(sorted(k for k in spaces_ if k != "observation"))
         extra = sum(int(np.prod(_shape(spaces_[k]))) for k in self.extra_keys)
         super().__init__(observation_space, len(index) + extra)
+        self.index: torch.Tensor
         self.register_buffer("index", torch.as_tensor(index, dtype=torch.long), persistent=False)
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -25,21 +25,25 @@ _DOCUMENTED = {
     "masks": (np.bool_, ("N", "H", "W")),
     "equivalent_quaternions": (np.float32, ("E", 4)),
     "equivalent_offsets": (np.int64, ("N+1",)),
+    "roi_images": (np.uint8, ("N", "S", "S", 3)),
+    "roi_windows": (np.float32, ("N", 4)),
 }
+_ROI_KEYS = {"roi_images", "roi_windows"}
+_ROI = 32
 
 
 def _check(sample: Sample, size: int) -> None:
     n = len(sample["classes"])
     e = len(sample.get("equivalent_quaternions", ()))
-    dims = {"H": size, "W": size, "N": n, "E": e, "N+1": n + 1}
+    dims = {"H": size, "W": size, "N": n, "E": e, "N+1": n + 1, "S": _ROI}
     for key, value in sample.items():
         dtype, shape = _DOCUMENTED[key]
         assert value.dtype == dtype, key
         assert value.shape == tuple(dims.get(d, d) for d in shape), key
 
 
-@pytest.mark.parametrize("ground_truth", [False, True])
-def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_truth):
+@pytest.mark.parametrize(("ground_truth", "roi"), [(False, 0), (True, 0), (False, _ROI)])
+def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_truth, roi):
     assert set(Sample.__required_keys__) | set(Sample.__optional_keys__) == set(_DOCUMENTED)
     assert set(typing.get_type_hints(Sample)) == set(_DOCUMENTED)
     # read_shard builds its samples from these tables (and casts them to Sample).
@@ -47,13 +51,17 @@ def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_tr
     assert tables | {"image", "K", "equivalent_quaternions", "equivalent_offsets"} == set(
         _DOCUMENTED
     )
-    sampler = SceneSampler(DatasetConfig(image_size=64, max_objects=3, ground_truth=ground_truth))
+    sampler = SceneSampler(
+        DatasetConfig(image_size=64, max_objects=3, ground_truth=ground_truth, roi_size=roi)
+    )
     try:
         samples = [sampler.sample(0, "val", i) for i in range(3)]
     finally:
         sampler.close()
-    want = set(Sample.__required_keys__) | (
-        set(Sample.__optional_keys__) if ground_truth else set()
+    want = (
+        set(Sample.__required_keys__)
+        | (set(Sample.__optional_keys__) - _ROI_KEYS if ground_truth else set())
+        | (_ROI_KEYS if roi else set())
     )
     for s in samples:
         assert set(s) == want

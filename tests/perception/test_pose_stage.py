@@ -530,3 +530,84 @@ def test_class_weights_draw_a_class_more_often(tmp_path: Path) -> None:
             log=lambda _m: None,
         )
     assert not (tmp_path / "run" / "metrics.jsonl").exists()
+
+
+def _roi_estimator() -> Estimator:
+    torch.manual_seed(0)
+    model = MultiHypothesisSSD(toy_config(2, score_threshold=0.0, max_detections=3))
+    stage = CropPoseNet(
+        PoseStageConfig(num_classes=len(TOY_CLASSES), num_hypotheses=3, crop_size=32, roi_size=64)
+    )
+    return Estimator(model.eval(), pose_stage=stage.eval())
+
+
+def test_roi_windows_and_boxes_geometry() -> None:
+    from ambigrasp.perception.pose_stage import roi_boxes, roi_windows
+
+    boxes = torch.tensor([[10.0, 20.0, 30.0, 30.0], [0.0, 0.0, 4.0, 8.0]], dtype=torch.float64)
+    win = roi_windows(boxes, context=1.25, margin=0.1)
+    # Centred, side 1.25 * 1.2 * the larger side.
+    np.testing.assert_allclose(win[0].numpy(), [5.0, 10.0, 35.0, 40.0])
+    np.testing.assert_allclose(win[1].numpy(), [-4.0, -2.0, 8.0, 10.0])
+    inner = roi_boxes(boxes, win, 60)
+    np.testing.assert_allclose(inner[0].numpy(), [10.0, 20.0, 50.0, 40.0])
+    # The box's crop (context 1.25) is the window's central 1 / 1.2.
+    side = inner[0, 2] - inner[0, 0]
+    assert float(1.25 * side) == pytest.approx(60 / 1.2)
+    with pytest.raises(ValueError, match="roi_size=8"):
+        PoseStageConfig(num_classes=2, roi_size=8)
+    with pytest.raises(ValueError, match="roi_margin=0.7"):
+        PoseStageConfig(num_classes=2, roi_size=64, roi_margin=0.7)
+    cfg = PoseStageConfig(num_classes=2, roi_size=64)
+    assert PoseStageConfig.from_dict(cfg.to_dict()) == cfg
+    old = cfg.to_dict()
+    del old["roi_size"], old["roi_margin"]  # a checkpoint written before the fields
+    assert PoseStageConfig.from_dict(old).roi_size == 0
+
+
+def test_the_pose_stage_crops_roi_renders_when_it_asks_for_them() -> None:
+    est = _roi_estimator()
+    assert est.roi_size == 64
+    sample = toy_sample(np.random.default_rng(1))
+    image, K = sample["image"], sample["K"]
+    with pytest.raises(ValueError, match="needs roi_renderer"):
+        est.detect(image, K)
+    calls = []
+
+    def from_image(index: np.ndarray, windows: np.ndarray, size: int) -> np.ndarray:
+        """A 'finer sensor' that is the image resampled (what the renders replace)."""
+        calls.append((index.copy(), windows.copy(), size))
+        x = torch.from_numpy(image).permute(2, 0, 1)[None].float()
+        w = torch.from_numpy(windows)
+        boxes = torch.stack(
+            [w[:, 0], w[:, 1], w[:, 2], w[:, 3]], dim=1
+        ).float()  # the window itself: crop_boxes with context 1
+        crops, _ = crop_boxes(x, torch.zeros(len(w), dtype=torch.long), boxes, size, 1.0)
+        return crops.round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).numpy()
+
+    dets = est.detect(image, K, roi_renderer=from_image)[0]
+    assert dets and len(calls) == 1
+    index, windows, size = calls[0]
+    assert size == 64 and np.all(index == 0) and windows.shape == (len(dets), 4)
+    from ambigrasp.perception.pose_stage import roi_windows
+
+    expected = roi_windows(torch.tensor(np.stack([d.box_xyxy for d in dets])), 1.25, 0.1)
+    np.testing.assert_allclose(windows, expected.numpy(), atol=1e-4)
+    # The same network on crops of the image itself: close (only the resampling differs).
+    plain = Estimator(
+        est.model,
+        pose_stage=CropPoseNet(dataclasses.replace(est.pose_stage.config, roi_size=0)),
+    )
+    plain.pose_stage.load_state_dict(est.pose_stage.state_dict())
+    plain.pose_stage.eval()
+    ref = plain.detect(image, K)[0]
+    for a, b in zip(dets, ref, strict=True):
+        np.testing.assert_allclose(np.abs(a.quaternions @ b.quaternions.T).diagonal(), 1, atol=0.02)
+    # A renderer that draws something else changes the hypotheses: the renders are used.
+    black = est.detect(
+        image, K, roi_renderer=lambda i, w, s: np.zeros((len(w), s, s, 3), np.uint8)
+    )[0]
+    # (the untrained network is nearly blind to its input: the change is small but real).
+    assert np.abs(black[0].quaternions - dets[0].quaternions).max() > 1e-5
+    with pytest.raises(ValueError, match=r"roi_renderer returned .*allowed: uint8"):
+        est.detect(image, K, roi_renderer=lambda i, w, s: np.zeros((len(w), s, s, 3)))
