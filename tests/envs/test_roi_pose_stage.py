@@ -47,7 +47,7 @@ def test_shards_carry_a_render_of_each_objects_window(shards):
     from ambigrasp.perception.pose_stage import PoseStageConfig
 
     arch = PoseStageConfig(num_classes=8, num_hypotheses=2, roi_size=ROI, roi_margin=0.15)
-    x, cls, q, d = _inputs(crops, np.arange(len(crops)), arch, 0.0, None)
+    x, _, q, d = _inputs(crops, np.arange(len(crops)), arch, 0.0, None)
     assert x.shape == (len(crops), 3, 64, 64) and torch.isfinite(d).all()
     plain = PoseStageConfig(num_classes=8, num_hypotheses=2)
     x0, _, q0, d0 = _inputs(crops, np.arange(len(crops)), plain, 0.0, None)

@@ -556,7 +556,7 @@ def test_roi_windows_and_boxes_geometry() -> None:
     assert float(1.25 * side) == pytest.approx(60 / 1.2)
     with pytest.raises(ValueError, match="roi_size=8"):
         PoseStageConfig(num_classes=2, roi_size=8)
-    with pytest.raises(ValueError, match="roi_margin=0.7"):
+    with pytest.raises(ValueError, match=r"roi_margin=0\.7"):
         PoseStageConfig(num_classes=2, roi_size=64, roi_margin=0.7)
     cfg = PoseStageConfig(num_classes=2, roi_size=64)
     assert PoseStageConfig.from_dict(cfg.to_dict()) == cfg
