@@ -21,7 +21,11 @@ ambigrasp/Grasp-v0:
 # already held and draws its goal heights in 0-18 cm (env_kwargs: the zoo passes them to the
 # training env only; its evaluation env, like train-policy's, is the registered task), and the
 # observations are normalised (as the Fetch HER baselines do). One gradient step per 2 env
-# steps halves the wall time. Measured: README, "SAC + HER on Lift-v0".
+# steps halves the wall time. The networks read the hand state, the perceived object offset,
+# its robust pose and class beside the goals (RobustPoseExtractor), not the mode slots, their
+# weights, the ambiguity and detection entries: constant under the oracle, varying under
+# estimated perception and scaled to unit variance by VecNormalize, they held multi back (4%
+# at 120k steps against 52-74% with the extractor). Measured: README, "SAC + HER on Lift-v0".
 ambigrasp/Lift-v0:
   policy: 'MultiInputPolicy'
   n_timesteps: !!float 3e5
@@ -35,7 +39,7 @@ ambigrasp/Lift-v0:
   gradient_steps: 1
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs: "dict(goal_selection_strategy='future', n_sampled_goal=4)"
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+  policy_kwargs: "dict(features_extractor_class=__import__('ambigrasp.policies.extractor', fromlist=['RobustPoseExtractor']).RobustPoseExtractor, net_arch=[256, 256, 256])"
   normalize: "dict(norm_obs=True, norm_reward=False, clip_obs=5.0)"
   env_kwargs:
     in_hand_start_prob: 0.5
