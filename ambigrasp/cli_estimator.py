@@ -97,9 +97,10 @@ def add_render_dataset(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--roi-margin",
         type=float,
-        default=0.1,
+        default=0.15,
         help="with --roi-size: the window's margin around the crop, a fraction of its side "
-        "(>= train-pose-stage's box jitter; default: 0.1)",
+        "(>= box_jitter / 2 + box_jitter / context of train-pose-stage; default: 0.15, "
+        "train-pose-stage's --roi-margin)",
     )
     p.add_argument(
         "--out",

@@ -84,17 +84,14 @@ class DatasetConfig:
     pair_turn_deg: float = 0.0
     roi_size: int = 0
     roi_context: float = 1.25
-    roi_margin: float = 0.1
+    roi_margin: float = 0.15
 
     def __post_init__(self) -> None:
-        if isinstance(self.roi_size, bool) or not isinstance(self.roi_size, int):
-            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
-        if self.roi_size != 0 and not 16 <= self.roi_size <= 512:
-            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
+        from ambigrasp.perception.pose_stage import check_roi_geometry
+
+        check_roi_geometry(self.roi_size, self.roi_margin)
         if not 1.0 <= self.roi_context <= 3.0:
             raise ValueError(f"roi_context={self.roi_context!r}; allowed: [1.0, 3.0]")
-        if not 0.0 <= self.roi_margin <= 0.5:
-            raise ValueError(f"roi_margin={self.roi_margin!r}; allowed: [0, 0.5]")
         if not 0.0 <= self.pair_turn_deg <= 90.0:
             raise ValueError(
                 f"pair_turn_deg={self.pair_turn_deg!r}; allowed: [0, 90] degrees (0: no pairs)"

@@ -44,6 +44,7 @@ __all__ = [
     "PoseStageConfig",
     "allocentric_targets",
     "box_depth_prior_m",
+    "check_roi_geometry",
     "crop_boxes",
     "quat_multiply_t",
     "ray_quaternions",
@@ -87,7 +88,7 @@ class PoseStageConfig:
     render (:func:`roi_windows`) of each box's window, drawn natively at S x S pixels (the
     pipeline renders it; a finer sensor's crop), so small cues (a printed mark) keep the
     pixels the perception image lacks."""
-    roi_margin: float = 0.1
+    roi_margin: float = 0.15
     """With ``roi_size``: the render's window is ``1 + 2 roi_margin`` times the crop's side,
     so that training's jittered crops (``box_jitter`` <= ``roi_margin``) stay inside it."""
     slot_scores: bool = False
@@ -122,12 +123,7 @@ class PoseStageConfig:
             raise ValueError(f"allocentric={self.allocentric!r}; allowed: True or False")
         if not 1e-3 <= self.depth_variance <= 10.0:
             raise ValueError(f"depth_variance={self.depth_variance!r}; allowed: [1e-3, 10]")
-        if isinstance(self.roi_size, bool) or not isinstance(self.roi_size, int):
-            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
-        if self.roi_size != 0 and not 16 <= self.roi_size <= 512:
-            raise ValueError(f"roi_size={self.roi_size!r}; allowed: 0 or an integer in [16, 512]")
-        if not 0.0 <= self.roi_margin <= 0.5:
-            raise ValueError(f"roi_margin={self.roi_margin!r}; allowed: [0, 0.5]")
+        check_roi_geometry(self.roi_size, self.roi_margin)
         if not isinstance(self.slot_scores, bool):
             raise ValueError(f"slot_scores={self.slot_scores!r}; allowed: True or False")
 
@@ -300,6 +296,20 @@ def crop_boxes(
         images[image_index], grid, mode="bilinear", padding_mode="zeros", align_corners=False
     )
     return crops, side
+
+
+def check_roi_geometry(roi_size: object, roi_margin: object) -> None:
+    """ValueError naming the value unless ``roi_size`` is 0 or an int in [16, 512] and
+    ``roi_margin`` a number in [0, 0.5] (the region-of-interest settings of
+    :class:`PoseStageConfig` and of the dataset that feeds it)."""
+    if isinstance(roi_size, bool) or not isinstance(roi_size, int):
+        raise ValueError(f"roi_size={roi_size!r}; allowed: 0 or an integer in [16, 512]")
+    if roi_size != 0 and not 16 <= roi_size <= 512:
+        raise ValueError(f"roi_size={roi_size!r}; allowed: 0 or an integer in [16, 512]")
+    if isinstance(roi_margin, bool) or not isinstance(roi_margin, (int, float)):
+        raise ValueError(f"roi_margin={roi_margin!r}; allowed: a number in [0, 0.5]")
+    if not 0.0 <= roi_margin <= 0.5:
+        raise ValueError(f"roi_margin={roi_margin!r}; allowed: [0, 0.5]")
 
 
 def roi_windows(boxes_xyxy: torch.Tensor, context: float, margin: float) -> torch.Tensor:

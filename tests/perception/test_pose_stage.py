@@ -558,6 +558,11 @@ def test_roi_windows_and_boxes_geometry() -> None:
         PoseStageConfig(num_classes=2, roi_size=8)
     with pytest.raises(ValueError, match=r"roi_margin=0\.7"):
         PoseStageConfig(num_classes=2, roi_size=64, roi_margin=0.7)
+    from ambigrasp.envs.dataset import DatasetConfig
+
+    with pytest.raises(ValueError, match="roi_size=8"):
+        DatasetConfig(roi_size=8)
+    assert DatasetConfig().roi_margin == PoseStageConfig(num_classes=2).roi_margin == 0.15
     cfg = PoseStageConfig(num_classes=2, roi_size=64)
     assert PoseStageConfig.from_dict(cfg.to_dict()) == cfg
     old = cfg.to_dict()
@@ -591,7 +596,7 @@ def test_the_pose_stage_crops_roi_renders_when_it_asks_for_them() -> None:
     assert size == 64 and np.all(index == 0) and windows.shape == (len(dets), 4)
     from ambigrasp.perception.pose_stage import roi_windows
 
-    expected = roi_windows(torch.tensor(np.stack([d.box_xyxy for d in dets])), 1.25, 0.1)
+    expected = roi_windows(torch.tensor(np.stack([d.box_xyxy for d in dets])), 1.25, 0.15)
     np.testing.assert_allclose(windows, expected.numpy(), atol=1e-4)
     # The same network on crops of the image itself: close (only the resampling differs).
     plain = Estimator(
