@@ -8,9 +8,11 @@ overrides one, and every ``F`` env steps (and at the start and the end) the dete
 policy on ``E`` seeded episodes of a separate env (the same scenes at every point). Then every
 ``curve.json`` under ``OUT`` is gathered (:mod:`ambigrasp.policies.curves`) into ``--json``
 (``{"runs": [{"env", "algo", "perception", "action_frame", "seed", "steps", "success_rate"}]}``),
-``--csv`` (one row per point) and ``--png``. An arm whose ``OUT/<arm>/seeds.json`` exists is
-done and skipped, so an interrupted sweep continues where it stopped; ``--gather-only`` only
-gathers.
+``--csv`` (one row per point) and ``--png``. A seed whose run ended
+(``OUT/<arm>/seed_<S>/final_model.zip`` and, with ``--eval-episodes``, ``eval.json`` written)
+is done and skipped, so an interrupted sweep continues where it stopped and a later call adds
+seeds to an arm (``--set resume=true`` also resumes a seed's run from its last checkpoint);
+``--gather-only`` only gathers.
 
 The committed figures (``benchmarks/results/rl_curves.{json,csv}``, ``docs/rl_curves.png``)
 are to be produced by (one core per seed with ``--workers``)::
@@ -80,6 +82,18 @@ def arm_name(arm: dict[str, str]) -> str:
     return "__".join(
         (arm["env"].split("/")[-1], arm["perception"], arm["action_frame"], arm["algo"])
     )
+
+
+def finished_seeds(folder: Path, eval_episodes: int) -> set[int]:
+    """Seeds of the arm in ``folder`` whose run ended: ``seed_<S>/final_model.zip`` saved and,
+    with ``eval_episodes > 0``, its final evaluation ``eval.json`` written."""
+    done = set()
+    for path in folder.glob("seed_*/final_model.zip"):
+        suffix = path.parent.name.removeprefix("seed_")
+        evaluated = eval_episodes == 0 or (path.parent / "eval.json").is_file()
+        if suffix.lstrip("-").isdigit() and evaluated:
+            done.add(int(suffix))
+    return done
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -156,8 +170,10 @@ def main(argv: list[str] | None = None) -> int:
         if not args.gather_only:
             for arm in arms:
                 folder = out / arm_name(arm)
-                if (folder / "seeds.json").is_file():
-                    print(f"{folder}: done, skipped")
+                done = finished_seeds(folder, args.eval_episodes)
+                todo = [s for s in seeds if s not in done]
+                if not todo:
+                    print(f"{folder}: seeds {seeds} done, skipped")
                     continue
                 cfg = PolicyTrainConfig(
                     **arm,
@@ -171,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
                         **extra,
                     },
                 )
-                print(f"{arm_name(arm)}: seeds {seeds}, {cfg.total_timesteps} steps", flush=True)
-                train_seeds(cfg, seeds, workers=args.workers)
+                print(f"{arm_name(arm)}: seeds {todo}, {cfg.total_timesteps} steps", flush=True)
+                train_seeds(cfg, todo, workers=args.workers)
         paths = find_curves(out)
         payload = gather_curves(paths)
         episodes = sorted({json.loads(p.read_text())["eval_episodes"] for p in paths})

@@ -202,6 +202,19 @@ def test_the_rl_curves_script_trains_an_arm_and_gathers(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(files[0].read_text()) == payload
+    # A finished seed is skipped; a later call with more seeds trains only the new ones.
+    seed3 = tmp_path / "runs" / "Grasp-v0__oracle__world__ppo" / "seed_3" / "curve.json"
+    before = seed3.read_bytes(), seed3.stat().st_mtime_ns
+    r = subprocess.run(
+        [c if c != "3" else "3,4" for c in cmd], capture_output=True, text=True, timeout=300,
+        cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
+    assert "seeds [4], 64 steps" in r.stdout
+    assert (seed3.read_bytes(), seed3.stat().st_mtime_ns) == before
+    _check_curve_files(files[0], [3, 4], total=64, freq=64)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+    assert r.returncode == 0 and "seeds [3] done, skipped" in r.stdout, r.stdout[-2000:]
     bad = subprocess.run(
         [sys.executable, str(script), "--arms", "Grasp-v0:ppo", *common],
         capture_output=True, text=True, timeout=300, cwd=ROOT, env=env,
