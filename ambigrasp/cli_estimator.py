@@ -240,7 +240,14 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
             resolve_checkpoint(args.detector),
             net,
             args.export,
-            metrics={"pose_stage_val": last["val"], "pose_stage_train_config": cfg.__dict__},
+            metrics={
+                "pose_stage_val": last["val"],
+                "pose_stage_train_config": cfg.__dict__,
+                "pose_stage_data": {
+                    "train": _shard_summary(args.data),
+                    "val": _shard_summary(args.val),
+                },
+            },
             command=command,
         )
         result["exported"] = [str(p) for p in paths]
@@ -249,6 +256,21 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
     if args.json:
         write_json_atomic(args.json, result)
     return 0
+
+
+_SHARD_SUMMARY_KEYS = (
+    "split", "seed", "count", "first_index", "image_size", "max_objects", "ground_truth",
+    "pair_turn_deg", "roi_size", "roi_context", "roi_margin",
+)  # fmt: skip
+
+
+def _shard_summary(directory: str) -> dict[str, Any]:
+    """What a shard directory's ``meta.json`` says about its scenes (recorded in an export,
+    so that a checkpoint names the data it was trained and validated on)."""
+    from ambigrasp.perception.data import read_meta
+
+    meta = read_meta(directory)
+    return {"dir": str(directory), **{k: meta[k] for k in _SHARD_SUMMARY_KEYS if k in meta}}
 
 
 def add_train_pose_stage(sub: argparse._SubParsersAction) -> None:

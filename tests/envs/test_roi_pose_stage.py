@@ -141,3 +141,32 @@ def test_an_roi_estimator_calibrates_on_redrawn_scenes_and_perceives_in_the_envs
         assert obs["hypothesis_mask"].sum() == 3
     finally:
         env.close()
+
+
+def test_train_pose_stage_export_names_its_data(shards, tmp_path, capsys):
+    """`train-pose-stage --export` records what the train and val shards' meta say (split,
+    seed, count, window geometry), so a checkpoint names the scenes it learned from."""
+    import json
+
+    from ambigrasp.cli import main
+
+    stem = tmp_path / "export"
+    rc = main(
+        [
+            "train-pose-stage", "--data", str(shards / "train"), "--val", str(shards / "val"),
+            "--out", str(tmp_path / "run"), "--num-hypotheses", "1", "--steps", "2",
+            "--batch-size", "4", "--eval-interval", "2", "--checkpoint-interval", "2",
+            "--threads", "1", "--roi-size", str(ROI), "--roi-margin", "0.15",
+            "--export", str(stem), "--quiet",
+        ]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads(stem.with_suffix(".json").read_text())["metrics"]["pose_stage_data"]
+    assert data["train"] == {
+        "dir": str(shards / "train"), "split": "train", "seed": 0, "count": 6,
+        "first_index": 0, "image_size": 128, "max_objects": 3, "ground_truth": False,
+        "roi_size": ROI, "roi_context": 1.25, "roi_margin": 0.15,
+    }  # fmt: skip
+    assert (data["val"]["split"], data["val"]["count"], data["val"]["ground_truth"]) == (
+        "val", 4, True,
+    )  # fmt: skip
