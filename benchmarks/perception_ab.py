@@ -8,6 +8,9 @@ Usage (the baseline here: the multi shipped before the pose stage, from git hist
     git show ec29c7c:assets/checkpoints/multi.safetensors > /tmp/old/multi.safetensors
     git show ec29c7c:assets/checkpoints/multi.json > /tmp/old/multi.json
     MUJOCO_GL=egl python benchmarks/perception_ab.py /tmp/old/multi [--json PATH]
+
+A region-of-interest checkpoint (``roi_size`` > 0) is timed with its window renders, as the
+envs run it; ``baseline_over_shipped_frame`` is the median per-round ratio of the frames.
 """
 
 from __future__ import annotations
@@ -53,8 +56,13 @@ def main(argv: list[str]) -> int:
         for name, est in ests.items():
             image = env.renderer.rgb(env.scene.data)
             perceiver = perceivers[name]
+            # A region-of-interest checkpoint renders its windows as the envs do.
+            roi = perceiver.roi_renderer if est.roi_size else None
             samples.setdefault(f"{name}_detect_ms", []).append(
-                median_ms(lambda est=est, image=image: est.detect(image, K), 60)
+                median_ms(
+                    lambda est=est, image=image, roi=roi: est.detect(image, K, roi_renderer=roi),
+                    60,
+                )
             )
             samples.setdefault(f"{name}_frame_ms", []).append(
                 median_ms(
@@ -63,6 +71,10 @@ def main(argv: list[str]) -> int:
                 )
             )
     result: dict[str, object] = {k: float(np.median(v)) for k, v in samples.items()}
+    # Same process, same frames, interleaved: the ratio holds on a machine of any speed.
+    result["baseline_over_shipped_frame"] = float(
+        np.median(np.divide(samples["baseline_frame_ms"], samples["shipped_frame_ms"]))
+    )
     with open("/proc/cpuinfo") as fh:
         result["cpu"] = next(x for x in fh if x.startswith("model name")).split(":")[1].strip()
     print(json.dumps(result, indent=1))
