@@ -9,6 +9,12 @@ the detection is batched: a perceiver with a detection client attached
 :class:`DetectionService` over a connection and waits; the service runs the networks once on
 all the images that wait and answers each; the rest of perception goes on in the env.
 
+A pose stage that crops region-of-interest renders (``roi_size`` > 0) needs each window drawn
+from the env's scene, which the service does not have: for such an estimator the service
+batches the detector only and answers each env with its image's
+:class:`~ambigrasp.perception.inference.Candidates`; the client draws their windows and runs
+the pose stage in the env (:meth:`~ambigrasp.perception.inference.Estimator.roi_hypotheses`).
+
 This module knows connections (``send``/``recv`` of picklable objects) and nothing of vector
 envs; ``ambigrasp.policies.vec_perception`` drives Stable-Baselines3 vector envs with it
 (``BatchedDummyVecEnv``: one process; ``BatchedSubprocVecEnv``: the service in the main
@@ -23,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
@@ -32,7 +38,7 @@ from ambigrasp.envs.estimator_perception import EstimatorPerceiver
 
 if TYPE_CHECKING:
     from ambigrasp.perception.config import EstimatorConfig
-    from ambigrasp.perception.inference import Estimator, RawDetection
+    from ambigrasp.perception.inference import Candidates, Estimator, RawDetection
 
 __all__ = [
     "Connection",
@@ -130,6 +136,11 @@ def detector_spec(perceiver: EstimatorPerceiver) -> DetectorSpec:
     )
 
 
+FinishFn = Callable[["Candidates", np.ndarray], "list[RawDetection]"]
+"""Completes one image's candidates with their hypotheses in the env (a region-of-interest
+pose stage: :meth:`~.EstimatorPerceiver.roi_hypotheses`)."""
+
+
 class DetectionClient:
     """A perceiver's detection through a :class:`DetectionService` at the other end of
     ``conn``: :meth:`__call__` sends the image and waits for the service's answer.
@@ -137,17 +148,31 @@ class DetectionClient:
     Args:
         conn: the env's end of the connection to the service.
         spec: the perceiver's :func:`detector_spec` (the service checks it).
+        finish: for an estimator whose pose stage crops region-of-interest renders, what
+            turns the service's candidates into detections in the env (required then).
     """
 
-    def __init__(self, conn: Connection, spec: DetectorSpec):
+    def __init__(self, conn: Connection, spec: DetectorSpec, finish: FinishFn | None = None):
         self.conn = conn
         self.spec = spec
+        self.finish = finish
 
     def __call__(self, image: np.ndarray, K: np.ndarray) -> list[RawDetection]:
-        self.conn.send(DetectionRequest(self.spec, np.asarray(image), np.asarray(K, np.float64)))
+        from ambigrasp.perception.inference import Candidates
+
+        K = np.asarray(K, np.float64)
+        self.conn.send(DetectionRequest(self.spec, np.asarray(image), K))
         reply = self.conn.recv()
         if isinstance(reply, DetectionFailed):
             raise reply.error
+        if isinstance(reply, Candidates):
+            if self.finish is None:
+                raise ValueError(
+                    "the service answered with candidates (a region-of-interest pose stage) "
+                    "but this client has no finish; allowed: DetectionClient(conn, spec, "
+                    "finish=perceiver.roi_hypotheses), as attach_detection_client makes it"
+                )
+            return self.finish(reply, K)
         return list(reply)
 
 
@@ -164,7 +189,8 @@ def attach_detection_client(env: Any, conn: Connection) -> bool:
     perceiver = env_perceiver(env)
     if perceiver is None:
         return False
-    perceiver.attach_detection(DetectionClient(conn, detector_spec(perceiver)))
+    finish = perceiver.roi_hypotheses if perceiver.detector.roi_size else None
+    perceiver.attach_detection(DetectionClient(conn, detector_spec(perceiver), finish))
     return True
 
 
@@ -214,11 +240,13 @@ class DetectionService:
 
     def serve(
         self, requests: Sequence[DetectionRequest]
-    ) -> list[list[RawDetection] | DetectionFailed]:
+    ) -> list[list[RawDetection] | Candidates | DetectionFailed]:
         """The most confident detection of each request's image (a list, empty if nothing
-        was detected; ``EstimatorPerceiver.detect``'s answer), or :class:`DetectionFailed`
-        for the requests whose detector could not be built; one forward pass per detector."""
-        out: list[list[RawDetection] | DetectionFailed] = [[] for _ in requests]
+        was detected; ``EstimatorPerceiver.detect``'s answer) -- for a region-of-interest
+        pose stage its :class:`~ambigrasp.perception.inference.Candidates`, which the client
+        completes in the env -- or :class:`DetectionFailed` for the requests whose detector
+        could not be built; one forward pass per detector."""
+        out: list[list[RawDetection] | Candidates | DetectionFailed] = [[] for _ in requests]
         groups: dict[str, list[int]] = {}
         for i, r in enumerate(requests):
             groups.setdefault(r.spec.key, []).append(i)
@@ -228,7 +256,11 @@ class DetectionService:
                 det = self.detector(spec)
                 images = np.stack([requests[i].image for i in idx])
                 Ks = np.stack([requests[i].K for i in idx])
-                found = det.detect(images, Ks, per_image=1)
+                found: list[list[RawDetection] | Candidates] = []
+                if det.roi_size:
+                    found.extend(det.detect_candidates(images, per_image=1))
+                else:
+                    found.extend(det.detect(images, Ks, per_image=1))
             except Exception as exc:  # answered to every waiting env, which raises it
                 for i in idx:
                     out[i] = DetectionFailed(exc)

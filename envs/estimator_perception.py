@@ -33,7 +33,7 @@ from ambigrasp.perception.verify import ContourVerifier
 if TYPE_CHECKING:
     from ambigrasp.envs.base import PerceivedObjectEnv
     from ambigrasp.envs.perception_modes import PerceptionConfig
-    from ambigrasp.perception.inference import Estimator, RawDetection
+    from ambigrasp.perception.inference import Candidates, Estimator, RawDetection
 
 DEFAULT_MIN_SCORE = 0.1
 """Lowest detection confidence the env's perception accepts for its single target."""
@@ -309,21 +309,21 @@ class EstimatorPerceiver:
         zeros)."""
         return self.env.renderer.rgb_windows(self.env.scene.data, windows, size)
 
+    def roi_hypotheses(self, cand: Candidates, K: np.ndarray) -> list[RawDetection]:
+        """One image's candidates (from a detection service's batch of the detector) with
+        their hypotheses from renders of this env's scene
+        (:meth:`~ambigrasp.perception.inference.Estimator.roi_hypotheses`)."""
+        return self._detector.roi_hypotheses(cand, K, self.roi_renderer)
+
     def attach_detection(self, detect: DetectFn | None) -> None:
         """Detect through ``detect`` (e.g. a client of a service that batches the networks'
         forward pass across vectorised envs) instead of this perceiver's own networks; None
         goes back to them. ``detect`` must give what :meth:`detect` gives locally: the same
         networks and :attr:`detector` config (:mod:`~ambigrasp.envs.batched_perception`
-        checks both)."""
+        checks both). For a pose stage that crops region-of-interest renders, ``detect``
+        completes the service's candidates with :meth:`roi_hypotheses` in this env."""
         if detect is not None and not callable(detect):
             raise ValueError(f"detect must be callable or None, got {detect!r}")
-        if detect is not None and self._detector.roi_size:
-            raise ValueError(
-                f"this estimator's pose stage crops region-of-interest renders of the env's "
-                f"scene (roi_size={self._detector.roi_size}), which a detection service in "
-                "another process cannot draw; allowed: detect=None (each env detects with its "
-                "own networks, as in SB3's DummyVecEnv / SubprocVecEnv)"
-            )
         self._detect_fn = detect
 
     def _mode_scorer(self, image: np.ndarray, cam: CameraPose, name: str) -> ModeScorer | None:

@@ -348,21 +348,7 @@ class Estimator:
         batch, _ = self._check_images(images)
         model, cfg, dev = self.model, self.config, self.device
         with torch.inference_mode(), fixed_threads(self.num_threads):
-            x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev))
-            feats = model.head_features(in_memory_format_of(model, x))
-            det = [
-                pred(f).permute(0, 2, 3, 1).reshape(x.shape[0], -1, model.num_det)
-                for f, pred in zip(feats, model.det_predictors, strict=True)
-            ]
-            # Decoding runs on the CPU (the .cpu() calls are no-ops there): the dense outputs
-            # are small, and NMS over a few candidates gains nothing on a GPU.
-            d = torch.cat(det, dim=1).cpu()
-            c1 = cfg.num_classes + 1
-            cand = select_candidates(
-                d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], self._anchors, cfg
-            )
-            if per_image is not None:
-                cand = _first_per_image(cand, per_image)
+            x, feats, cand = self._candidates(batch, per_image)
             if self.pose_stage is not None:
                 quats, depths = self._pose_stage_hypotheses(
                     x, cand, self._intrinsics(K, len(x)), roi_renderer
@@ -377,6 +363,90 @@ class Estimator:
                     depth_enc * cfg.depth_variance
                 )
         return _to_detections(cand, quats, depths, batch.shape[0])
+
+    def _candidates(
+        self, batch: np.ndarray, per_image: int | None
+    ) -> tuple[torch.Tensor, list[torch.Tensor], Candidates]:
+        """The preprocessed images, the detector's head features and the decoded candidates
+        (thresholded, NMS, ``per_image`` most confident per image) of a checked batch; called
+        under inference mode with the estimator's threads."""
+        model, cfg, dev = self.model, self.config, self.device
+        x = preprocess(torch.from_numpy(np.ascontiguousarray(batch)).to(dev))
+        feats = model.head_features(in_memory_format_of(model, x))
+        det = [
+            pred(f).permute(0, 2, 3, 1).reshape(x.shape[0], -1, model.num_det)
+            for f, pred in zip(feats, model.det_predictors, strict=True)
+        ]
+        # Decoding runs on the CPU (the .cpu() calls are no-ops there): the dense outputs
+        # are small, and NMS over a few candidates gains nothing on a GPU.
+        d = torch.cat(det, dim=1).cpu()
+        c1 = cfg.num_classes + 1
+        cand = select_candidates(
+            d[..., :c1], d[..., c1 : c1 + 4], d[..., c1 + 4 : c1 + 6], self._anchors, cfg
+        )
+        if per_image is not None:
+            cand = _first_per_image(cand, per_image)
+        return x, feats, cand
+
+    def detect_candidates(
+        self, images: np.ndarray, per_image: int | None = None
+    ) -> list[Candidates]:
+        """The first half of :meth:`detect` for a pose stage that crops region-of-interest
+        renders (:attr:`roi_size` > 0): each image's decoded detections, before their pose
+        hypotheses, which :meth:`roi_hypotheses` computes where the image's scene can be
+        rendered. A batched detection service runs the detector for many envs' images with it
+        (:mod:`ambigrasp.envs.batched_perception`).
+
+        Returns:
+            Per image, its :class:`Candidates` (``image_index`` all 0: each its own batch).
+
+        Raises:
+            ValueError: this estimator's hypotheses do not come from region-of-interest
+                renders (:meth:`detect` computes them in one go).
+        """
+        if not self.roi_size:
+            raise ValueError(
+                "detect_candidates() is the detector half of a region-of-interest pose stage "
+                f"(roi_size > 0); this estimator has roi_size={self.roi_size}; allowed: "
+                "detect() for estimators without one"
+            )
+        batch, _ = self._check_images(images)
+        with torch.inference_mode(), fixed_threads(self.num_threads):
+            _, _, cand = self._candidates(batch, per_image)
+        out = []
+        for i in range(batch.shape[0]):
+            keep = cand.image_index == i
+            fields = [f[keep] for f in cand]
+            fields[0] = torch.zeros_like(fields[0])
+            out.append(Candidates(*fields))
+        return out
+
+    def roi_hypotheses(
+        self, cand: Candidates, K: np.ndarray, roi_renderer: RoiRenderer
+    ) -> list[RawDetection]:
+        """The second half of :meth:`detect` for a region-of-interest pose stage: the M pose
+        hypotheses of one image's candidates (:meth:`detect_candidates`), from renders of
+        their windows by ``roi_renderer``; what :meth:`detect` gives for that image, up to the
+        rounding of the detector's batch."""
+        if not self.roi_size:
+            raise ValueError(
+                f"roi_hypotheses() needs a region-of-interest pose stage (roi_size > 0); this "
+                f"estimator has roi_size={self.roi_size}; allowed: detect()"
+            )
+        if not isinstance(cand, Candidates) or (
+            cand.image_index.numel() and int(cand.image_index.max()) != 0
+        ):
+            raise ValueError(
+                f"cand must be one image's Candidates (image_index all 0), got {type(cand).__name__}"
+            )
+        s = self.pose_stage.config.roi_size if self.pose_stage is not None else 0
+        with torch.inference_mode(), fixed_threads(self.num_threads):
+            # The window crops replace the image's: it gives only the device and dtype.
+            probe = torch.zeros(1, 3, s, s, device=self.device)
+            quats, depths = self._pose_stage_hypotheses(
+                probe, cand, self._intrinsics(K, 1), roi_renderer
+            )
+        return _to_detections(cand, quats, depths, 1)[0]
 
     @staticmethod
     def _intrinsics(K: np.ndarray | None, b: int) -> torch.Tensor:

@@ -89,19 +89,15 @@ def test_train_pose_stage_on_roi_shards_and_its_checks(shards, tmp_path):
         )  # fmt: skip
 
 
-def test_an_roi_estimator_calibrates_on_redrawn_scenes_and_perceives_in_the_envs(
-    shards, tmp_path, monkeypatch
-):
-    import gymnasium as gym
-
-    import ambigrasp  # noqa: F401  (registers the ids)
+@pytest.fixture(scope="module")
+def roi_export(shards, tmp_path_factory):
+    """The shipped detector with a 3-hypothesis pose stage trained one step on the windows."""
     from ambigrasp.envs.estimator_perception import shipped_checkpoint
-    from ambigrasp.envs.estimator_training import calibrate_checkpoint
-    from ambigrasp.envs.rendering import SceneRenderer
-    from ambigrasp.perception.checkpoint import export_with_pose_stage, load_estimator
+    from ambigrasp.perception.checkpoint import export_with_pose_stage
 
+    root = tmp_path_factory.mktemp("roi_export")
     net, _ = train_pose_stage(
-        shards / "train", shards / "val", tmp_path / "run",
+        shards / "train", shards / "val", root / "run",
         PoseStageTrainConfig(
             num_hypotheses=3, steps=1, batch_size=4, val_objects=4, eval_interval=1,
             checkpoint_interval=1, device="cpu", roi_size=ROI, roi_margin=0.15,
@@ -110,8 +106,22 @@ def test_an_roi_estimator_calibrates_on_redrawn_scenes_and_perceives_in_the_envs
     )  # fmt: skip
     detector = shipped_checkpoint("multi")
     assert detector is not None
-    export_with_pose_stage(detector, net, tmp_path / "roi", {}, "test")
-    est = load_estimator(tmp_path / "roi")
+    export_with_pose_stage(detector, net, root / "roi", {}, "test")
+    return root / "roi"
+
+
+def test_an_roi_estimator_calibrates_on_redrawn_scenes_and_perceives_in_the_envs(
+    shards, roi_export, tmp_path, monkeypatch
+):
+    import gymnasium as gym
+
+    import ambigrasp  # noqa: F401  (registers the ids)
+    from ambigrasp.envs.estimator_training import calibrate_checkpoint
+    from ambigrasp.envs.rendering import SceneRenderer
+    from ambigrasp.perception.checkpoint import load_estimator
+
+    export = roi_export
+    est = load_estimator(export)
     assert est.roi_size == ROI
     calls: list[int] = []
     original = SceneRenderer.rgb_windows
@@ -131,16 +141,98 @@ def test_an_roi_estimator_calibrates_on_redrawn_scenes_and_perceives_in_the_envs
     assert len(again) == 4
     with pytest.raises(RuntimeError, match="index a sample first"):
         again.roi_renderer(np.zeros(1, np.int64), np.zeros((1, 4)), ROI)
-    figures = calibrate_checkpoint(tmp_path / "roi", ShardDataset(shards / "val"), 4)
+    figures = calibrate_checkpoint(export, ShardDataset(shards / "val"), 4)
     assert "ambiguity_threshold" in figures and sum(calls) > 0
     calls.clear()
-    env = gym.make("ambigrasp/Grasp-v0", perception="multi", checkpoint=str(tmp_path / "roi"))
+    env = gym.make("ambigrasp/Grasp-v0", perception="multi", checkpoint=str(export))
     try:
         obs, _ = env.reset(seed=0)
         assert calls == [1]  # one window: the most confident detection's
         assert obs["hypothesis_mask"].sum() == 3
     finally:
         env.close()
+
+
+def test_a_detection_service_batches_an_roi_estimators_detector_and_the_env_its_windows(
+    roi_export,
+):
+    """For a pose stage that crops region-of-interest renders, the batched detection service
+    runs the detector for all envs' images and answers each with its candidates; the client
+    draws the windows of its own env's scene: the same detections as the env alone."""
+    import gymnasium as gym
+
+    import ambigrasp  # noqa: F401  (registers the ids)
+    from ambigrasp.envs.batched_perception import (
+        DetectionClient,
+        DetectionRequest,
+        DetectionService,
+        attach_detection_client,
+        detector_spec,
+        env_perceiver,
+    )
+    from ambigrasp.perception.inference import Candidates, Estimator
+
+    envs = [
+        gym.make("ambigrasp/Grasp-v0", perception="multi", checkpoint=str(roi_export))
+        for _ in range(2)
+    ]
+    try:
+        requests, local, perceivers = [], [], []
+        for i, env in enumerate(envs):
+            env.reset(seed=20 + i)
+            p = env_perceiver(env)
+            assert p is not None and p.detector.roi_size == ROI
+            u = env.unwrapped
+            perceivers.append(p)
+            requests.append(DetectionRequest(detector_spec(p), u.last_image, u.renderer.K))
+            local.append(p.detect(u.last_image, u.renderer.K))
+        service = DetectionService()
+        answers = service.serve(requests)
+        assert service.batches == 1 and service.images == 2
+        for ans, want, p, r in zip(answers, local, perceivers, requests, strict=True):
+            assert isinstance(ans, Candidates) and ans.class_id.numel() == len(want) == 1
+            got = p.roi_hypotheses(ans, r.K)
+            assert len(got) == 1 and got[0].class_id == want[0].class_id
+            np.testing.assert_allclose(got[0].box_xyxy, want[0].box_xyxy, atol=1e-3)
+            dots = np.abs(np.sum(got[0].quaternions * want[0].quaternions, axis=-1))
+            np.testing.assert_allclose(dots, 1.0, atol=1e-5)
+            np.testing.assert_allclose(got[0].depths_m, want[0].depths_m, rtol=1e-5)
+
+        class Loopback:
+            def __init__(self) -> None:
+                self.service, self.answers, self.sent = DetectionService(), [], 0
+
+            def send(self, obj: object) -> None:
+                self.sent += 1
+                self.answers.append(self.service.serve([obj])[0])
+
+            def recv(self) -> object:
+                return self.answers.pop(0)
+
+        # Attached, the env's own step goes through the service and draws its window.
+        env = envs[0]
+        link = Loopback()
+        assert attach_detection_client(env, link)
+        try:
+            served = perceivers[0].detect(requests[0].image, requests[0].K)
+        finally:
+            perceivers[0].attach_detection(None)
+        assert link.sent == 1 and len(served) == 1
+        np.testing.assert_allclose(served[0].quaternions, local[0][0].quaternions, atol=1e-5)
+        # A client without the env's finishing step says what it lacks.
+        bare = DetectionClient(Loopback(), requests[0].spec)
+        with pytest.raises(ValueError, match="no finish"):
+            bare(requests[0].image, requests[0].K)
+        # Estimators without windows keep the one-go detect().
+        plain = Estimator(perceivers[0].detector.model, perceivers[0].detector.config)
+        assert plain.roi_size == 0
+        with pytest.raises(ValueError, match="roi_size=0"):
+            plain.detect_candidates(requests[0].image)
+        with pytest.raises(ValueError, match="roi_size=0"):
+            plain.roi_hypotheses(answers[0], requests[0].K, perceivers[0].roi_renderer)
+    finally:
+        for e in envs:
+            e.close()
 
 
 def test_train_pose_stage_export_names_its_data(shards, tmp_path, capsys):
