@@ -848,7 +848,9 @@ def train_seeds(
     ``cfg``: same demonstrations and evaluation episodes, whichever executor trains it.
     With ``cfg.eval_freq > 0`` the seeds' learning curves are gathered into
     ``<out>/rl_curves.{json,csv,png}`` (:func:`write_seed_curves`; listed in the summary's
-    ``curves``). Returns the per-seed results (in the order of ``seeds``) and the summary.
+    ``curves``). The summary and curves also keep the seeds an earlier call with the same
+    settings left in ``<out>`` (a sweep adding seeds to a finished arm). Returns the per-seed
+    results of this call (in the order of ``seeds``) and the summary.
     """
     from ambigrasp.fileio import write_json_atomic
     from ambigrasp.policies.sweep import run_cells
@@ -885,13 +887,65 @@ def train_seeds(
         unit="seed",
         label=lambda s: f"seed {s}",
     )
-    summary = seeds_summary(resolved, seeds, results)
+    # Seeds of an earlier call into the same folder, with the same settings, stay in the
+    # summary (a sweep that adds seeds to a finished arm trains only the new ones).
+    earlier = _earlier_seed_runs(Path(cfg.out), resolved, exclude=seeds)
+    every = sorted([*zip(seeds, results, strict=True), *earlier], key=lambda sr: sr[0])
+    summary = seeds_summary(resolved, [s for s, _ in every], [r for _, r in every])
     if cfg.eval_freq > 0:
-        summary["curves"] = [str(p) for p in write_seed_curves(cfg, results)]
+        summary["curves"] = [str(p) for p in write_seed_curves(cfg, [r for _, r in every])]
     write_json_atomic(Path(cfg.out) / SEEDS_SUMMARY_NAME, summary)
     if cfg.json:
         write_json_atomic(cfg.json, summary)
     return results, summary
+
+
+def _summary_config(cfg: PolicyTrainConfig) -> dict[str, Any]:
+    """The settings two calls of :func:`train_seeds` must share to be one sweep (not the
+    seed, and not how the call reports: progress bars, its ``--json``)."""
+    skip = {"seed", "progress", "json"}
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
+
+
+def _earlier_seed_runs(
+    out: Path, resolved: PolicyTrainConfig, exclude: Sequence[int]
+) -> list[tuple[int, TrainResult]]:
+    """The finished runs listed in ``out``'s seeds summary for seeds not in ``exclude``, if
+    that summary was written with the same settings (else none: another sweep's runs)."""
+    path = out / SEEDS_SUMMARY_NAME
+    if not path.is_file():
+        return []
+    try:
+        doc = json.loads(path.read_text())
+        config = {k: v for k, v in doc["config"].items() if k not in ("progress", "json")}
+        runs = doc["runs"]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []
+    try:
+        same = json.loads(json.dumps(_summary_config(resolved))) == config
+    except TypeError:  # a setting JSON does not hold as it is: compare nothing, merge nothing
+        same = False
+    if not same:
+        return []
+    earlier = []
+    for run in runs:
+        seed = run.get("seed")
+        if seed in exclude or not Path(run.get("model_path", "")).is_file():
+            continue
+        earlier.append(
+            (
+                int(seed),
+                TrainResult(
+                    run_dir=Path(run["run_dir"]),
+                    model_path=Path(run["model_path"]),
+                    timesteps=int(run["timesteps"]),
+                    resumed_from=None,
+                    train_seconds=float(run["train_seconds"]),
+                    evaluation=run.get("evaluation"),
+                ),
+            )
+        )
+    return earlier
 
 
 CURVES_NAME = "rl_curves.json"

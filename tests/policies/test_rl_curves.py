@@ -213,6 +213,14 @@ def test_the_rl_curves_script_trains_an_arm_and_gathers(tmp_path):
     assert "seeds [4], 64 steps" in r.stdout
     assert (seed3.read_bytes(), seed3.stat().st_mtime_ns) == before
     _check_curve_files(files[0], [3, 4], total=64, freq=64)
+    # The arm's summary and curves keep the earlier call's seed beside the new one.
+    arm = tmp_path / "runs" / "Grasp-v0__oracle__world__ppo"
+    summary = json.loads((arm / "seeds.json").read_text())
+    assert summary["seeds"] == [3, 4] and [r["seed"] for r in summary["runs"]] == [3, 4]
+    assert sorted(r["seed"] for r in json.loads((arm / "rl_curves.json").read_text())["runs"]) == [
+        3,
+        4,
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
     assert r.returncode == 0 and "seeds [3] done, skipped" in r.stdout, r.stdout[-2000:]
     bad = subprocess.run(
@@ -220,3 +228,36 @@ def test_the_rl_curves_script_trains_an_arm_and_gathers(tmp_path):
         capture_output=True, text=True, timeout=300, cwd=ROOT, env=env,
     )  # fmt: skip
     assert bad.returncode == 2 and "an arm is ENV:ALGO:PERCEPTION:FRAME" in bad.stderr
+
+
+def test_earlier_seeds_join_the_summary_only_with_the_same_settings(tmp_path):
+    """The seeds a previous train_seeds call left in the folder are kept when its settings
+    match (how it reported aside), and left out when another sweep wrote them or their model
+    is gone."""
+    import dataclasses
+
+    from ambigrasp.policies.train import _earlier_seed_runs, _summary_config
+
+    cfg = PolicyTrainConfig(out=str(tmp_path), total_timesteps=64, **TINY)
+    model = tmp_path / "seed_1" / "final_model.zip"
+    model.parent.mkdir()
+    model.write_bytes(b"zip")
+    run = {
+        "seed": 1, "run_dir": str(model.parent), "model_path": str(model), "timesteps": 64,
+        "train_seconds": 1.5, "evaluation": None,
+    }  # fmt: skip
+    gone = {**run, "seed": 2, "model_path": str(tmp_path / "seed_2" / "final_model.zip")}
+
+    def write(config: dict) -> None:
+        doc = {"config": {**config, "progress": True, "json": None}, "runs": [run, gone]}
+        (tmp_path / "seeds.json").write_text(json.dumps(doc))
+
+    assert _earlier_seed_runs(tmp_path, cfg, exclude=[0]) == []  # no summary yet
+    write(_summary_config(cfg))
+    (earlier,) = _earlier_seed_runs(tmp_path, cfg, exclude=[0])
+    assert earlier[0] == 1 and earlier[1].model_path == model and earlier[1].timesteps == 64
+    assert _earlier_seed_runs(tmp_path, cfg, exclude=[1]) == []  # retrained in this call
+    other = dataclasses.replace(cfg, total_timesteps=128)
+    assert _earlier_seed_runs(tmp_path, other, exclude=[0]) == []
+    (tmp_path / "seeds.json").write_text("{not json")
+    assert _earlier_seed_runs(tmp_path, cfg, exclude=[0]) == []
