@@ -226,7 +226,8 @@ def calibrate(
     figures that set it (recorded in the checkpoint's metrics).
 
     - ``ambiguity_threshold``: the sigma_2 threshold of best balanced accuracy
-      (:func:`calibrate_threshold`); kept for M = 1, which cannot express ambiguity.
+      (:func:`calibrate_threshold`); kept for M = 1, which cannot express ambiguity (its
+      balanced accuracy is then recorded as ``None``: JSON has no NaN).
     - ``cluster_unambiguous``: set when more than :data:`SPLIT_LIMIT` of the sets the
       threshold calls unambiguous still fall into several mean-shift modes, i.e. when the
       paper's assumption that such sets collapse (so that their geodesic median is the pose)
@@ -237,10 +238,11 @@ def calibrate(
     """
     cfg = estimator.config
     sigma2, labels, modes = ambiguity_statistics(estimator, data, limit)
+    bal_acc: float | None
     if len(sigma2) and estimator.num_hypotheses > 1:
         threshold, bal_acc = calibrate_threshold(sigma2, labels)
     else:
-        threshold, bal_acc = cfg.analysis.ambiguity_threshold, float("nan")
+        threshold, bal_acc = cfg.analysis.ambiguity_threshold, None
     called_unambiguous = sigma2 <= threshold
     split = float(np.mean(modes[called_unambiguous] > 1)) if called_unambiguous.any() else 0.0
     cluster = bool(estimator.num_hypotheses > 1 and split > SPLIT_LIMIT)

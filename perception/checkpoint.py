@@ -18,6 +18,7 @@ Two formats:
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import shutil
@@ -126,6 +127,23 @@ def read_safetensors(path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
         raise ValueError(f"{path} could not be read as safetensors: {exc}") from exc
 
 
+def _finite_or_null(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN: a figure that was not computed) as ``None``."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite_or_null(v) for v in value]
+    return value
+
+
+def _metadata_bytes(doc: Mapping[str, Any]) -> bytes:
+    """A checkpoint's JSON, standard JSON (NaN and Infinity are Python's extension, which other
+    readers refuse: a figure that was not computed is written ``null``)."""
+    return json.dumps(_finite_or_null(doc), indent=2, sort_keys=True, allow_nan=False).encode()
+
+
 def _stem(path: str | os.PathLike[str]) -> Path:
     p = Path(path)
     if p.suffix in (".safetensors", ".json"):
@@ -180,7 +198,7 @@ def save_estimator(
         "command": command if command is not None else shlex.join(sys.argv),
         "metrics": dict(metrics) if metrics is not None else {},
     }
-    atomic_write_bytes(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    atomic_write_bytes(meta, _metadata_bytes(doc))
     return weights, meta
 
 
@@ -306,7 +324,7 @@ def export_with_pose_stage(
     doc["command"] = command if command is not None else shlex.join(sys.argv)
     doc["metrics"] = dict(metrics) if metrics is not None else {}
     _atomic_save_tensors(weights, tensors)
-    atomic_write_bytes(meta, json.dumps(doc, indent=2, sort_keys=True).encode())
+    atomic_write_bytes(meta, _metadata_bytes(doc))
     return weights, meta
 
 

@@ -439,12 +439,10 @@ class Estimator:
             raise ValueError(
                 f"cand must be one image's Candidates (image_index all 0), got {type(cand).__name__}"
             )
-        s = self.pose_stage.config.roi_size if self.pose_stage is not None else 0
         with torch.inference_mode(), fixed_threads(self.num_threads):
-            # The window crops replace the image's: it gives only the device and dtype.
-            probe = torch.zeros(1, 3, s, s, device=self.device)
+            # The window renders replace the image: the pose stage needs no image tensor.
             quats, depths = self._pose_stage_hypotheses(
-                probe, cand, self._intrinsics(K, 1), roi_renderer
+                None, cand, self._intrinsics(K, 1), roi_renderer
             )
         return _to_detections(cand, quats, depths, 1)[0]
 
@@ -507,27 +505,36 @@ class Estimator:
 
     def _pose_stage_hypotheses(
         self,
-        x: torch.Tensor,
+        x: torch.Tensor | None,
         cand: Candidates,
         K: torch.Tensor,
         roi_renderer: RoiRenderer | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Camera-frame ``(K, M, 4)`` hypotheses and ``(K, M)`` depths (m) of the candidates
-        from the crop pose stage: crops and the network on ``x``'s device, the rest (CPU
-        candidates and ``K``) on the CPU."""
+        from the crop pose stage: crops and the network on ``x``'s device (this estimator's
+        for a region-of-interest stage, which crops window renders and takes ``x=None``), the
+        rest (CPU candidates and ``K``) on the CPU."""
         stage = self.pose_stage
         assert stage is not None
         pc = stage.config
-        dev = x.device
-        if pc.roi_size and cand.box_xyxy.shape[0]:
+        if x is None and not pc.roi_size:
+            raise ValueError(
+                "x=None is for a region-of-interest pose stage (roi_size > 0); this one crops "
+                "the preprocessed images: allowed: a (B, 3, H, W) tensor"
+            )
+        dev = self.device if x is None else x.device
+        m = pc.num_hypotheses
+        if pc.roi_size:
+            if cand.box_xyxy.shape[0] == 0:
+                return torch.zeros(0, m, 4), torch.zeros(0, m)
             crops, side = self._roi_crops(cand, roi_renderer, dev)
         else:
+            assert x is not None
             crops, side = crop_boxes(
                 x, cand.image_index.to(dev), cand.box_xyxy.to(dev), pc.crop_size, pc.context
             )
-        if crops.shape[0] == 0:
-            m = pc.num_hypotheses
-            return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)
+            if crops.shape[0] == 0:
+                return torch.zeros(0, m, 4, dtype=x.dtype), torch.zeros(0, m, dtype=x.dtype)
         crops = in_memory_format_of(stage, crops)
         q_allo, d_enc, logits = stage(crops, cand.class_id.to(dev), with_scores=True)
         q_allo, d_enc, side = q_allo.cpu(), d_enc.cpu(), side.cpu()
@@ -536,7 +543,7 @@ class Estimator:
             q_allo, d_enc = resample_slots(q_allo, d_enc, logits.cpu())
         k = K[cand.image_index]
         quats = to_camera(k, cand.center_px, q_allo, pc.allocentric)
-        prior = box_depth_prior_m(k[:, 0, 0].to(x.dtype), side, pc.size_reference_m)
+        prior = box_depth_prior_m(k[:, 0, 0].to(side.dtype), side, pc.size_reference_m)
         return quats, prior[:, None] * torch.exp(d_enc * pc.depth_variance)
 
     def analyze(

@@ -15,6 +15,11 @@ from ambigrasp.perception.model import DEFAULT_POSE_HIDDEN
 from ambigrasp.policies.scripted import ScriptedGraspPolicy
 
 
+def _reject_constant(name: str) -> float:
+    # NaN / Infinity are Python's extension, not JSON: other readers (jq, browsers) refuse them.
+    raise ValueError(f"{name} in a shipped checkpoint's JSON; allowed: standard JSON (null)")
+
+
 @pytest.mark.parametrize(("kind", "m"), [("single", 1), ("multi", 30)])
 def test_shipped_checkpoint_loads(kind, m):
     stem = shipped_checkpoint(kind)
@@ -23,7 +28,7 @@ def test_shipped_checkpoint_loads(kind, m):
     assert est.num_hypotheses == m
     assert est.config.pose_hidden == DEFAULT_POSE_HIDDEN  # what train-estimator trains by default
     assert tuple(est.class_names) == OBJECT_NAMES
-    doc = json.loads(stem.with_suffix(".json").read_text())
+    doc = json.loads(stem.with_suffix(".json").read_text(), parse_constant=_reject_constant)
     # A detector (train-estimator, default preset) and a crop pose stage (train-pose-stage).
     assert doc["detector_command"].startswith("ambigrasp train-estimator")
     assert doc["detector_metrics"]["step"] == 10000

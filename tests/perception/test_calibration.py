@@ -129,7 +129,7 @@ def test_calibrate_sets_cluster_unambiguous_only_when_unambiguous_sets_split() -
     # M = 1 cannot express ambiguity: the threshold stays, nothing is clustered.
     single = [_sample(_spread(rng, 0.0, m=1), bool(i % 2)) for i in range(4)]
     cfg, fig = calibrate(_FakeEstimator(1), single, limit=100)
-    assert cfg.cluster_unambiguous is False and np.isnan(fig["ambiguity_balanced_accuracy_val"])
+    assert cfg.cluster_unambiguous is False and fig["ambiguity_balanced_accuracy_val"] is None
     assert cfg.ambiguity_threshold == 0.2
 
 

@@ -63,6 +63,19 @@ def test_round_trip_identical_outputs(tmp_path: Path) -> None:
             assert da.score == db.score
 
 
+def test_figures_not_computed_are_written_as_json_null(tmp_path: Path) -> None:
+    model = _model()
+    metrics = {"bal_acc": float("nan"), "per_class": [1.0, float("inf")], "nested": {"x": -0.0}}
+    _, meta = save_estimator(Estimator(model), model.config, tmp_path / "est", metrics=metrics)
+
+    def refuse(name: str) -> float:
+        raise AssertionError(f"{name} written: not standard JSON")
+
+    doc = json.loads(meta.read_text(), parse_constant=refuse)
+    assert doc["metrics"] == {"bal_acc": None, "per_class": [1.0, None], "nested": {"x": 0.0}}
+    assert load_estimator(tmp_path / "est").config == model.config
+
+
 def test_missing_files_are_named(tmp_path: Path) -> None:
     with pytest.raises(OSError, match=r"nothing.json"):
         load_estimator(tmp_path / "nothing")
