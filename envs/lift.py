@@ -56,7 +56,10 @@ onto the top-down grasp that :func:`~ambigrasp.envs.planner.plan_top_down_grasp`
 TRUE pose and closes (0.72 s of physics, before the first observation); with
 ``pregrasp_start_prob=q``, with probability q, the open hand starts aligned over that grasp, its
 TCP 0-5 cm (uniform) above it: a rung between the held start and the hover start, as a reverse
-curriculum has. ``info["start"]`` says which start an episode got ("hover", "pregrasp",
+curriculum has; with ``pregrasp_yaw_offset_rad=r`` its yaw is the grasp's plus an offset drawn
+uniformly in +-r, so that the rung asks for the turn to the grasp yaw that the hover start
+needs (the aligned rung never does, and policies trained with it close at whatever yaw they
+start with: README, *Where the grasps fail*). ``info["start"]`` says which start an episode got ("hover", "pregrasp",
 "in_hand"). Sparse goal rewards with HER need such starts: from the hover start, random
 exploration rarely lifts the object, HER's relabelled goals are then where the object lay
 still, and the agent learns to keep away from it.
@@ -208,6 +211,8 @@ class LiftEnv(PerceivedObjectEnv):
             (module docstring).
         pregrasp_start_prob: probability that it starts with the open hand over the grasp;
             the two sum to <= 1, and with both 0 nothing is drawn.
+        pregrasp_yaw_offset_rad: the pregrasp start's hand yaw is the grasp's plus an offset
+            uniform in +-this, in [0, pi/2] (0: aligned, and nothing is drawn).
         **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
             ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
             -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
@@ -224,6 +229,7 @@ class LiftEnv(PerceivedObjectEnv):
         goal_xy_range_m: float = 0.0,
         in_hand_start_prob: float = 0.0,
         pregrasp_start_prob: float = 0.0,
+        pregrasp_yaw_offset_rad: float = 0.0,
         **kwargs: Any,
     ):
         self._goal_height_range = _goal_height_range(goal_height_m)
@@ -240,6 +246,16 @@ class LiftEnv(PerceivedObjectEnv):
             )
         self._in_hand_prob = float(in_hand_start_prob)
         self._pregrasp_prob = float(pregrasp_start_prob)
+        if (
+            not isinstance(pregrasp_yaw_offset_rad, int | float)
+            or isinstance(pregrasp_yaw_offset_rad, bool)
+            or not 0.0 <= pregrasp_yaw_offset_rad <= np.pi / 2
+        ):
+            raise ValueError(
+                "pregrasp_yaw_offset_rad must be a number in [0, pi/2] rad (a parallel jaw "
+                f"repeats after a half turn), got {pregrasp_yaw_offset_rad!r}"
+            )
+        self._pregrasp_yaw_offset = float(pregrasp_yaw_offset_rad)
         if (
             not isinstance(goal_xy_range_m, int | float)
             or isinstance(goal_xy_range_m, bool)
@@ -317,7 +333,10 @@ class LiftEnv(PerceivedObjectEnv):
                 self._start = "in_hand"
             elif self._in_hand_prob <= u < self._in_hand_prob + self._pregrasp_prob:
                 above = float(rng.uniform(0.0, _PREGRASP_MAX_ABOVE_M))
-                if self._grasp_object(close=False, above_m=above):
+                # Drawn only when asked for, so the aligned rung's episodes stay as they were.
+                off = self._pregrasp_yaw_offset
+                turn = float(rng.uniform(-off, off)) if off > 0.0 else 0.0
+                if self._grasp_object(close=False, above_m=above, yaw_offset_rad=turn):
                     self._start = "pregrasp"
         if self._start == "hover":
             self.scene.teleport_gripper(tcp - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
@@ -387,13 +406,14 @@ class LiftEnv(PerceivedObjectEnv):
         return -d
 
     # --------------------------------------------------------- scene setup
-    def _grasp_object(self, close: bool, above_m: float = 0.0) -> bool:
+    def _grasp_object(self, close: bool, above_m: float = 0.0, yaw_offset_rad: float = 0.0) -> bool:
         """The curriculum starts, on the planned top-down grasp of the object's TRUE pose.
 
         ``close``: bring the open hand down onto the grasp and close it (the in-hand start);
         whether both pads hold it (the object may have moved a little; the hand is left
         closed either way). Else put the open hand over the grasp, its TCP ``above_m`` above
-        it (the pregrasp start); False only when no grasp fits.
+        it and its yaw turned ``yaw_offset_rad`` off the grasp's (the pregrasp start); False
+        only when no grasp fits.
         """
         sc = self.scene
         assert self._object is not None
@@ -405,7 +425,9 @@ class LiftEnv(PerceivedObjectEnv):
         tcp = np.asarray(grasp.position_m, dtype=np.float64)
         if not close:
             at = tcp + np.array([0.0, 0.0, above_m])
-            sc.teleport_gripper(at - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)
+            # The hand's yaw range is [-pi/2, pi/2]; the jaw is the same a half turn on.
+            start_yaw = float(wrap_half_turn(yaw + yaw_offset_rad))
+            sc.teleport_gripper(at - self._tcp_offset, start_yaw, opening_m=MAX_OPENING_M)
             return True
         above = tcp + np.array([0.0, 0.0, _IN_HAND_APPROACH_M])
         sc.teleport_gripper(above - self._tcp_offset, yaw, opening_m=MAX_OPENING_M)

@@ -38,6 +38,7 @@ import dataclasses
 import functools
 import inspect
 import json
+import math
 import re
 import time
 import warnings
@@ -123,6 +124,7 @@ _FALLBACKS: dict[str, Any] = {
     "clip_obs": 10.0,
     "in_hand_start": 0.0,
     "pregrasp_start": 0.0,
+    "pregrasp_yaw_offset": 0.0,
     "goal_height_low": GOAL_HEIGHT_M,
 }
 HYPERPARAMETERS: tuple[str, ...] = tuple(_FALLBACKS)
@@ -184,6 +186,10 @@ class PolicyTrainConfig:
     pregrasp_start: float | None = None
     """Lift-v0 training envs only: probability that an episode starts with the open hand over the
     grasp (the env's pregrasp_start_prob); in_hand_start + pregrasp_start <= 1"""
+    pregrasp_yaw_offset: float | None = None
+    """Lift-v0 training envs only: the pregrasp start's hand yaw is the grasp's plus an offset
+    uniform in +-this (rad, [0, pi/2]; the env's pregrasp_yaw_offset_rad), so that the start asks
+    for the turn to the grasp"""
     goal_height_low: float | None = None
     """Lift-v0 training envs only: draw each episode's goal height uniformly in [goal_height_low,
     0.18] m (the env's goal_height_m; 0.18 is the registered goal: no curriculum); evaluation and
@@ -307,6 +313,7 @@ class PolicyTrainConfig:
             ("ent_coef", 0.0, None, False),
             ("in_hand_start", 0.0, 1.0, False),
             ("pregrasp_start", 0.0, 1.0, False),
+            ("pregrasp_yaw_offset", 0.0, math.pi / 2, False),
             ("goal_height_low", 0.0, GOAL_HEIGHT_M, False),
             ("clip_obs", 0.0, None, True),
         ):
@@ -449,7 +456,7 @@ def env_kwargs(
     A field the env does not take is dropped only when it has its default value; a non-default
     value the env cannot honour is an error. ``training``: the kwargs of the training envs,
     which add the curricula (``cfg.in_hand_start``, ``cfg.pregrasp_start``,
-    ``cfg.goal_height_low``; ``cfg.resolved()``'s, so the zoo's ``env_kwargs``) where they
+    ``cfg.pregrasp_yaw_offset``, ``cfg.goal_height_low``; ``cfg.resolved()``'s, so the zoo's ``env_kwargs``) where they
     differ from the registered task; every other env (evaluation, curves, demonstrations) is
     the registered task.
     """
@@ -472,6 +479,7 @@ def env_kwargs(
         for name, field, value in (
             ("in_hand_start_prob", "in_hand_start", cfg.in_hand_start),
             ("pregrasp_start_prob", "pregrasp_start", cfg.pregrasp_start),
+            ("pregrasp_yaw_offset_rad", "pregrasp_yaw_offset", cfg.pregrasp_yaw_offset),
         ):
             if value:
                 wanted[name] = float(value)

@@ -16,8 +16,8 @@ them: ``normalize`` (SB3's ``VecNormalize`` on the training env; the zoo's strin
 normalise rewards too) and ``env_kwargs`` (a mapping the zoo passes to the training env's
 constructor only: its evaluation env is built without them unless ``--eval-env-kwargs`` says
 otherwise). train-policy reads the start-state and goal curricula of Lift-v0 from
-``env_kwargs`` (``in_hand_start_prob``, ``pregrasp_start_prob``, ``goal_height_m``) and
-applies them to its training envs only, exactly as the zoo does.
+``env_kwargs`` (``in_hand_start_prob``, ``pregrasp_start_prob``, ``pregrasp_yaw_offset_rad``,
+``goal_height_m``) and applies them to its training envs only, exactly as the zoo does.
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ _STRUCTURED = (
 _ENV_FIELDS = {
     "in_hand_start_prob": "in_hand_start",
     "pregrasp_start_prob": "pregrasp_start",
+    "pregrasp_yaw_offset_rad": "pregrasp_yaw_offset",
     "goal_height_m": "goal_height_low",
 }
 

@@ -187,6 +187,36 @@ def test_pregrasp_start_puts_the_open_hand_over_the_grasp():
         env.close()
 
 
+def test_a_turned_pregrasp_start_asks_for_the_turn_to_the_grasp():
+    kwargs = {"object": "box", "pregrasp_start_prob": 1.0}
+    aligned, turned = LiftEnv(**kwargs), LiftEnv(**kwargs, pregrasp_yaw_offset_rad=0.6)
+    try:
+        offsets = []
+        for seed in range(12):
+            obs_a, info_a = aligned.reset(seed=seed)
+            obs_t, info_t = turned.reset(seed=seed)
+            assert info_a["start"] == info_t["start"] == "pregrasp"
+            o_a, o_t = (
+                split_observation(obs_a["observation"]),
+                split_observation(obs_t["observation"]),
+            )
+            # The same scene and hand position; only the yaw differs, by at most 0.6 rad.
+            np.testing.assert_allclose(info_a["object_position_m"], info_t["object_position_m"])
+            np.testing.assert_allclose(o_a["tcp_position_m"], o_t["tcp_position_m"], atol=2e-3)
+            d = np.arctan2(*o_t["yaw_sin_cos"]) - np.arctan2(*o_a["yaw_sin_cos"])
+            offsets.append(float((d + np.pi / 2) % np.pi - np.pi / 2))
+        assert max(abs(o) for o in offsets) <= 0.6 + 0.02
+        assert np.std(offsets) > 0.15  # drawn, not a constant turn
+    finally:
+        aligned.close()
+        turned.close()
+    for bad in (-0.1, 2.0, True, "0.3"):
+        with pytest.raises(
+            ValueError, match=r"pregrasp_yaw_offset_rad must be a number in \[0, pi/2\]"
+        ):
+            LiftEnv(object="box", pregrasp_yaw_offset_rad=bad)
+
+
 def test_action_mapping(box_env):
     box_env.reset(seed=0)
     o0 = split_observation(box_env._observation()["observation"])

@@ -9,6 +9,7 @@ the zoo calls) plus ``eval`` of the strings the zoo evaluates, as the zoo does.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import gymnasium as gym
 import pytest
@@ -297,6 +298,12 @@ def test_lift_training_envs_start_in_hand_and_evaluation_envs_as_registered():
         env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5, pregrasp_start=0.3
     )
     assert env_kwargs(both, training=True)["pregrasp_start_prob"] == 0.3
+    assert "pregrasp_yaw_offset_rad" not in env_kwargs(both, training=True)
+    turned = dataclasses.replace(both, pregrasp_yaw_offset=0.5)
+    assert env_kwargs(turned, training=True)["pregrasp_yaw_offset_rad"] == 0.5
+    assert "pregrasp_yaw_offset_rad" not in env_kwargs(turned)  # evaluation: the registered task
+    with pytest.raises(ValueError, match=r"pregrasp_yaw_offset must be in \[0, 1.5708\], got 2"):
+        dataclasses.replace(both, pregrasp_yaw_offset=2)
     with pytest.raises(ValueError, match=r"in_hand_start \+ pregrasp_start must be <= 1"):
         PolicyTrainConfig(
             env="ambigrasp/Lift-v0", algo="sac", in_hand_start=0.5, pregrasp_start=0.6
