@@ -82,8 +82,11 @@ half turns (flips)."""
 
 ARC_MIN_RAD = np.deg2rad(20.0)
 """``ambiguity_axis``: turns between hypotheses must spread at least this much about one axis
-(RMS-equivalent: a mean ``sin^2(angle / 2)`` along it of ``sin^2(10 deg)``) to count as an arc;
-below it they are estimation noise, and the half turns carry the ambiguity (two-fold sets)."""
+(the median turn pair's ``sin^2(angle / 2)`` along it at least ``sin^2(10 deg)``) to count as
+an arc; below it they are estimation noise, and the half turns carry the ambiguity (two-fold
+sets). The median, not the mean: one hypothesis off both modes of a two-fold set makes M - 1
+large turns about its own, arbitrary, direction, which outweighed the many small ones in the
+mean (part_two_sym's axis error 24.9 -> 12.1 deg on one checkpoint's validation views)."""
 
 
 def ambiguity_axis(q: ArrayLike) -> FloatArray:
@@ -102,9 +105,10 @@ def ambiguity_axis(q: ArrayLike) -> FloatArray:
     a_ij``. Within an arc about ``s`` every ``a_ij`` is ``s``; between the arc and its flipped
     copy ``r_ij`` is a half turn about an axis orthogonal to ``s``. So the pairs are split at
     :data:`HALF_TURN_RAD`: if the turns (smaller relative rotations) spread along one direction
-    by at least :data:`ARC_MIN_RAD` (the top eigenvalue of the mean ``v v^T`` over turns), that
-    direction is the axis (``v`` unnormalised, so that pairs of near-identical hypotheses, whose
-    axes are noise, weigh ``sin^2`` of their small angle); otherwise the ambiguity is a set of
+    by at least :data:`ARC_MIN_RAD` (the dominant eigenvector of the mean ``v v^T`` over turns,
+    and the median turn's ``(v . axis)^2`` along it), that direction is the axis (``v``
+    unnormalised, so that pairs of near-identical hypotheses, whose axes are noise, weigh
+    ``sin^2`` of their small angle); otherwise the ambiguity is a set of
     half turns (two modes 180 deg apart) and the axis is the dominant direction of their unit
     axes. The paper instead stacks the *absolute* rotation axes and solves ``min ||A^T s||``,
     which holds only for its camera-orbit scenario. Measuring relative to one reference (the
@@ -148,11 +152,12 @@ def axis_from_pairs(q: FloatArray) -> FloatArray:
     halves = ~turns & (angle > 0.0)
     if turns.any():
         scatter = v[turns].T @ v[turns] / int(turns.sum())
-        vals, vecs = np.linalg.eigh(scatter)
-        if vals[-1] >= np.sin(ARC_MIN_RAD / 2.0) ** 2 or not halves.any():
+        _, vecs = np.linalg.eigh(scatter)
+        axis = vecs[:, -1]
+        along = float(np.median((v[turns] @ axis) ** 2))
+        if along >= np.sin(ARC_MIN_RAD / 2.0) ** 2 or not halves.any():
             if np.trace(scatter) <= 1e-24:
                 return _DEGENERATE_AXIS.copy()
-            axis = vecs[:, -1]
             return axis * np.copysign(1.0, axis[np.argmax(np.abs(axis))])
     a = v[halves] / np.linalg.norm(v[halves], axis=1, keepdims=True)
     return _dominant_axis(a.T @ a)

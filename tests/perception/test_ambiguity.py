@@ -85,6 +85,24 @@ def test_axis_of_two_noisy_modes_half_a_turn_apart(
     assert abs(A.ambiguity_axis(q) @ s) > np.cos(np.deg2rad(5.0))
 
 
+def test_axis_of_two_modes_is_not_decided_by_a_hypothesis_off_both(
+    q0: np.ndarray, rng: np.random.Generator
+) -> None:
+    """A two-fold set whose 28 hypotheses sit on its two modes and two off both (70 deg about
+    another axis): their 2 x 27 turns point along that axis and their mean sin^2 exceeded the
+    arc threshold, so the outliers' axis was returned (~90 deg off); the median turn is noise."""
+    s = np.array([0.6, 0.0, 0.8])
+    two = about_axis(s, np.repeat([0.0, np.pi], 14), q0)
+    two = R.quat_multiply(R.quat_exp(rng.normal(scale=0.03, size=(28, 3))), two)
+    off = about_axis([0.0, 1.0, 0.0], np.deg2rad([70.0, -65.0]), q0)
+    q = np.concatenate([two, off])
+    assert abs(A.ambiguity_axis(q) @ s) > np.cos(np.deg2rad(5.0))
+    # The arc test still holds for a genuine arc with a half-turn partner (the flipped cylinder
+    # above) and for an arc alone, with a few hypotheses off it.
+    arc = about_axis(s, rng.uniform(-np.pi, np.pi, 28), q0)
+    assert abs(A.ambiguity_axis(np.concatenate([arc, off])) @ s) > np.cos(np.deg2rad(5.0))
+
+
 def test_axis_degenerate_and_threshold_validation(q0: np.ndarray) -> None:
     np.testing.assert_array_equal(A.ambiguity_axis(np.tile(q0, (5, 1))), [0, 0, 1])
     with pytest.raises(ValueError, match="threshold"):
