@@ -558,7 +558,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--score-threshold", type=float, default=None, help="override detection threshold"
     )
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
-    parser.add_argument("--figures", type=Path, default=None, help="write docs PNGs here")
+    parser.add_argument(
+        "--figures",
+        default=None,
+        help="write docs PNGs here (default and '': none; '.' for the current folder)",
+    )
     parser.add_argument(
         "--figure-views", type=int, default=2, help="views per object in the figures"
     )
@@ -649,11 +653,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"estimator_tables: error: {exc}", file=sys.stderr)
             return 2
         _write(args.out, "ablation", *ablation_table(results), header)
-    if args.figures is not None:
+    if args.figures:
         est, _ = load_for_evaluation(args.multi, args.score_threshold)
         sh = load_for_evaluation(args.single, args.score_threshold)[0] if args.single else None
         t0 = time.perf_counter()
-        paths = write_figures(est, objects, args.figures, args.seed, args.figure_views, single=sh)
+        paths = write_figures(
+            est, objects, Path(args.figures), args.seed, args.figure_views, single=sh
+        )
         ev.timings_s["figures"] = time.perf_counter() - t0
         print(f"\nwrote {len(paths)} figures under {args.figures}")
     total = time.perf_counter() - start

@@ -260,6 +260,20 @@ def test_tables_script_writes_every_table(tiny_checkpoint, tmp_path) -> None:
     assert ev._disk_path(tiny_checkpoint, ["cup"]) != key
 
 
+def test_tables_script_writes_no_figures_for_an_empty_figures_flag(
+    tiny_checkpoint, tmp_path, monkeypatch
+) -> None:
+    from bench_helpers import load_benchmark
+
+    module = load_benchmark("estimator_tables")
+    monkeypatch.chdir(tmp_path)  # '' once meant Path('') = '.', and the PNGs landed here
+    argv = ["--multi", str(tiny_checkpoint), "--objects", "cup", "--num-images", "1", "--quiet"]
+    argv += ["--tables", "collapse", "--out", "results", "--no-records", "--figures", ""]
+    assert module.main(argv) == 0
+    assert (tmp_path / "results" / "estimator_collapse.json").is_file()
+    assert not list(tmp_path.glob("*.png"))
+
+
 def test_mode_check_overrides_and_the_photometric_eval(tiny_checkpoint, tmp_path) -> None:
     from ambigrasp.cli import main
     from ambigrasp.envs.estimator_eval import iterate_views, load_for_evaluation
