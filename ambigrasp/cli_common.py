@@ -5,13 +5,21 @@ step of the two ablations (``ablate``, ``ablate-active``)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["comma_list", "int_list", "parse_objects", "run_ablation_command", "seed_list"]
+__all__ = [
+    "comma_list",
+    "int_list",
+    "parse_objects",
+    "resumable_rows",
+    "run_ablation_command",
+    "seed_list",
+]
 
 C = TypeVar("C")
 
@@ -71,6 +79,48 @@ def seed_list(text: str) -> tuple[int, ...]:
     return seeds
 
 
+# Config fields that name cells (rows carry them): resuming with other values adds or leaves out
+# cells, and the kept rows stay valid. Every other field shapes what a row measured.
+_CELL_FIELDS = frozenset(
+    {"preset", "objects", "perceptions", "action_frames", "policies", "seeds", "cases"}
+)
+
+
+def resumable_rows(doc: dict[str, Any], cfg: Any, where: str) -> tuple[list[Any], str | None]:
+    """The rows of an ablation's earlier JSON ``doc`` that ``--resume`` may keep for ``cfg``.
+
+    Raises ValueError when a setting that shapes the rows (episodes, PPO budget, image size,
+    ...) differs from the one ``doc`` was run with: its rows would be mixed with rows of other
+    settings. Rows of a perception whose estimator checkpoint changed are dropped (they are
+    run again); the second value says which, or is None."""
+    rows = list(doc.get("results", []))
+    before = doc.get("config")
+    if not isinstance(before, dict):
+        return rows, None
+    now = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    differ = sorted(
+        k
+        for k in set(before) | set(now)
+        if k not in _CELL_FIELDS and k != "checkpoints" and before.get(k) != now.get(k)
+    )
+    if differ:
+        got = ", ".join(f"{k}={before.get(k)!r} (now {now.get(k)!r})" for k in differ)
+        raise ValueError(
+            f"--resume: {where} was run with {got}; allowed: the same settings, or a new --json"
+        )
+    old = {p: c for p, c in before.get("checkpoints") or []}
+    new = {p: c for p, c in now.get("checkpoints") or []}
+    changed = sorted(p for p in set(old) | set(new) if old.get(p) != new.get(p))
+    if not changed:
+        return rows, None
+    kept = [r for r in rows if r.get("perception") not in changed]
+    note = (
+        f"--resume: the {', '.join(changed)} checkpoint differs from {where}'s; its "
+        f"{len(rows) - len(kept)} rows are run again"
+    )
+    return kept, note
+
+
 def run_ablation_command(
     args: argparse.Namespace,
     command: str,
@@ -92,9 +142,11 @@ def run_ablation_command(
     json_path = Path(args.json) if args.json else out / f"{stem}.json"
     try:
         cfg = make_config()
-        previous = []
+        previous: list[Any] = []
         if args.resume and json_path.is_file():
-            previous = json.loads(json_path.read_text()).get("results", [])
+            previous, note = resumable_rows(json.loads(json_path.read_text()), cfg, str(json_path))
+            if note:
+                print(note, file=sys.stderr)
         payload = run(
             cfg,
             out,

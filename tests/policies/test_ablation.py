@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import typing
 from pathlib import Path
@@ -91,6 +92,8 @@ def test_micro_ablation_end_to_end(tmp_path):
             "16",
             "--ppo-n-steps",
             "16",
+            "--ppo-bc-episodes",
+            "4",
             "--json",
             str(js),
             "--out",
@@ -101,6 +104,27 @@ def test_micro_ablation_end_to_end(tmp_path):
     )
     assert rc == 0
     assert json.loads(js.read_text())["results"] == json.loads(before)["results"]
+
+
+def test_resume_keeps_only_rows_of_the_same_settings(capsys):
+    from ambigrasp.cli_common import resumable_rows
+
+    cfg = preset_config("quick", seed=0)
+    doc = {
+        "config": json.loads(json.dumps(dataclasses.asdict(cfg))),
+        "results": [{"perception": "oracle"}, {"perception": "single"}, {"perception": "multi"}],
+    }
+    rows, note = resumable_rows(doc, cfg, "a.json")
+    assert rows == doc["results"] and note is None
+    # More cells (another seed) keep the rows; other episodes per cell would mix measurements.
+    assert resumable_rows(doc, dataclasses.replace(cfg, seeds=(0, 1, 2, 3)), "a.json")[0] == rows
+    with pytest.raises(ValueError, match=r"--resume: a.json was run with episodes=.* \(now 3\)"):
+        resumable_rows(doc, dataclasses.replace(cfg, episodes=3), "a.json")
+    # Another multi checkpoint: its rows run again, the others are kept.
+    other = dataclasses.replace(cfg, checkpoints=(("multi", "runs/x/multi"),))
+    rows, note = resumable_rows(doc, other, "a.json")
+    assert [r["perception"] for r in rows] == ["oracle", "single"]
+    assert note is not None and "multi checkpoint differs" in note and "1 rows" in note
 
 
 def test_missing_estimator_checkpoints_are_reported(monkeypatch, tmp_path, capsys):
