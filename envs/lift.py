@@ -59,8 +59,8 @@ TCP 0-5 cm (uniform) above it: a rung between the held start and the hover start
 curriculum has; with ``pregrasp_yaw_offset_rad=r`` its yaw is the grasp's plus an offset drawn
 uniformly in +-r, so that the rung asks for the turn to the grasp yaw that the hover start
 needs (the aligned rung never does, and policies trained with it close at whatever yaw they
-start with: README, *Where the grasps fail*). ``info["start"]`` says which start an episode got ("hover", "pregrasp",
-"in_hand"). Sparse goal rewards with HER need such starts: from the hover start, random
+start with: README, *Where the grasps fail*). ``info["start"]`` says which start an episode
+got ("hover", "pregrasp", "in_hand"). Sparse goal rewards with HER need such starts: from the hover start, random
 exploration rarely lifts the object, HER's relabelled goals are then where the object lay
 still, and the agent learns to keep away from it.
 
