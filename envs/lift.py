@@ -60,8 +60,8 @@ curriculum has; with ``pregrasp_yaw_offset_rad=r`` its yaw is the grasp's plus a
 uniformly in +-r, so that the rung asks for the turn to the grasp yaw that the hover start
 needs (the aligned rung never does, and policies trained with it close at whatever yaw they
 start with: README, *Where the grasps fail*). ``info["start"]`` says which start an episode
-got ("hover", "pregrasp", "in_hand"). Sparse goal rewards with HER need such starts: from the hover start, random
-exploration rarely lifts the object, HER's relabelled goals are then where the object lay
+got ("hover", "pregrasp", "in_hand"). Sparse goal rewards with HER need such starts: from the
+hover start, random exploration rarely lifts the object, HER's relabelled goals are then where the object lay
 still, and the agent learns to keep away from it.
 
 Success (``info["is_success"]``, :meth:`LiftEnv.evaluate`): ``||achieved_goal - desired_goal||
