@@ -61,8 +61,8 @@ uniformly in +-r, so that the rung asks for the turn to the grasp yaw that the h
 needs (the aligned rung never does, and policies trained with it close at whatever yaw they
 start with: README, *Where the grasps fail*). ``info["start"]`` says which start an episode
 got ("hover", "pregrasp", "in_hand"). Sparse goal rewards with HER need such starts: from the
-hover start, random exploration rarely lifts the object, HER's relabelled goals are then where the object lay
-still, and the agent learns to keep away from it.
+hover start, random exploration rarely lifts the object, HER's relabelled goals are then where
+the object lay still, and the agent learns to keep away from it.
 
 Success (``info["is_success"]``, :meth:`LiftEnv.evaluate`): ``||achieved_goal - desired_goal||
 < 0.02`` m.
