@@ -462,13 +462,23 @@ def evaluate_estimator(
     )
 
 
+def _pose_source(estimator: Estimator) -> str:
+    """Where the hypotheses come from: the SSD's pose branch, or the pose stage on crops of the
+    perception image or on native renders of each detection's window."""
+    if estimator.pose_stage is None:
+        return "SSD pose branch"
+    if estimator.roi_size:
+        return f"window pose stage ({estimator.roi_size} px window renders)"
+    return "crop pose stage (crops of the perception image)"
+
+
 def evaluation_settings(estimator: Estimator, refine: bool = False) -> dict[str, Any]:
     """The settings an evaluation ran with, recorded in its JSON: the pose source, the mode
     check, the ambiguity test and its threshold, the density's calibrated concentration cap
     and uniform weight per class (None: uncalibrated), and the detection rule."""
     cfg = estimator.config
     return {
-        "pose_source": "crop pose stage" if estimator.pose_stage is not None else "SSD pose branch",
+        "pose_source": _pose_source(estimator),
         "num_hypotheses": estimator.num_hypotheses,
         "mode_check": cfg.mode_check,
         "ambiguity_test": cfg.ambiguity_test,

@@ -459,6 +459,8 @@ def test_evaluation_settings_record_the_calibrated_density() -> None:
 
     est, _ = load_for_evaluation("multi")
     settings = evaluation_settings(est)
+    # The shipped pose stage reads 96 px window renders, and the JSON says so.
+    assert settings["pose_source"] == "window pose stage (96 px window renders)"
     caps = settings["density_concentration"]
     assert list(caps) == list(est.class_names)
     assert tuple(caps.values()) == est.config.analysis.density_concentration
