@@ -61,19 +61,27 @@ def _assert_same_detections(a, b) -> None:
 
 
 def test_one_batch_detects_what_each_env_detects_alone(envs) -> None:
-    requests, local = [], []
+    from ambigrasp.perception.inference import Candidates
+
+    requests, local, perceivers = [], [], []
     for i, env in enumerate(envs):
         env.reset(seed=10 + i)
         p = env_perceiver(env)
         assert p is not None
+        perceivers.append(p)
         requests.append(DetectionRequest(detector_spec(p), env.last_image, env.renderer.K))
         local.append(p.detect(env.last_image, env.renderer.K))
     service = DetectionService()
     answers = service.serve(requests)
     assert service.batches == 1 and service.images == len(envs)  # one forward pass for all
-    for got, want in zip(answers, local, strict=True):
+    for got, want, p, req in zip(answers, local, perceivers, requests, strict=True):
         assert not isinstance(got, DetectionFailed)
         assert len(want) == 1  # the env's one target
+        if p.detector.roi_size:
+            # A window pose stage (the shipped one): the service answers the detector's
+            # candidates and the env draws their windows and runs the pose stage.
+            assert isinstance(got, Candidates) and got.class_id.numel() == 1
+            got = p.roi_hypotheses(got, req.K)
         _assert_same_detections(got, want)
 
 
