@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ambigrasp.cli_common import run_ablation_command
+from ambigrasp.cli_common import nonneg_int, run_ablation_command
 
 
 def _cmd_ablate_active(args: argparse.Namespace) -> int:
@@ -33,7 +33,9 @@ def add_ablate_active(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--preset", default="quick", choices=list(PRESETS))
-    p.add_argument("--seed", type=int, default=0, help="ablation seed (sets the episode seeds)")
+    p.add_argument(
+        "--seed", type=nonneg_int, default=0, help="ablation seed (sets the episode seeds)"
+    )
     p.add_argument(
         "--episodes", type=int, default=None, help="override the preset's episodes per cell"
     )

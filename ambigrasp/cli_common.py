@@ -13,9 +13,12 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 __all__ = [
+    "check_output_paths",
     "comma_list",
     "int_list",
+    "nonneg_int",
     "parse_objects",
+    "pos_int",
     "resumable_rows",
     "run_ablation_command",
     "seed_list",
@@ -49,6 +52,56 @@ def int_list(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not a comma-separated list of integers (e.g. 256,256) or 'none'"
         ) from None
+
+
+def _int_at_least(low: int, what: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low:
+            raise argparse.ArgumentTypeError(f"{text!r}; allowed: {what}")
+        return value
+
+    return parse
+
+
+nonneg_int = _int_at_least(0, "an integer >= 0")
+"""``type=`` for seeds (Gymnasium and NumPy refuse negative ones)."""
+pos_int = _int_at_least(1, "an integer >= 1")
+"""``type=`` for counts (images, episodes, steps, threads)."""
+
+# Flags that name a file the command writes, and those that name a folder it writes into.
+_OUTPUT_FILE_FLAGS = ("json", "csv", "markdown", "png")
+_OUTPUT_DIR_FLAGS = ("out",)
+
+
+def check_output_paths(args: argparse.Namespace) -> None:
+    """ValueError, before any work, for an output flag that cannot be written: a file flag
+    (``--json``, ``--csv``, ``--markdown``, ``--png``) naming a folder, or a path below an
+    existing file; a folder flag (``--out``) naming an existing file or a path below one.
+    Missing parent folders are fine (the commands create them)."""
+
+    def blocked(path: Path) -> Path | None:
+        for parent in path.parents:
+            if parent.exists():
+                return None if parent.is_dir() else parent
+        return None
+
+    for name in (*_OUTPUT_FILE_FLAGS, *_OUTPUT_DIR_FLAGS):
+        value = getattr(args, name, None)
+        if not isinstance(value, (str, Path)) or not str(value):
+            continue
+        path = Path(value)
+        flag = "--" + name.replace("_", "-")
+        stop = blocked(path)
+        if stop is not None:
+            raise ValueError(f"{flag} {value}: {stop} is a file; allowed: a path in a folder")
+        if name in _OUTPUT_FILE_FLAGS and path.is_dir():
+            raise ValueError(f"{flag} {value} is a folder; allowed: a file path")
+        if name in _OUTPUT_DIR_FLAGS and path.exists() and not path.is_dir():
+            raise ValueError(f"{flag} {value} is a file; allowed: a folder (new or existing)")
 
 
 def comma_list(allowed: Sequence[str]) -> Callable[[str], tuple[str, ...]]:
@@ -144,7 +197,19 @@ def run_ablation_command(
         cfg = make_config()
         previous: list[Any] = []
         if args.resume and json_path.is_file():
-            previous, note = resumable_rows(json.loads(json_path.read_text()), cfg, str(json_path))
+            try:
+                earlier = json.loads(json_path.read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(
+                    f"--resume: {json_path} is not JSON ({exc}); allowed: the JSON an earlier "
+                    f"{command} wrote, or a new --json"
+                ) from None
+            if not isinstance(earlier, dict) or not isinstance(earlier.get("results", []), list):
+                raise ValueError(
+                    f"--resume: {json_path} holds no {command} results (a JSON object with a "
+                    f'"results" list); allowed: the JSON an earlier {command} wrote, or a new --json'
+                )
+            previous, note = resumable_rows(earlier, cfg, str(json_path))
             if note:
                 print(note, file=sys.stderr)
         payload = run(

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ambigrasp.cli_common import int_list, parse_objects
+from ambigrasp.cli_common import int_list, nonneg_int, parse_objects, pos_int
 from ambigrasp.fileio import write_json_atomic
 
 if TYPE_CHECKING:  # imported where used: the CLI starts without torch or MuJoCo
@@ -62,8 +62,10 @@ def add_render_dataset(sub: argparse._SubParsersAction) -> None:
         "render-dataset", help="render estimator training/evaluation shards (outside the repo)"
     )
     p.add_argument("--split", default="train", choices=["train", "val", "test"])
-    p.add_argument("--num-images", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0, help="dataset seed; splits never share a scene")
+    p.add_argument("--num-images", type=pos_int, default=1000)
+    p.add_argument(
+        "--seed", type=nonneg_int, default=0, help="dataset seed; splits never share a scene"
+    )
     p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--max-objects", type=int, default=3, help="objects per scene: 1..this")
@@ -228,6 +230,8 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
     if error is not None:
         print(error, file=sys.stderr)
         return 2
+    # The export's detector is read after training: check it names a checkpoint first.
+    detector = resolve_checkpoint(args.detector) if args.export else None
     net, last = train_pose_stage(
         args.data, args.val, args.out, cfg, log=(lambda _m: None) if args.quiet else print
     )
@@ -237,7 +241,7 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
     if args.export:
         command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
         paths = export_with_pose_stage(
-            resolve_checkpoint(args.detector),
+            detector,
             net,
             args.export,
             metrics={
@@ -333,7 +337,7 @@ def add_calibrate_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", required=True, help="multi, single or a checkpoint stem")
     p.add_argument("--val", required=True, help="validation shards with ground truth")
     p.add_argument(
-        "--images", type=int, default=256, help="validation images used (train-estimator: 256)"
+        "--images", type=pos_int, default=256, help="validation images used (train-estimator: 256)"
     )
     p.add_argument(
         "--ambiguity-test",
@@ -345,7 +349,7 @@ def add_calibrate_estimator(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--views",
-        type=int,
+        type=pos_int,
         default=40,
         help="validation views per object rendered for --ambiguity-test render",
     )
@@ -412,8 +416,8 @@ def add_eval_estimator(sub: argparse._SubParsersAction) -> None:
         help="'multi' or 'single' (the shipped checkpoints) or the stem of an export",
     )
     p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
-    p.add_argument("--num-images", type=int, default=50, help="test scenes per object")
-    p.add_argument("--seed", type=int, default=0, help="dataset seed (test split)")
+    p.add_argument("--num-images", type=pos_int, default=50, help="test scenes per object")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="dataset seed (test split)")
     p.add_argument(
         "--score-threshold",
         type=float,
@@ -438,7 +442,7 @@ def add_eval_estimator(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="refine each chosen pose by render-and-compare (~90 renders per view)",
     )
-    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    p.add_argument("--threads", type=pos_int, default=1, help="torch threads")
     p.add_argument("--views", action="store_true", help="also write every per-view record")
     p.add_argument("--json", default=None, help="write results as JSON here")
     p.add_argument("--markdown", default=None, help="write the table as markdown here")

@@ -9,7 +9,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from ambigrasp.cli_common import comma_list, parse_objects, run_ablation_command, seed_list
+from ambigrasp.cli_common import (
+    comma_list,
+    nonneg_int,
+    parse_objects,
+    pos_int,
+    run_ablation_command,
+    seed_list,
+)
 from ambigrasp.fileio import write_json_atomic
 
 
@@ -21,6 +28,11 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     from ambigrasp.policies.scripted import AmbiguityAwareGraspPolicy, ScriptedGraspPolicy
 
     scripted = {"scripted": ScriptedGraspPolicy, "scripted-aware": AmbiguityAwareGraspPolicy}
+    if args.checkpoint and args.perception == "oracle":
+        raise ValueError(
+            f"--checkpoint {args.checkpoint} with --perception oracle, which uses none; allowed: "
+            "--perception single or multi with --checkpoint, or no --checkpoint"
+        )
     if args.policy not in scripted:
         from ambigrasp.policies.rl import load_policy_for_env
 
@@ -36,6 +48,13 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
                 raise ValueError(
                     f"--policy {args.policy} needs an ambigrasp env (it reads the env's "
                     f"class_names); got --env {args.env}"
+                )
+            spaces = getattr(env.observation_space, "spaces", {})
+            if "detection" not in spaces:
+                raise ValueError(
+                    f"--policy {args.policy} is the grasp planner of ambigrasp/Grasp-v0 and "
+                    f"ActiveGrasp-v0 (it reads their 'detection' entry); --env {args.env} has "
+                    "none; allowed there: a trained policy's checkpoint"
                 )
             return cls(base.class_names, action_frame=args.action_frame).predict
 
@@ -86,8 +105,8 @@ def add_eval_policy(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--checkpoint", default=None, help="estimator checkpoint for single/multi")
     p.add_argument("--objects", type=parse_objects, default="all", help="'all' or a comma list")
-    p.add_argument("--episodes", type=int, default=50, help="episodes per object")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    p.add_argument("--episodes", type=pos_int, default=50, help="episodes per object")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="episode i is reset with seed + i")
     p.add_argument("--json", default=None, help="write results as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval_policy)
@@ -238,7 +257,7 @@ def add_ablate(sub: argparse._SubParsersAction) -> None:
         help="objects x perception x action frame x policy x seeds success rates on Grasp-v0",
     )
     p.add_argument("--preset", default="quick", choices=list(PRESETS))
-    p.add_argument("--seed", type=int, default=0, help="first ablation seed")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="first ablation seed")
     p.add_argument("--seeds", type=int, default=3, help="number of seeds (seed .. seed + n - 1)")
     p.add_argument("--json", default=None, help="results JSON (default: <out>/ablation.json)")
     p.add_argument("--out", default="runs/ablation", help="folder for the table, plot and PPO runs")

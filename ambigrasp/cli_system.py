@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ambigrasp.cli_common import parse_objects
+from ambigrasp.cli_common import nonneg_int, parse_objects
 from ambigrasp.fileio import write_json_atomic
 
 
@@ -32,7 +32,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
         choices=["auto", "oracle", "single", "multi"],
         help="'auto': multi if the shipped checkpoint exists, else oracle",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--out", default="demo_output", help="folder for the PNG/GIF outputs")
     p.add_argument(
         "--mode-check",

@@ -57,24 +57,42 @@ def parse_arm(text: str) -> dict[str, str]:
     return {"env": env, "algo": algo, "perception": perception, "action_frame": frame}
 
 
+# PolicyTrainConfig fields this script sets itself (from --arms and its own flags).
+_SET_BY_SCRIPT = (
+    "env", "algo", "perception", "action_frame", "total_timesteps", "eval_freq",
+    "curve_episodes", "eval_episodes", "progress", "out", "seed",
+)  # fmt: skip
+
+
 def parse_set(items: list[str]) -> dict[str, Any]:
     """``["n_steps=64", "object=box"]`` -> ``{"n_steps": 64, "object": "box"}`` (JSON values,
-    else strings); the names must be PolicyTrainConfig fields."""
+    else strings; a field that holds text keeps the text, so ``net_arch=256`` stays "256");
+    the names must be PolicyTrainConfig fields that this script does not set itself."""
     from ambigrasp.policies.train import PolicyTrainConfig
 
-    fields = {f.name for f in dataclasses.fields(PolicyTrainConfig)}
+    types = {f.name: str(f.type) for f in dataclasses.fields(PolicyTrainConfig)}
+    fields = sorted(n for n in types if n not in _SET_BY_SCRIPT)
     out: dict[str, Any] = {}
     for item in items:
         name, sep, value = item.partition("=")
         name = name.strip().replace("-", "_")
-        if not sep or name not in fields:
+        if sep and name in _SET_BY_SCRIPT:
             raise ValueError(
-                f"--set takes FIELD=VALUE with a PolicyTrainConfig field, got {item!r}; fields: {sorted(fields)}"
+                f"--set {item!r}: {name} is set by --arms or this script's own flag; allowed "
+                f"fields: {fields}"
+            )
+        if not sep or name not in types:
+            raise ValueError(
+                f"--set takes FIELD=VALUE with a PolicyTrainConfig field, got {item!r}; fields: {fields}"
             )
         try:
-            out[name] = json.loads(value)
+            decoded = json.loads(value)
         except json.JSONDecodeError:
-            out[name] = value
+            decoded = value
+        text_only = "str" in types[name] and not any(
+            t in types[name] for t in ("int", "float", "bool")
+        )
+        out[name] = value if text_only and not isinstance(decoded, str) else decoded
     return out
 
 
@@ -164,7 +182,12 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         arms = [parse_arm(a) for a in args.arms.split(",") if a.strip()]
-        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        try:
+            seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+        except ValueError:
+            raise ValueError(
+                f"--seeds {args.seeds!r}; allowed: a comma list of integer seeds (e.g. 0,1,2)"
+            ) from None
         extra = parse_set(args.set)
         out = Path(args.out)
         if not args.gather_only:
@@ -189,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 print(f"{arm_name(arm)}: seeds {todo}, {cfg.total_timesteps} steps", flush=True)
                 train_seeds(cfg, todo, workers=args.workers)
+        if not out.is_dir():
+            raise ValueError(f"--out {out} does not exist; allowed: a folder of earlier runs")
         paths = find_curves(out)
         payload = gather_curves(paths)
         episodes = sorted({json.loads(p.read_text())["eval_episodes"] for p in paths})

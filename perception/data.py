@@ -312,6 +312,12 @@ def _update_meta(directory: Path, shard_name: str, shard_meta: dict[str, Any]) -
 def read_meta(directory: str | os.PathLike[str]) -> dict[str, Any]:
     """The dataset meta of a shard directory; ValueError/OSError naming the file if unusable."""
     path = Path(directory) / META_FILE
+    if not path.is_file():
+        what = "does not exist" if not Path(directory).exists() else f"has no {META_FILE}"
+        raise FileNotFoundError(
+            f"shard directory {directory} {what}; allowed: a folder written by "
+            "`ambigrasp render-dataset` (its shards and meta.json)"
+        )
     try:
         meta = json.loads(path.read_text())
     except json.JSONDecodeError as exc:

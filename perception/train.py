@@ -585,13 +585,12 @@ def _train(
 ) -> dict[str, Any]:
     rank, world, device = ctx.rank, ctx.world_size, ctx.device
     amp_dtype = resolve_amp(train_cfg.amp, device)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-
     torch.manual_seed(train_cfg.seed)
     model = MultiHypothesisSSD(est_cfg)
     if train_cfg.init_from is not None:
         _init_weights(model, est_cfg, train_cfg.init_from)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)  # after init_from was read
     # CPU copies for target encoding (the data side); the model's own move with it.
     anchors_cpu = model.anchors.clone()
     depth_anchor_cpu = model.depth_anchor_m()

@@ -726,7 +726,6 @@ def _train_pose_stage(
     device: torch.device,
 ) -> tuple[CropPoseNet, dict[str, Any]]:
     amp_dtype = resolve_amp(cfg.amp, device)
-    out.mkdir(parents=True, exist_ok=True)
     train = CropSet(train_dir)
     val = CropSet(val_dir, max_objects=cfg.val_objects)
     if train.class_names != val.class_names:
@@ -794,6 +793,7 @@ def _train_pose_stage(
     scaler = grad_scaler(device, amp_dtype)
     gen = torch.Generator().manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
+    out.mkdir(parents=True, exist_ok=True)  # after the data and the start were checked
     metrics_path = out / "metrics.jsonl"
     start = 0
     state_dir = latest_training_state(out)

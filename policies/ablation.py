@@ -145,6 +145,7 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
 
 def check_checkpoints(cfg: AblationConfig) -> None:
     """Raise a ValueError naming every estimator perception without a checkpoint."""
+    from ambigrasp.envs.estimator_eval import resolve_checkpoint
     from ambigrasp.envs.estimator_perception import CHECKPOINT_DIR, shipped_checkpoint
 
     missing = []
@@ -153,8 +154,10 @@ def check_checkpoints(cfg: AblationConfig) -> None:
             continue
         given = cfg.checkpoint(mode)
         if given is not None:
-            if not Path(given).with_suffix(".safetensors").exists() and not Path(given).exists():
-                missing.append(f"{mode}: {given} (given) does not exist")
+            try:
+                resolve_checkpoint(given)
+            except FileNotFoundError as exc:
+                missing.append(f"{mode}: {given} (given): {exc}")
         elif shipped_checkpoint(mode) is None:
             missing.append(f"{mode}: {CHECKPOINT_DIR / mode}.safetensors is not installed")
     if missing:

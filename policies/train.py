@@ -344,6 +344,13 @@ class PolicyTrainConfig:
             raise ValueError(
                 f"her needs algo='sac' (HerReplayBuffer is off-policy), got {self.algo!r}"
             )
+        if self.checkpoint is not None and self.perception == "oracle":
+            raise ValueError(
+                f"checkpoint={self.checkpoint!r} with perception='oracle', which uses none; "
+                "allowed: a checkpoint with perception 'single' or 'multi', or none"
+            )
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
 
     def zoo_defaults(self) -> dict[str, Any]:
         """The hyperparameters of ``assets/zoo/<algo>.yml``'s entry for ``env`` ({} without
@@ -697,17 +704,23 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
             f"{run_dir} already holds checkpoints (latest {existing[0].name}); pass --resume to "
             "continue it or choose another --run-name / --out"
         )
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(
-        run_dir / RUN_CONFIG_NAME,
-        {**dataclasses.asdict(cfg), "hyperparameter_sources": sources},
-    )
+    # The env first: a bad env id, object or env kwarg fails here, before the run folder and
+    # its config exist.
+    env = make_train_env(cfg)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(
+            run_dir / RUN_CONFIG_NAME,
+            {**dataclasses.asdict(cfg), "hyperparameter_sources": sources},
+        )
+    except BaseException:
+        env.close()
+        raise
     if cfg.progress and "zoo" in sources.values():
         from ambigrasp.policies.zoo import zoo_path
 
         print(f"hyperparameters: {zoo_path(cfg.algo)} [{cfg.env}] where not given")
     tb = _tensorboard_dir(cfg, run_dir)
-    env = make_train_env(cfg)
     try:
         resumed_from: Path | None = None
         if cfg.resume and existing is not None:

@@ -11,7 +11,7 @@ from ambigrasp.cli import main
 from ambigrasp.perception.checkpoint import load_estimator
 
 
-def test_train_estimator_cli_smoke(tmp_path):
+def test_train_estimator_cli_smoke(tmp_path, capsys):
     out = tmp_path / "run"
     export = tmp_path / "exported" / "multi"
     rc = main(
@@ -59,18 +59,21 @@ def test_train_estimator_cli_smoke(tmp_path):
     # --ambiguity-test render needs detections to compare modes; 20 smoke steps give none, so
     # it stops with an error naming why and leaves the checkpoint as it was.
     before = export.with_suffix(".json").read_bytes()
-    with pytest.raises(ValueError, match="no validation view had a detection"):
-        main(
-            [
-                "calibrate-estimator", "--checkpoint", str(export), "--val", str(val),
-                "--images", "6", "--ambiguity-test", "render", "--views", "1",
-            ]
-        )  # fmt: skip
+    capsys.readouterr()
+    status = main(
+        [
+            "calibrate-estimator", "--checkpoint", str(export), "--val", str(val),
+            "--images", "6", "--ambiguity-test", "render", "--views", "1",
+        ]
+    )  # fmt: skip
+    assert status == 2
+    assert "no validation view had a detection" in capsys.readouterr().err
     assert export.with_suffix(".json").read_bytes() == before
-    with pytest.raises(ValueError, match="limit must be an int >= 1"):
+    with pytest.raises(SystemExit):
         main(
             ["calibrate-estimator", "--checkpoint", str(export), "--val", str(val), "--images", "0"]
         )
+    assert "'0'; allowed: an integer >= 1" in capsys.readouterr().err
 
 
 def test_train_estimator_rejects_a_bad_pose_hidden(capsys):

@@ -261,3 +261,14 @@ def test_earlier_seeds_join_the_summary_only_with_the_same_settings(tmp_path):
     assert _earlier_seed_runs(tmp_path, other, exclude=[0]) == []
     (tmp_path / "seeds.json").write_text("{not json")
     assert _earlier_seed_runs(tmp_path, cfg, exclude=[0]) == []
+
+
+def test_the_scripts_set_refuses_fields_it_sets_and_keeps_text_fields_text():
+    from bench_helpers import load_benchmark
+
+    rl_curves = load_benchmark("rl_curves")
+    with pytest.raises(ValueError, match="env is set by --arms"):
+        rl_curves.parse_set(["env=ambigrasp/Lift-v0"])
+    got = rl_curves.parse_set(["net_arch=256", "checkpoint_freq=5000", "resume=true"])
+    assert got == {"net_arch": "256", "checkpoint_freq": 5000, "resume": True}
+    assert rl_curves.main(["--seeds", "0,x", "--out", "unused"]) == 2
