@@ -239,6 +239,7 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
         return 0  # a torchrun rank other than 0: rank 0 validates, exports and reports
     result: dict[str, Any] = {"out": args.out, "train_config": cfg.__dict__, **last}
     if args.export:
+        assert detector is not None  # resolved above whenever --export is given
         command = "ambigrasp " + shlex.join(sys.argv[1:]) if "ambigrasp" in sys.argv[0] else None
         paths = export_with_pose_stage(
             detector,
