@@ -22,6 +22,7 @@ __all__ = [
     "resumable_rows",
     "run_ablation_command",
     "seed_list",
+    "unit_interval",
 ]
 
 C = TypeVar("C")
@@ -71,6 +72,18 @@ nonneg_int = _int_at_least(0, "an integer >= 0")
 """``type=`` for seeds (Gymnasium and NumPy refuse negative ones)."""
 pos_int = _int_at_least(1, "an integer >= 1")
 """``type=`` for counts (images, episodes, steps, threads)."""
+
+
+def unit_interval(text: str) -> float:
+    """``type=`` for a probability or score threshold: a float in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}; allowed: a number in [0, 1]")
+    return value
+
 
 # Flags that name a file the command writes, and those that name a folder it writes into.
 _OUTPUT_FILE_FLAGS = ("json", "csv", "markdown", "png")

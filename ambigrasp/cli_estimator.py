@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ambigrasp.cli_common import int_list, nonneg_int, parse_objects, pos_int
+from ambigrasp.cli_common import int_list, nonneg_int, parse_objects, pos_int, unit_interval
 from ambigrasp.fileio import write_json_atomic
 
 if TYPE_CHECKING:  # imported where used: the CLI starts without torch or MuJoCo
@@ -421,7 +421,7 @@ def add_eval_estimator(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, help="dataset seed (test split)")
     p.add_argument(
         "--score-threshold",
-        type=float,
+        type=unit_interval,
         default=None,
         help="override the checkpoint's detection confidence threshold",
     )

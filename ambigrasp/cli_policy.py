@@ -258,7 +258,9 @@ def add_ablate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--preset", default="quick", choices=list(PRESETS))
     p.add_argument("--seed", type=nonneg_int, default=0, help="first ablation seed")
-    p.add_argument("--seeds", type=int, default=3, help="number of seeds (seed .. seed + n - 1)")
+    p.add_argument(
+        "--seeds", type=pos_int, default=3, help="number of seeds (seed .. seed + n - 1)"
+    )
     p.add_argument("--json", default=None, help="results JSON (default: <out>/ablation.json)")
     p.add_argument("--out", default="runs/ablation", help="folder for the table, plot and PPO runs")
     p.add_argument("--objects", type=parse_objects, default=None, help="override the preset's")
