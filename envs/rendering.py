@@ -3,6 +3,11 @@
 The GL backend follows ``MUJOCO_GL`` (``egl`` by default on Linux, set in
 ``ambigrasp.envs`` before MuJoCo is imported). Rendering settings are chosen for software
 rasterisers (Mesa llvmpipe): a 512 shadow map and no multisampling, set in the scene MJCF.
+RGB renders leave out two draws no pixel shows: the skybox pass wherever the view cannot show
+the sky (every ray of the frustum ends on an opaque plane, the floor, before the far clip;
+:func:`sky_hidden`), and the floor's draw into the shadow map (nothing lies below the floor to
+receive its shadow; :func:`unseen_shadow_planes`). On llvmpipe the 512 x 512 shadow map is most
+of a 128 px render's cost and the floor covers much of it; the pixels are the same either way.
 """
 
 from __future__ import annotations
@@ -33,10 +38,21 @@ class SceneRenderer:
         width, height: image size in pixels.
         window_px: the largest :meth:`rgb_windows` side wanted (the offscreen buffer is made
             at least this large; 0: the image size).
+        cull_hidden_sky: leave out of an RGB render (:meth:`rgb`, :meth:`rgb_windows`) the
+            draws whose pixels cannot be seen: the skybox pass when :func:`sky_hidden` proves
+            the view cannot show it, and the floor's shadow-map draw
+            (:func:`unseen_shadow_planes`). The same pixels at about two thirds of the cost on
+            a software rasteriser; False draws everything.
     """
 
     def __init__(
-        self, model: mujoco.MjModel, camera: str, width: int, height: int, window_px: int = 0
+        self,
+        model: mujoco.MjModel,
+        camera: str,
+        width: int,
+        height: int,
+        window_px: int = 0,
+        cull_hidden_sky: bool = True,
     ):
         if not (16 <= width <= 1024 and 16 <= height <= 1024):
             raise ValueError(f"image size must be within 16..1024 px, got {width}x{height}")
@@ -46,6 +62,9 @@ class SceneRenderer:
             or not 0 <= window_px <= 1024
         ):
             raise ValueError(f"window_px={window_px!r}; allowed: an int in 0..1024")
+        if not isinstance(cull_hidden_sky, bool):
+            raise ValueError(f"cull_hidden_sky={cull_hidden_sky!r}; allowed: True or False")
+        self.cull_hidden_sky = cull_hidden_sky
         model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width, window_px)
         model.vis.global_.offheight = max(int(model.vis.global_.offheight), height, window_px)
         # The GL context is created on first use, in the process that renders: a context
@@ -102,8 +121,35 @@ class SceneRenderer:
     def rgb(self, data: mujoco.MjData) -> np.ndarray:
         """RGB image, uint8 (H, W, 3)."""
         self._check()
-        self._renderer.update_scene(data, self.camera, self.option)
-        return self._renderer.render()
+        r = self._renderer
+        r.update_scene(data, self.camera, self.option)
+        with self._unseen_culled(data, r.scene, self.width / self.height):
+            return r.render()
+
+    @contextlib.contextmanager
+    def _unseen_culled(
+        self, data: mujoco.MjData, scene: mujoco.MjvScene, aspect: float
+    ) -> Iterator[None]:
+        """Inside the block the ``scene`` updated from ``data`` leaves out the passes whose pixels no one
+        sees, when :attr:`cull_hidden_sky` is on: the skybox where :func:`sky_hidden` proves
+        it unseen for a viewport of ``aspect`` (width / height), and the shadow-map draw of
+        the planes that :func:`unseen_shadow_planes` finds. Restored after."""
+        if not self.cull_hidden_sky:
+            yield
+            return
+        flag = mujoco.mjtRndFlag.mjRND_SKYBOX
+        before = int(scene.flags[flag])
+        planes = unseen_shadow_planes(self.model, data, scene)
+        if before and sky_hidden(self.model, data, scene, aspect, self.option):
+            scene.flags[flag] = 0
+        for i in planes:
+            scene.geoms[i].castshadow = 0
+        try:
+            yield
+        finally:
+            scene.flags[flag] = before
+            for i in planes:
+                scene.geoms[i].castshadow = 1
 
     def depth(self, data: mujoco.MjData) -> np.ndarray:
         """Depth along the optical axis in metres, float32 (H, W)."""
@@ -320,7 +366,10 @@ class SceneRenderer:
             chunk = win[first : first + per_row * rows]
             for k, window in enumerate(chunk):
                 x, y = (k % per_row) * size, (k // per_row) * size
-                with _narrowed_frustum(r.scene, self.width, self.height, tuple(window)):
+                with (
+                    _narrowed_frustum(r.scene, self.width, self.height, tuple(window)),
+                    self._unseen_culled(data, r.scene, 1.0),
+                ):
                     mujoco.mjr_render(mujoco.MjrRect(x, y, size, size), r.scene, ctx)
             used_rows = -(-len(chunk) // per_row)
             width = size * min(len(chunk), per_row)
@@ -430,6 +479,144 @@ def _narrowed_frustum(
     finally:
         for c, f in zip(cams, saved, strict=True):
             c.frustum_center, c.frustum_width, c.frustum_bottom, c.frustum_top = f
+
+
+_PLANE = int(mujoco.mjtGeom.mjGEOM_PLANE)
+_BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
+_DIRECTIONAL = int(mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+# (numpy compares an array with a pybind11 enum element by element in Python: ints instead)
+
+
+def _plane_frame(data: mujoco.MjData, geom: int) -> tuple[np.ndarray, np.ndarray]:
+    """A plane geom's unit normal (its z axis) and centre, world frame."""
+    return data.geom_xmat[geom].reshape(3, 3)[:, 2].astype(np.float64), data.geom_xpos[geom]
+
+
+def sky_hidden(
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    scene: mujoco.MjvScene,
+    aspect: float,
+    option: mujoco.MjvOption | None = None,
+) -> bool:
+    """Whether the view of ``scene`` (updated from ``data`` with ``option``), for a viewport
+    of ``aspect`` (width / height), cannot show the skybox: every ray of the camera's frustum
+    meets one opaque, finite, visible plane geom from its front, beyond the near and before
+    the far clip, so something is drawn on every pixel and the skybox pass is overwritten.
+
+    The four corner rays decide it: the frustum's cross-section with the plane is the convex
+    hull of their hits, the plane's rectangle is convex and the depth of a point of the plane
+    is affine in it, so if the corners hit inside the rectangle and within the clips, every
+    ray does. False (draw the sky) for a stereo render, an orthographic camera, or a visible
+    reflective material (a mirror could show the sky).
+    """
+    if scene.stereo != mujoco.mjtStereo.mjSTEREO_NONE:
+        return False
+    # A mono render draws from the average of the scene's two eye cameras.
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    if cam.orthographic:
+        return False
+    if model.nmat and model.mat_reflectance.max() > 0:
+        return False
+    groups = (option or mujoco.MjvOption()).geomgroup
+    planes = []
+    for g in np.flatnonzero(model.geom_type == _PLANE).tolist():
+        mat = int(model.geom_matid[g])
+        if (
+            groups[int(model.geom_group[g])]
+            and model.geom_rgba[g, 3] >= 1.0
+            and (mat < 0 or model.mat_rgba[mat, 3] >= 1.0)
+            and model.geom_size[g, 0] > 0
+            and model.geom_size[g, 1] > 0
+        ):
+            planes.append(g)
+    if not planes:
+        return False
+    pos = np.asarray(cam.pos, dtype=np.float64)
+    fwd = np.asarray(cam.forward, dtype=np.float64)
+    up = np.asarray(cam.up, dtype=np.float64)
+    right = np.array(  # fwd x up (np.cross costs ~25 us on 3-vectors)
+        [
+            fwd[1] * up[2] - fwd[2] * up[1],
+            fwd[2] * up[0] - fwd[0] * up[2],
+            fwd[0] * up[1] - fwd[1] * up[0],
+        ]
+    )
+    near, far = float(cam.frustum_near), float(cam.frustum_far)
+    top, bottom = float(cam.frustum_top), float(cam.frustum_bottom)
+    half = float(cam.frustum_width) or 0.5 * aspect * (top - bottom)
+    centre = float(cam.frustum_center)
+    xs = np.array([centre - half, centre - half, centre + half, centre + half])
+    ys = np.array([bottom, top, bottom, top])
+    # Corner rays, scaled so that their depth along ``fwd`` is 1.
+    corners = fwd + (xs[:, None] * right + ys[:, None] * up) / near
+    for g in planes:
+        normal, origin = _plane_frame(data, int(g))
+        height = float(normal @ (pos - origin))  # the camera on the plane's front side
+        along = corners @ normal
+        if height <= 0 or along.max() >= 0:
+            continue
+        depth = height / -along  # depth along fwd at which each corner ray meets the plane
+        if depth.min() <= near * (1 + 1e-6) or depth.max() >= far * (1 - 1e-6):
+            continue
+        axes = data.geom_xmat[g].reshape(3, 3)[:, :2]
+        local = np.abs((pos + depth[:, None] * corners - origin) @ axes)
+        if (local < (1 - 1e-6) * model.geom_size[g, :2]).all():
+            return True
+    return False
+
+
+def unseen_shadow_planes(
+    model: mujoco.MjModel, data: mujoco.MjData, scene: mujoco.MjvScene
+) -> list[int]:
+    """Indices into ``scene.geoms`` (updated from ``data``) of the plane geoms whose shadow no
+    pixel can show: every shadow-casting light shines on the plane's front side and every
+    other geom and site lies wholly in front of it (a box by its exact extent, anything else
+    by its bounding sphere), so the plane's shadow falls behind it, where nothing is, and a
+    plane does not shadow itself. Their draw into the shadow map can be left out (the floor:
+    ~1 ms of a 128 px llvmpipe render)."""
+    planes = np.flatnonzero(model.geom_type == _PLANE)
+    if planes.size == 0:
+        return []
+    lit = np.flatnonzero(model.light_castshadow)
+    directional = (
+        model.light_type[lit] == _DIRECTIONAL
+        if hasattr(model, "light_type")
+        else model.light_directional[lit].astype(bool)
+    )
+    rot = data.geom_xmat.reshape(-1, 3, 3)
+    rbound = np.where(model.geom_rbound > 0, model.geom_rbound, np.inf)
+    site_reach = np.linalg.norm(model.site_size, axis=1)
+    found = []
+    for g in planes:
+        normal, origin = _plane_frame(data, int(g))
+        ahead = np.where(
+            directional,
+            data.light_xdir[lit] @ normal < 0,
+            (data.light_xpos[lit] - origin) @ normal > 0,
+        )
+        if not ahead.all():
+            continue
+        box = model.geom_type == _BOX
+        reach = np.where(
+            box, (np.abs(np.einsum("gij,i->gj", rot, normal)) * model.geom_size).sum(1), rbound
+        )
+        reach[model.geom_type == _PLANE] = np.inf
+        heights = (data.geom_xpos - origin) @ normal
+        others = np.arange(model.ngeom) != g
+        if not (heights[others] > reach[others]).all():
+            continue
+        if model.nsite and not ((data.site_xpos - origin) @ normal > site_reach).all():
+            continue
+        found.append(int(g))
+    if not found:
+        return []
+    geom_obj = int(mujoco.mjtObj.mjOBJ_GEOM)
+    return [
+        i
+        for i in range(scene.ngeom)
+        if scene.geoms[i].objtype == geom_obj and scene.geoms[i].objid in found
+    ]
 
 
 @contextlib.contextmanager
