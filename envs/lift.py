@@ -38,6 +38,13 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
         object_class (8): one-hot detected class; detection (2): detected flag, score.
       The perceived entries come from the last perception; the true pose enters them only in
       ``oracle`` mode.
+    ``object_axes_hand`` (6,), only with ``hand_frame_axes=True``: the perceived robust pose's
+      three axes seen from the hand's yaw, each as ``h^2 (cos 2d, sin 2d)``, where ``h`` is the
+      length of the axis' horizontal part and ``d`` its yaw minus the hand's. A jaw repeats
+      after a half turn, hence the doubled angle; the entries are continuous, the same for q
+      and -q, and 0 for a vertical axis (or when nothing was detected). They state, without
+      a quaternion to decode, how far the hand must turn to close across each side of the
+      object (off by default: the registered task's observation is unchanged).
     ``achieved_goal`` (3,): the TRUE object position (how the task is scored, in every mode),
       clipped to +-2 m (only an object fallen off the table gets there);
     ``desired_goal`` (3,): the perceived object x, y at reset and z = 0.18 m above the table
@@ -131,6 +138,8 @@ OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("detection", 2),
 )
 OBSERVATION_DIM = sum(n for _, n in OBSERVATION_LAYOUT)
+AXES_KEY = "object_axes_hand"
+"""The observation key ``hand_frame_axes=True`` adds."""
 _PERCEIVED_KEYS = ("pose", "ambiguity", "modes", "mode_weights", "object_class", "detection")
 
 
@@ -144,6 +153,18 @@ def split_observation(vector: np.ndarray) -> dict[str, np.ndarray]:
         out[name] = v[..., start : start + size]
         start += size
     return out
+
+
+def hand_frame_axes_features(axes_xy: np.ndarray, hand_yaw_rad: float) -> np.ndarray:
+    """``object_axes_hand`` (6,) float32 from the horizontal parts ``(2, 3)`` of the object's
+    axes (rows x, y of its rotation matrix) and the hand's yaw: per axis ``(a^2 - b^2, 2ab)``
+    with ``(a, b)`` the axis' horizontal part in the hand's yaw frame, i.e. ``h^2 (cos 2d,
+    sin 2d)`` (module docstring)."""
+    c, s = np.cos(hand_yaw_rad), np.sin(hand_yaw_rad)
+    a = c * axes_xy[0] + s * axes_xy[1]
+    b = -s * axes_xy[0] + c * axes_xy[1]
+    out = np.stack([a * a - b * b, 2.0 * a * b], axis=1).reshape(6)
+    return np.clip(out, -1.0, 1.0).astype(np.float32)
 
 
 def _vector_bounds(class_names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -213,6 +234,8 @@ class LiftEnv(PerceivedObjectEnv):
             the two sum to <= 1, and with both 0 nothing is drawn.
         pregrasp_yaw_offset_rad: the pregrasp start's hand yaw is the grasp's plus an offset
             uniform in +-this, in [0, pi/2] (0: aligned, and nothing is drawn).
+        hand_frame_axes: add the ``object_axes_hand`` key (module docstring) to the
+            observation; a policy trained with it needs it wherever it acts.
         **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
             ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
             -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
@@ -230,8 +253,12 @@ class LiftEnv(PerceivedObjectEnv):
         in_hand_start_prob: float = 0.0,
         pregrasp_start_prob: float = 0.0,
         pregrasp_yaw_offset_rad: float = 0.0,
+        hand_frame_axes: bool = False,
         **kwargs: Any,
     ):
+        if not isinstance(hand_frame_axes, bool):
+            raise ValueError(f"hand_frame_axes must be True or False, got {hand_frame_axes!r}")
+        self._hand_frame_axes = hand_frame_axes
         self._goal_height_range = _goal_height_range(goal_height_m)
         for name, value in (
             ("in_hand_start_prob", in_hand_start_prob),
@@ -280,13 +307,14 @@ class LiftEnv(PerceivedObjectEnv):
         self.distance_threshold_m = DISTANCE_THRESHOLD_M
         low, high = _vector_bounds(self.class_names)
         goal = spaces.Box(-_POS_BOUND_M, _POS_BOUND_M, (3,), dtype=np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "observation": spaces.Box(low, high, dtype=np.float32),
-                "achieved_goal": goal,
-                "desired_goal": goal,
-            }
-        )
+        obs_spaces: dict[str, spaces.Space] = {
+            "observation": spaces.Box(low, high, dtype=np.float32),
+            "achieved_goal": goal,
+            "desired_goal": goal,
+        }
+        if hand_frame_axes:
+            obs_spaces[AXES_KEY] = spaces.Box(-1.0, 1.0, (6,), dtype=np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, (5,), dtype=np.float32)
         self._obs_low, self._obs_high = low, high
         sc, m = self.scene, self.scene.model
@@ -302,6 +330,7 @@ class LiftEnv(PerceivedObjectEnv):
         self._goal = np.zeros(3, dtype=np.float32)
         self._perceived_vec = np.zeros(OBSERVATION_DIM - 13, dtype=np.float32)
         self._perceived_pos = np.zeros(3)
+        self._perceived_axes_xy = np.zeros((2, 3))
         self._perception_info: dict[str, Any] = {}
         self._steps = 0
         self._start = "hover"
@@ -478,6 +507,13 @@ class LiftEnv(PerceivedObjectEnv):
         full["mode_weights"] = full["mode_weights"][:NUM_OBS_MODES]
         self._perceived_vec = np.concatenate([np.ravel(full[k]) for k in _PERCEIVED_KEYS])
         self._perceived_pos = full["pose"][:3].astype(np.float64)
+        quat = full["pose"][3:].astype(np.float64)
+        # Rows x, y of the rotation matrix: the horizontal parts of the object's three axes.
+        self._perceived_axes_xy = (
+            quat_to_matrix(quat / np.linalg.norm(quat))[:2]
+            if np.linalg.norm(quat) > 1e-6
+            else np.zeros((2, 3))
+        )
         info = self._info()
         for k in ("object_position_m", "object_quat_wxyz", "is_success"):
             info.pop(k)
@@ -502,13 +538,16 @@ class LiftEnv(PerceivedObjectEnv):
         )
         vec = np.concatenate([gripper.astype(np.float32), self._perceived_vec])
         np.clip(vec, self._obs_low, self._obs_high, out=vec)
-        return {
+        obs = {
             "observation": vec,
             "achieved_goal": np.clip(self._object_position(), -_POS_BOUND_M, _POS_BOUND_M).astype(
                 np.float32
             ),
             "desired_goal": self._goal.copy(),
         }
+        if self._hand_frame_axes:
+            obs[AXES_KEY] = hand_frame_axes_features(self._perceived_axes_xy, yaw)
+        return obs
 
     def _step_info(self, outcome: TaskOutcome) -> dict[str, Any]:
         q = self.scene.data.qpos[self._obj_qpos_adr + 3 : self._obj_qpos_adr + 7]

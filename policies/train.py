@@ -194,6 +194,9 @@ class PolicyTrainConfig:
     """Lift-v0 training envs only: draw each episode's goal height uniformly in [goal_height_low,
     0.18] m (the env's goal_height_m; 0.18 is the registered goal: no curriculum); evaluation and
     curve envs always have the registered goal"""
+    hand_frame_axes: bool = False
+    """Lift-v0, every env (training, evaluation, curves): add the perceived object's axes seen
+    from the hand's yaw to the observation (the env's hand_frame_axes, key object_axes_hand)"""
     image_size: int = 128
     """perception image side (px)"""
     total_timesteps: int | None = None
@@ -328,6 +331,8 @@ class PolicyTrainConfig:
                     f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
                 )
                 raise ValueError(f"{name} must be in {span}, got {value!r}")
+        if not isinstance(self.hand_frame_axes, bool):
+            raise ValueError(f"hand_frame_axes must be True or False, got {self.hand_frame_axes!r}")
         if self.net_arch is not None:
             parse_net_arch(self.net_arch)
         if self.bc_episodes and (self.algo != "ppo" or self.env != "ambigrasp/Grasp-v0"):
@@ -480,6 +485,7 @@ def env_kwargs(
         "action_frame": cfg.action_frame,
         "reward_type": cfg.reward_type,
         "image_size": cfg.image_size,
+        "hand_frame_axes": cfg.hand_frame_axes,
     }
     curriculum: dict[str, str] = {}  # env kwarg -> config field
     if training:

@@ -12,11 +12,13 @@ import pytest
 import ambigrasp  # noqa: F401
 from ambigrasp.envs import lift
 from ambigrasp.envs.lift import (
+    AXES_KEY,
     DISTANCE_THRESHOLD_M,
     GOAL_HEIGHT_M,
     OBSERVATION_DIM,
     OBSERVATION_LAYOUT,
     LiftEnv,
+    hand_frame_axes_features,
     split_observation,
 )
 from ambigrasp.envs.objects import OBJECT_NAMES
@@ -287,6 +289,7 @@ def test_bad_actions(box_env):
             {"in_hand_start_prob": 1.5},
             r"in_hand_start_prob must be a probability in \[0, 1\], got 1.5",
         ),
+        ({"hand_frame_axes": 1}, r"hand_frame_axes must be True or False, got 1"),
     ],
 )
 def test_bad_kwargs_name_the_value(kwargs, match):
@@ -403,5 +406,57 @@ def test_her_trains_a_few_steps():
         )
         model.learn(total_timesteps=64)
         assert model.replay_buffer.size() > 0
+    finally:
+        env.close()
+
+
+def _axes_xy(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Rows x, y of the rotation matrix of a w-x-y-z quaternion, by hand."""
+    w, x, y, z = np.asarray(quat_wxyz, dtype=np.float64) / np.linalg.norm(quat_wxyz)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        ]
+    )
+
+
+def test_hand_frame_axes_features_are_the_doubled_relative_yaws():
+    # An object turned 30 deg about z, the hand at 10 deg: its x axis is 20 deg off the hand,
+    # its y axis 110 deg, its z axis vertical (no horizontal part).
+    half = np.radians(30) / 2
+    q = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+    f = hand_frame_axes_features(_axes_xy(q), np.radians(10))
+    expected = [np.cos(np.radians(40)), np.sin(np.radians(40))]
+    expected += [np.cos(np.radians(220)), np.sin(np.radians(220)), 0.0, 0.0]
+    np.testing.assert_allclose(f, expected, atol=1e-6)
+    # q and -q, and a hand a half turn on, give the same entries; a lying axis of length h
+    # scales its pair by h^2.
+    np.testing.assert_allclose(
+        hand_frame_axes_features(_axes_xy(-q), np.radians(190)), f, atol=1e-6
+    )
+    tilt = np.array([np.cos(np.pi / 8), np.sin(np.pi / 8), 0.0, 0.0])  # 45 deg about x
+    g = hand_frame_axes_features(_axes_xy(tilt), 0.0)
+    np.testing.assert_allclose(g, [1.0, 0.0, -0.5, 0.0, -0.5, 0.0], atol=1e-6)
+
+
+def test_hand_frame_axes_key_follows_the_perceived_pose_and_the_hand(box_env):
+    assert AXES_KEY not in box_env.observation_space.spaces  # off by default
+    env = LiftEnv(object="box", hand_frame_axes=True)
+    try:
+        assert env.observation_space[AXES_KEY].shape == (6,)
+        obs, _ = env.reset(seed=3)
+        assert env.observation_space.contains(obs)
+        parts = split_observation(obs["observation"])
+        yaw = np.arctan2(*parts["yaw_sin_cos"])
+        want = hand_frame_axes_features(_axes_xy(parts["pose"][3:]), yaw)
+        np.testing.assert_allclose(obs[AXES_KEY], want, atol=1e-5)
+        for _ in range(3):  # turn the hand: the entries follow the measured yaw
+            obs, *_ = env.step(np.array([0, 0, 0, 1, -1], dtype=np.float32))
+        parts = split_observation(obs["observation"])
+        turned = np.arctan2(*parts["yaw_sin_cos"])
+        assert abs(turned - yaw) > 0.3
+        want = hand_frame_axes_features(_axes_xy(parts["pose"][3:]), turned)
+        np.testing.assert_allclose(obs[AXES_KEY], want, atol=1e-5)
     finally:
         env.close()

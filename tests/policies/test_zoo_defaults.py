@@ -321,3 +321,24 @@ def test_the_robust_pose_extractor_reads_as_extractor_pose(monkeypatch):
     got = zoo.zoo_hyperparameters("ambigrasp/Lift-v0", "sac")
     assert got["extractor"] == "pose" and got["net_arch"] == "64,64"
     assert "features_dim" not in got
+
+
+def test_hand_frame_axes_reach_every_lift_env_and_only_lift():
+    """The observation key is asked of the training, evaluation and curve envs alike (a policy
+    trained with it needs it wherever it acts); Grasp-v0 has no such key."""
+    from ambigrasp.policies.train import env_kwargs
+
+    cfg = PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", hand_frame_axes=True)
+    assert env_kwargs(cfg, training=True)["hand_frame_axes"] is True
+    assert env_kwargs(cfg)["hand_frame_axes"] is True
+    off = env_kwargs(dataclasses.replace(cfg, hand_frame_axes=False))
+    assert off.get("hand_frame_axes", False) is False
+    env = gym.make(cfg.env, **env_kwargs(cfg))
+    try:
+        assert "object_axes_hand" in env.observation_space.spaces
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match=r"Grasp-v0 has no 'hand_frame_axes' kwarg"):
+        env_kwargs(PolicyTrainConfig(hand_frame_axes=True))
+    with pytest.raises(ValueError, match=r"hand_frame_axes must be True or False, got 'yes'"):
+        PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", hand_frame_axes="yes")  # type: ignore[arg-type]
