@@ -146,6 +146,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--perception", default="oracle", choices=("oracle", "single", "multi"))
     p.add_argument("--episodes", type=int, default=60)
     p.add_argument("--seed", type=int, default=200_000)
+    p.add_argument(
+        "--hand-frame-axes",
+        action="store_true",
+        help="the env's hand_frame_axes (for a policy trained with it: train-policy "
+        "--hand-frame-axes)",
+    )
     p.add_argument("--json", default="")
     args = p.parse_args(argv)
     if args.episodes < 1:
@@ -160,7 +166,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--object {args.object!r}; allowed: {list(OBJECT_NAMES)}")
     if args.policy != "scripted" and not Path(args.policy).is_file():
         p.error(f"--policy {args.policy!r} is not a file; allowed: a policy zip or 'scripted'")
-    env = gym.make("ambigrasp/Lift-v0", object=args.object, perception=args.perception)
+    env = gym.make(
+        "ambigrasp/Lift-v0",
+        object=args.object,
+        perception=args.perception,
+        hand_frame_axes=args.hand_frame_axes,
+    )
     try:
         if args.policy == "scripted":
             from ambigrasp.policies.scripted import scripted_lift_action
@@ -182,6 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         "policy": args.policy,
         "object": args.object,
         "perception": args.perception,
+        "hand_frame_axes": args.hand_frame_axes,
         "success_rate": float(np.mean([r["success"] for r in rows])),
         "by_rest_height": summary,
         "episodes": rows,
