@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from ambigrasp.cli_common import nonneg_int, run_ablation_command
+from ambigrasp.cli_common import nonneg_int, pos_int, run_ablation_command
 
 
 def _cmd_ablate_active(args: argparse.Namespace) -> int:
@@ -37,7 +37,7 @@ def add_ablate_active(sub: argparse._SubParsersAction) -> None:
         "--seed", type=nonneg_int, default=0, help="ablation seed (sets the episode seeds)"
     )
     p.add_argument(
-        "--episodes", type=int, default=None, help="override the preset's episodes per cell"
+        "--episodes", type=pos_int, default=None, help="override the preset's episodes per cell"
     )
     p.add_argument(
         "--json", default=None, help="results JSON (default: <out>/ablation_active.json)"

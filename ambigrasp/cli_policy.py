@@ -271,7 +271,7 @@ def add_ablate(sub: argparse._SubParsersAction) -> None:
         "--action-frames", type=comma_list(ACTION_FRAMES), default=None, help="comma list"
     )
     p.add_argument("--policies", type=comma_list(POLICIES), default=None, help="comma list")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per cell and seed")
+    p.add_argument("--episodes", type=pos_int, default=None, help="episodes per cell and seed")
     p.add_argument("--ppo-steps", type=int, default=None, help="PPO training steps per arm")
     p.add_argument("--ppo-n-steps", type=int, default=None, help="PPO rollout length")
     p.add_argument(

@@ -32,6 +32,9 @@ def _fails(argv: list[str], capsys: pytest.CaptureFixture[str], *needles: str) -
         (["render-dataset", "--seed", "x"], "'x'; allowed: an integer >= 0"),
         (["eval-estimator", "--score-threshold", "1.5"], "'1.5'; allowed: a number in [0, 1]"),
         (["ablate", "--seeds", "0"], "'0'; allowed: an integer >= 1"),
+        (["ablate", "--episodes", "0"], "'0'; allowed: an integer >= 1"),
+        (["ablate", "--seed", "-5"], "'-5'; allowed: an integer >= 0"),
+        (["ablate-active", "--episodes", "-1"], "'-1'; allowed: an integer >= 1"),
     ],
 )
 def test_counts_and_seeds_are_checked_by_the_parser(argv, needle, capsys) -> None:
