@@ -8,7 +8,9 @@ overrides one, and every ``F`` env steps (and at the start and the end) the dete
 policy on ``E`` seeded episodes of a separate env (the same scenes at every point). Then every
 ``curve.json`` under ``OUT`` is gathered (:mod:`ambigrasp.policies.curves`) into ``--json``
 (``{"runs": [{"env", "algo", "perception", "action_frame", "seed", "steps", "success_rate"}]}``),
-``--csv`` (one row per point) and ``--png``. A seed whose run ended
+``--csv`` (one row per point) and ``--png`` (by default ``OUT/curves.{json,csv,png}``, so a
+trial run never overwrites the committed figures, which are written only where a command
+names them). A seed whose run ended
 (``OUT/<arm>/seed_<S>/final_model.zip`` and, with ``--eval-episodes``, ``eval.json`` written)
 is done and skipped, so an interrupted sweep continues where it stopped and a later call adds
 seeds to an arm (``--set resume=true`` also resumes a seed's run from its last checkpoint);
@@ -18,7 +20,9 @@ The committed figures (``benchmarks/results/rl_curves.{json,csv}``, ``docs/rl_cu
 are to be produced by (one core per seed with ``--workers``)::
 
     MUJOCO_GL=egl python benchmarks/rl_curves.py --total-timesteps 50000 --seeds 0,1,2 \\
-        --eval-freq 2500 --curve-episodes 50 --workers 2 --out runs/rl_curves
+        --eval-freq 2500 --curve-episodes 50 --workers 2 --out runs/rl_curves \\
+        --json benchmarks/results/rl_curves.json --csv benchmarks/results/rl_curves.csv \\
+        --png docs/rl_curves.png
 """
 
 from __future__ import annotations
@@ -162,13 +166,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--out", default="runs/rl_curves", help="run folders, one per arm (default: %(default)s)"
     )
-    p.add_argument(
-        "--json", default="benchmarks/results/rl_curves.json", help="(default: %(default)s)"
-    )
-    p.add_argument(
-        "--csv", default="benchmarks/results/rl_curves.csv", help="(default: %(default)s)"
-    )
-    p.add_argument("--png", default="docs/rl_curves.png", help="(default: %(default)s)")
+    for ext in ("json", "csv", "png"):
+        p.add_argument(
+            f"--{ext}",
+            help=f"the gathered curves as {ext.upper()} (default: OUT/curves.{ext}; the "
+            f"committed figures pass their paths, see above)",
+        )
     p.add_argument(
         "--gather-only",
         action="store_true",
@@ -221,7 +224,10 @@ def main(argv: list[str] | None = None) -> int:
             f"deterministic policy, {'/'.join(map(str, episodes))} episodes per point; "
             "mean and min-max over seeds"
         )
-        written = write_curves(payload, args.json, args.csv, args.png, title=title)
+        json_path, csv_path, png_path = (
+            getattr(args, ext) or out / f"curves.{ext}" for ext in ("json", "csv", "png")
+        )
+        written = write_curves(payload, json_path, csv_path, png_path, title=title)
     except ValueError as exc:
         print(f"rl_curves: {exc}", file=sys.stderr)
         return 2

@@ -128,18 +128,25 @@ class SceneRenderer:
 
     @contextlib.contextmanager
     def _unseen_culled(
-        self, data: mujoco.MjData, scene: mujoco.MjvScene, aspect: float
+        self,
+        data: mujoco.MjData,
+        scene: mujoco.MjvScene,
+        aspect: float,
+        planes: Sequence[int] | None = None,
     ) -> Iterator[None]:
         """Inside the block the ``scene`` updated from ``data`` leaves out the passes whose pixels no one
         sees, when :attr:`cull_hidden_sky` is on: the skybox where :func:`sky_hidden` proves
         it unseen for a viewport of ``aspect`` (width / height), and the shadow-map draw of
-        the planes that :func:`unseen_shadow_planes` finds. Restored after."""
+        the planes that :func:`unseen_shadow_planes` finds (or ``planes``, its answer for this
+        ``scene`` computed once by a caller that draws it several times: it does not depend
+        on the frustum). Restored after."""
         if not self.cull_hidden_sky:
             yield
             return
         flag = mujoco.mjtRndFlag.mjRND_SKYBOX
         before = int(scene.flags[flag])
-        planes = unseen_shadow_planes(self.model, data, scene)
+        if planes is None:
+            planes = unseen_shadow_planes(self.model, data, scene)
         if before and sky_hidden(self.model, data, scene, aspect, self.option):
             scene.flags[flag] = 0
         for i in planes:
@@ -362,13 +369,15 @@ class SceneRenderer:
         if r._gl_context:
             r._gl_context.make_current()
         flipped = bool(r._gl_context)
+        # The shadow planes no pixel shows depend on the scene, not on the window's frustum.
+        planes = unseen_shadow_planes(self.model, data, r.scene) if self.cull_hidden_sky else ()
         for first in range(0, len(win), per_row * rows):
             chunk = win[first : first + per_row * rows]
             for k, window in enumerate(chunk):
                 x, y = (k % per_row) * size, (k // per_row) * size
                 with (
                     _narrowed_frustum(r.scene, self.width, self.height, tuple(window)),
-                    self._unseen_culled(data, r.scene, 1.0),
+                    self._unseen_culled(data, r.scene, 1.0, planes),
                 ):
                     mujoco.mjr_render(mujoco.MjrRect(x, y, size, size), r.scene, ctx)
             used_rows = -(-len(chunk) // per_row)

@@ -202,6 +202,18 @@ def test_the_rl_curves_script_trains_an_arm_and_gathers(tmp_path):
     )  # fmt: skip
     assert r.returncode == 0, r.stderr[-3000:]
     assert json.loads(files[0].read_text()) == payload
+    # Without --json/--csv/--png the figures go under --out, never over the committed ones.
+    committed = [ROOT / "benchmarks" / "results" / f"rl_curves.{e}" for e in ("json", "csv")]
+    stamps = [(f.read_bytes(), f.stat().st_mtime_ns) for f in committed]
+    r = subprocess.run(
+        [sys.executable, str(script), "--gather-only", "--out", str(tmp_path / "runs")],
+        capture_output=True, text=True, timeout=300, cwd=ROOT, env=env,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert json.loads((tmp_path / "runs" / "curves.json").read_text()) == payload
+    assert (tmp_path / "runs" / "curves.csv").read_text() == files[1].read_text()
+    assert (tmp_path / "runs" / "curves.png").stat().st_size > 0
+    assert [(f.read_bytes(), f.stat().st_mtime_ns) for f in committed] == stamps
     # A finished seed is skipped; a later call with more seeds trains only the new ones.
     seed3 = tmp_path / "runs" / "Grasp-v0__oracle__world__ppo" / "seed_3" / "curve.json"
     before = seed3.read_bytes(), seed3.stat().st_mtime_ns
