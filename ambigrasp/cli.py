@@ -20,7 +20,12 @@ from ambigrasp.cli_estimator import (
     add_train_estimator,
     add_train_pose_stage,
 )
-from ambigrasp.cli_policy import add_ablate, add_eval_policy, add_train_policy
+from ambigrasp.cli_policy import (
+    add_ablate,
+    add_eval_policy,
+    add_export_policy,
+    add_train_policy,
+)
 from ambigrasp.cli_system import add_bench, add_demo
 from ambigrasp.fileio import write_json_atomic
 
@@ -34,6 +39,7 @@ _SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     add_calibrate_estimator,
     add_eval_estimator,
     add_eval_policy,
+    add_export_policy,
     add_bench,
     add_train_policy,
     add_ablate,

@@ -58,8 +58,20 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
                 )
             return cls(base.class_names, action_frame=args.action_frame).predict
 
+    observation_kwargs: dict[str, Any] = {}
+    if args.policy not in scripted and args.env.startswith("ambigrasp/Lift"):
+        from ambigrasp.policies.export import exported_run_settings_of
+
+        # An exported Lift policy trained with hand_frame_axes observes that key: give it.
+        if exported_run_settings_of(args.policy).get("hand_frame_axes"):
+            observation_kwargs["hand_frame_axes"] = True
+
     def make_env(name: str) -> gym.Env:
-        kwargs: dict[str, Any] = {"object": name, "perception": args.perception}
+        kwargs: dict[str, Any] = {
+            "object": name,
+            "perception": args.perception,
+            **observation_kwargs,
+        }
         if args.env.startswith("ambigrasp/Grasp"):
             kwargs["action_frame"] = args.action_frame
         if args.checkpoint:
@@ -94,7 +106,11 @@ def add_eval_policy(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--env", default="ambigrasp/Grasp-v0", help="environment id")
     p.add_argument(
-        "--policy", default="scripted", help="'scripted' or a trained policy checkpoint (.zip)"
+        "--policy",
+        default="scripted",
+        help="'scripted', 'scripted-aware', or a trained policy: an exported <stem>.json "
+        "(safetensors + JSON, nothing unpickled; train-policy writes final_model.json) or an "
+        "SB3 .zip of your own run (its pickled parts run when loaded)",
     )
     p.add_argument("--perception", default="oracle", choices=["oracle", "single", "multi"])
     p.add_argument(
@@ -110,6 +126,33 @@ def add_eval_policy(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", default=None, help="write results as JSON here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_eval_policy)
+
+
+def _cmd_export_policy(args: argparse.Namespace) -> int:
+    from ambigrasp.policies.export import convert_zip
+
+    written = convert_zip(args.policy, args.out)
+    print("wrote " + ", ".join(str(p) for p in written))
+    return 0
+
+
+def add_export_policy(sub: argparse._SubParsersAction) -> None:
+    """Register ``export-policy`` on the ``ambigrasp`` parser's subcommands."""
+    p = sub.add_parser(
+        "export-policy",
+        help="convert an SB3 policy zip of your own run to safetensors + JSON (shareable)",
+        description="Load an SB3 .zip written by train-policy (its pickled parts run: only "
+        "your own runs) and write the policy as <stem>.safetensors + <stem>.json, with the "
+        "observation statistics beside it for a normalised run; eval-policy --policy "
+        "<stem>.json loads it without unpickling anything.",
+    )
+    p.add_argument("--policy", required=True, help="an SB3 .zip (final_model.zip, a checkpoint)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="stem of the exported files (default: the zip's path without .zip)",
+    )
+    p.set_defaults(func=_cmd_export_policy)
 
 
 _RAY_HELP = (

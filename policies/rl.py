@@ -2,7 +2,10 @@
 
 SB3 ``.zip`` files are SB3's own format: beside the torch weights they hold data serialised with
 cloudpickle (schedules, ``policy_kwargs``, spaces), and loading one runs that pickled code. Load
-only checkpoints from your own runs, never files from someone you do not trust.
+only checkpoints from your own runs, never files from someone you do not trust. A policy to
+share or receive is the exported one, ``<stem>.json`` + ``<stem>.safetensors``
+(:mod:`ambigrasp.policies.export`; train-policy writes ``final_model.{json,safetensors}``,
+``ambigrasp export-policy`` converts a zip): :func:`load_policy_for_env` takes either.
 """
 
 from __future__ import annotations
@@ -80,7 +83,9 @@ def load_model(path: str | Path, env: gym.Env | None = None, **kwargs: Any) -> B
 def load_policy_for_env(
     path: str | Path, env: gym.Env, deterministic: bool = True
 ) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
-    """A callable observation -> action for ``env`` from a trained policy zip.
+    """A callable observation -> action for ``env`` from a trained policy: an SB3 zip, or an
+    exported ``<stem>.json`` / ``<stem>.safetensors`` (:func:`~.export.load_policy`, nothing
+    unpickled).
 
     Raises ValueError when the policy's action or observation space does not match the env's
     (e.g. a ``world``-frame policy on an ``object``-frame env). A policy trained on normalised
@@ -88,6 +93,16 @@ def load_policy_for_env(
     (``<policy>.normalize.json``); a run whose ``config.json`` says it normalised but has no
     statistics beside the zip is an error.
     """
+    from ambigrasp.policies.export import is_exported, load_policy
+
+    if is_exported(path):
+        exported = load_policy(path, env)
+
+        def act_exported(obs: dict[str, np.ndarray]) -> np.ndarray:
+            return exported.act(obs, deterministic=deterministic)
+
+        return act_exported
+
     from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
 
     model = load_model(path, custom_objects=custom_objects(acting=True))

@@ -13,7 +13,10 @@ A run lives in ``<out>/<run name>/``:
     tb_1/                    TensorBoard logs (``tensorboard --logdir <out>``; a resume appends):
                              SB3's, plus episode/* and perception/* (:mod:`.callbacks`)
     curve.json               the learning curve, with ``eval_freq > 0`` (:mod:`.curves`)
-    final_model.zip          the trained policy (``eval-policy --policy`` takes it)
+    final_model.zip          the trained policy, SB3's zip (pickled parts: your own runs only)
+    final_model.safetensors  the same policy network as safetensors + JSON, nothing pickled
+    final_model.json         (:mod:`.export`): the file to share; ``eval-policy --policy`` takes
+                             either this or the zip
     *.normalize.json         with ``normalize`` (the Lift-v0 zoo recipe): the observation
                              statistics beside final_model.zip and every checkpoint, JSON
                              (:mod:`.normalization`); evaluation, curves and resumes use them
@@ -28,7 +31,8 @@ per seed) and writes ``<out>/seeds.json``: every run and the success per object 
 the seeds; with ``eval_freq > 0`` also ``<out>/rl_curves.{json,csv,png}``, the seeds' curves.
 
 SB3 ``.zip`` checkpoints (and SAC's replay-buffer ``.pkl``) contain pickled data (SB3 stores
-some objects with cloudpickle): they are for resuming and evaluating your own runs only.
+some objects with cloudpickle): they are for resuming and evaluating your own runs only. The
+file to share is the export, ``final_model.{json,safetensors}`` (:mod:`.export`).
 """
 
 from __future__ import annotations
@@ -767,6 +771,9 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
             from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
 
             ObservationNormalizer.from_vec_normalize(env).save(normalizer_path(model_path))
+        from ambigrasp.policies.export import export_policy, run_settings
+
+        export_policy(model, model_path, algo=cfg.algo, run=run_settings(dataclasses.asdict(cfg)))
     finally:
         env.close()
     evaluation = None
