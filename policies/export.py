@@ -271,6 +271,9 @@ def export_policy(
             f"{sorted(n for n in by_class.values() if 'Policy' in n)}"
         )
     params = dict(policy._get_constructor_parameters())
+    # SB3 leaves this constructor argument out of its own list; the network's layout needs it.
+    if hasattr(policy, "share_features_extractor"):
+        params.setdefault("share_features_extractor", bool(policy.share_features_extractor))
     observation_space = params.pop("observation_space")
     action_space = params.pop("action_space")
     params.pop("lr_schedule", None)  # training only; a constant stands in when loading
