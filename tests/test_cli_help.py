@@ -18,6 +18,7 @@ SUBJECT_MODULE = {
     "calibrate-estimator": "ambigrasp.cli_estimator",
     "eval-estimator": "ambigrasp.cli_estimator",
     "eval-policy": "ambigrasp.cli_policy",
+    "export-policy": "ambigrasp.cli_policy",
     "train-policy": "ambigrasp.cli_policy",
     "ablate": "ambigrasp.cli_policy",
     "ablate-active": "ambigrasp.cli_active",
