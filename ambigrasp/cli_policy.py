@@ -62,9 +62,13 @@ def _cmd_eval_policy(args: argparse.Namespace) -> int:
     if args.policy not in scripted and args.env.startswith("ambigrasp/Lift"):
         from ambigrasp.policies.export import exported_run_settings_of
 
-        # An exported Lift policy trained with hand_frame_axes observes that key: give it.
-        if exported_run_settings_of(args.policy).get("hand_frame_axes"):
-            observation_kwargs["hand_frame_axes"] = True
+        # A Lift policy observes object_axes_hand as its run did: an export records it, a
+        # run's config.json says it (unset: the env's default; absent: a run from before the
+        # key, which had none).
+        settings = exported_run_settings_of(args.policy)
+        axes = settings.get("hand_frame_axes", False if settings else None)
+        if axes is not None:
+            observation_kwargs["hand_frame_axes"] = bool(axes)
 
     def make_env(name: str) -> gym.Env:
         kwargs: dict[str, Any] = {

@@ -148,9 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=200_000)
     p.add_argument(
         "--hand-frame-axes",
-        action="store_true",
-        help="the env's hand_frame_axes (for a policy trained with it: train-policy "
-        "--hand-frame-axes)",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="the env's hand_frame_axes, as the policy was trained (default: the env's, on; "
+        "--no-hand-frame-axes for policies trained without the key)",
     )
     p.add_argument("--json", default="")
     args = p.parse_args(argv)
@@ -170,8 +171,9 @@ def main(argv: list[str] | None = None) -> int:
         "ambigrasp/Lift-v0",
         object=args.object,
         perception=args.perception,
-        hand_frame_axes=args.hand_frame_axes,
+        **({} if args.hand_frame_axes is None else {"hand_frame_axes": args.hand_frame_axes}),
     )
+    axes_on = "object_axes_hand" in env.observation_space.spaces
     try:
         if args.policy == "scripted":
             from ambigrasp.policies.scripted import scripted_lift_action
@@ -193,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         "policy": args.policy,
         "object": args.object,
         "perception": args.perception,
-        "hand_frame_axes": args.hand_frame_axes,
+        "hand_frame_axes": axes_on,
         "success_rate": float(np.mean([r["success"] for r in rows])),
         "by_rest_height": summary,
         "episodes": rows,

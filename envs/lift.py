@@ -38,13 +38,15 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
         object_class (8): one-hot detected class; detection (2): detected flag, score.
       The perceived entries come from the last perception; the true pose enters them only in
       ``oracle`` mode.
-    ``object_axes_hand`` (6,), only with ``hand_frame_axes=True``: the perceived robust pose's
+    ``object_axes_hand`` (6,), with ``hand_frame_axes=True`` (the default): the perceived robust pose's
       three axes seen from the hand's yaw, each as ``h^2 (cos 2d, sin 2d)``, where ``h`` is the
       length of the axis' horizontal part and ``d`` its yaw minus the hand's. A jaw repeats
       after a half turn, hence the doubled angle; the entries are continuous, the same for q
       and -q, and 0 for a vertical axis (or when nothing was detected). They state, without
       a quaternion to decode, how far the hand must turn to close across each side of the
-      object (off by default: the registered task's observation is unchanged).
+      object. On by default (``hand_frame_axes=False`` leaves it out): with it the oracle
+      learns the lift on three seeds where the quaternion alone left the box's yaw unlearned
+      (README, *SAC + HER on Lift-v0*).
     ``achieved_goal`` (3,): the TRUE object position (how the task is scored, in every mode),
       clipped to +-2 m (only an object fallen off the table gets there);
     ``desired_goal`` (3,): the perceived object x, y at reset and z = 0.18 m above the table
@@ -235,7 +237,8 @@ class LiftEnv(PerceivedObjectEnv):
         pregrasp_yaw_offset_rad: the pregrasp start's hand yaw is the grasp's plus an offset
             uniform in +-this, in [0, pi/2] (0: aligned, and nothing is drawn).
         hand_frame_axes: add the ``object_axes_hand`` key (module docstring) to the
-            observation; a policy trained with it needs it wherever it acts.
+            observation (default); a policy trained with it needs it wherever it acts, and
+            ``False`` gives the observation of the policies trained before it existed.
         **kwargs: the kwargs of :class:`~ambigrasp.envs.base.PerceivedObjectEnv` (``object``,
             ``perception``, ``image_size``, ``reward_type``, ...; the reward types, "sparse"
             -1/0 and "dense" -distance, are in the module docstring). ``support_plane``
@@ -253,7 +256,7 @@ class LiftEnv(PerceivedObjectEnv):
         in_hand_start_prob: float = 0.0,
         pregrasp_start_prob: float = 0.0,
         pregrasp_yaw_offset_rad: float = 0.0,
-        hand_frame_axes: bool = False,
+        hand_frame_axes: bool = True,
         **kwargs: Any,
     ):
         if not isinstance(hand_frame_axes, bool):

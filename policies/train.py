@@ -198,9 +198,10 @@ class PolicyTrainConfig:
     """Lift-v0 training envs only: draw each episode's goal height uniformly in [goal_height_low,
     0.18] m (the env's goal_height_m; 0.18 is the registered goal: no curriculum); evaluation and
     curve envs always have the registered goal"""
-    hand_frame_axes: bool = False
-    """Lift-v0, every env (training, evaluation, curves): add the perceived object's axes seen
-    from the hand's yaw to the observation (the env's hand_frame_axes, key object_axes_hand)"""
+    hand_frame_axes: bool | None = None
+    """Lift-v0, every env (training, evaluation, curves): the perceived object's axes seen from
+    the hand's yaw in the observation (the env's hand_frame_axes, key object_axes_hand); unset:
+    the env's default (on)"""
     image_size: int = 128
     """perception image side (px)"""
     total_timesteps: int | None = None
@@ -335,8 +336,11 @@ class PolicyTrainConfig:
                     f"{'(' if low_open else '['}{low:g}, {'inf)' if high is None else f'{high:g}]'}"
                 )
                 raise ValueError(f"{name} must be in {span}, got {value!r}")
-        if not isinstance(self.hand_frame_axes, bool):
-            raise ValueError(f"hand_frame_axes must be True or False, got {self.hand_frame_axes!r}")
+        if self.hand_frame_axes is not None and not isinstance(self.hand_frame_axes, bool):
+            raise ValueError(
+                f"hand_frame_axes must be True, False or None (the env's default), got "
+                f"{self.hand_frame_axes!r}"
+            )
         if self.net_arch is not None:
             parse_net_arch(self.net_arch)
         if self.bc_episodes and (self.algo != "ppo" or self.env != "ambigrasp/Grasp-v0"):
@@ -489,8 +493,9 @@ def env_kwargs(
         "action_frame": cfg.action_frame,
         "reward_type": cfg.reward_type,
         "image_size": cfg.image_size,
-        "hand_frame_axes": cfg.hand_frame_axes,
     }
+    if cfg.hand_frame_axes is not None:  # unset: the env's own default
+        wanted["hand_frame_axes"] = cfg.hand_frame_axes
     curriculum: dict[str, str] = {}  # env kwarg -> config field
     if training:
         for name, field, value in (
@@ -771,9 +776,13 @@ def train(cfg: PolicyTrainConfig) -> TrainResult:
             from ambigrasp.policies.normalization import ObservationNormalizer, normalizer_path
 
             ObservationNormalizer.from_vec_normalize(env).save(normalizer_path(model_path))
+        from ambigrasp.envs.lift import AXES_KEY
         from ambigrasp.policies.export import export_policy, run_settings
 
-        export_policy(model, model_path, algo=cfg.algo, run=run_settings(dataclasses.asdict(cfg)))
+        run = run_settings(dataclasses.asdict(cfg))
+        if cfg.env.startswith("ambigrasp/Lift"):  # what the env did, not what was asked
+            run["hand_frame_axes"] = AXES_KEY in getattr(env.observation_space, "spaces", {})
+        export_policy(model, model_path, algo=cfg.algo, run=run)
     finally:
         env.close()
     evaluation = None

@@ -89,8 +89,9 @@ def test_random_actions_rarely_succeed():
 
 def test_spaces_and_layout_match_the_docstring(box_env):
     space = box_env.observation_space
-    assert set(space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+    assert set(space.spaces) == {"observation", "achieved_goal", "desired_goal", AXES_KEY}
     assert space["observation"].shape == (OBSERVATION_DIM,) == (72,)
+    assert space[AXES_KEY].shape == (6,) and f"``{AXES_KEY}`` (6,)" in lift.__doc__
     assert space["achieved_goal"].shape == space["desired_goal"].shape == (3,)
     assert box_env.action_space.shape == (5,)
     doc = lift.__doc__
@@ -441,7 +442,17 @@ def test_hand_frame_axes_features_are_the_doubled_relative_yaws():
 
 
 def test_hand_frame_axes_key_follows_the_perceived_pose_and_the_hand(box_env):
-    assert AXES_KEY not in box_env.observation_space.spaces  # off by default
+    assert box_env.observation_space[AXES_KEY].shape == (6,)  # on by default
+    plain = LiftEnv(object="box", hand_frame_axes=False)
+    try:  # off: the observation of the policies trained before the key
+        assert set(plain.observation_space.spaces) == {
+            "observation",
+            "achieved_goal",
+            "desired_goal",
+        }
+        assert AXES_KEY not in plain.reset(seed=3)[0]
+    finally:
+        plain.close()
     env = LiftEnv(object="box", hand_frame_axes=True)
     try:
         assert env.observation_space[AXES_KEY].shape == (6,)

@@ -46,7 +46,8 @@ def test_the_normaliser_is_the_vec_normalize_it_came_from_and_survives_json(tmp_
         back = ObservationNormalizer.load(path)
         raw = venv.get_original_obs()
         ours, sb3 = back.normalize(raw), venv.normalize_obs(raw)
-        assert set(ours) == set(sb3) == {"observation", "achieved_goal", "desired_goal"}
+        want = {"observation", "achieved_goal", "desired_goal", "object_axes_hand"}
+        assert set(ours) == set(sb3) == want
         for key in ours:
             assert ours[key].dtype == np.float32
             np.testing.assert_allclose(ours[key], sb3[key], rtol=1e-6, atol=1e-6)
@@ -77,7 +78,9 @@ def test_bad_normaliser_files_name_what_is_wrong(tmp_path):
         ObservationNormalizer({}, clip_obs=-1.0)
     norm = ObservationNormalizer.from_vec_normalize(venv := _stepped_vec_normalize(2))
     venv.close()
-    with pytest.raises(ValueError, match=r"lacks the normalised keys \['desired_goal'\]"):
+    with pytest.raises(
+        ValueError, match=r"lacks the normalised keys \['desired_goal', 'object_axes_hand'\]"
+    ):
         norm.normalize({"observation": np.zeros(72), "achieved_goal": np.zeros(3)})
     assert normalizer_path("run/final_model.zip").as_posix() == "run/final_model.normalize.json"
 

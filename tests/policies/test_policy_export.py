@@ -43,7 +43,8 @@ def ppo_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def sac_lift_run(tmp_path_factory):
-    """SAC + HER on Lift-v0 with the zoo's normalisation and the hand-frame axes key."""
+    """SAC + HER on Lift-v0 with the zoo's normalisation and the env's default hand-frame axes
+    key."""
     out = tmp_path_factory.mktemp("sac")
     cfg = PolicyTrainConfig(
         env="ambigrasp/Lift-v0",
@@ -58,8 +59,7 @@ def sac_lift_run(tmp_path_factory):
         progress=False,
         eval_episodes=0,
         checkpoint_freq=0,
-        tensorboard=False,
-        hand_frame_axes=True,
+        tensorboard=False,  # hand_frame_axes unset: the env's default, the key
     )
     return train(cfg)
 
@@ -126,7 +126,8 @@ def test_a_normalised_lift_policy_exports_with_its_statistics(sac_lift_run, monk
     assert doc["run"]["normalize"] is True and doc["run"]["hand_frame_axes"] is True
     assert "object_axes_hand" in doc["observation_space"]["spaces"]
     assert exported_run_settings_of(json_path)["hand_frame_axes"] is True
-    assert exported_run_settings_of(sac_lift_run.model_path)["hand_frame_axes"] is True
+    # The export records what the env did; the run's config.json what was asked (unset).
+    assert exported_run_settings_of(sac_lift_run.model_path)["hand_frame_axes"] is None
     stats = ObservationNormalizer.load(normalizer_path(sac_lift_run.model_path))
     model = load_model(sac_lift_run.model_path, custom_objects=custom_objects(acting=True))
     observations = _observations("ambigrasp/Lift-v0", 2, hand_frame_axes=True)
@@ -139,7 +140,7 @@ def test_a_normalised_lift_policy_exports_with_its_statistics(sac_lift_run, monk
         env.close()
     for o, w in zip(observations, want, strict=True):
         np.testing.assert_allclose(act(o), w, atol=1e-6)
-    plain = gym.make("ambigrasp/Lift-v0", object="box")
+    plain = gym.make("ambigrasp/Lift-v0", object="box", hand_frame_axes=False)
     try:
         with pytest.raises(ValueError, match=r"trained with hand_frame_axes=True"):
             load_policy(json_path, plain)

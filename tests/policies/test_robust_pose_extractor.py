@@ -35,13 +35,13 @@ def test_keeps_the_named_slices_in_layout_order_then_the_goals(lift_space):
     named = split_observation(batch["observation"].numpy())
     expected = np.concatenate(
         [named[k].reshape(len(out), -1) for k in LIFT_POLICY_SLICES]
-        + [batch["achieved_goal"].numpy(), batch["desired_goal"].numpy()],
+        + [batch[k].numpy() for k in ("achieved_goal", "desired_goal", "object_axes_hand")],
         axis=1,
     )
     np.testing.assert_array_equal(out, expected)
     sizes = dict(OBSERVATION_LAYOUT)
-    assert ext.features_dim == sum(sizes[k] for k in LIFT_POLICY_SLICES) + 6 == 34
-    assert ext.extra_keys == ("achieved_goal", "desired_goal")
+    assert ext.features_dim == sum(sizes[k] for k in LIFT_POLICY_SLICES) + 6 + 6 == 40
+    assert ext.extra_keys == ("achieved_goal", "desired_goal", "object_axes_hand")
 
 
 def test_the_left_out_slices_change_nothing(lift_space):
@@ -110,6 +110,6 @@ def test_sac_her_trains_through_train_policy_with_the_pose_extractor(tmp_path):
         model.learn(80)
         after = list(model.policy.actor.parameters())
         assert any(not torch.equal(a, b) for a, b in zip(after, before, strict=True))
-        assert model.policy.actor.latent_pi[0].in_features == 34
+        assert model.policy.actor.latent_pi[0].in_features == 40  # 28 + goals 6 + axes 6
     finally:
         venv.close()

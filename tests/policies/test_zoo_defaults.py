@@ -332,7 +332,13 @@ def test_hand_frame_axes_reach_every_lift_env_and_only_lift():
     assert env_kwargs(cfg, training=True)["hand_frame_axes"] is True
     assert env_kwargs(cfg)["hand_frame_axes"] is True
     off = env_kwargs(dataclasses.replace(cfg, hand_frame_axes=False))
-    assert off.get("hand_frame_axes", False) is False
+    assert off["hand_frame_axes"] is False
+    # Unset (train-policy's default): no kwarg, so every env gets the env's default, the key.
+    unset = dataclasses.replace(cfg, hand_frame_axes=None)
+    assert "hand_frame_axes" not in env_kwargs(unset, training=True)
+    assert "hand_frame_axes" not in env_kwargs(unset)
+    assert PolicyTrainConfig().hand_frame_axes is None
+    assert "hand_frame_axes" not in env_kwargs(PolicyTrainConfig())  # Grasp-v0: nothing asked
     env = gym.make(cfg.env, **env_kwargs(cfg))
     try:
         assert "object_axes_hand" in env.observation_space.spaces
@@ -340,5 +346,5 @@ def test_hand_frame_axes_reach_every_lift_env_and_only_lift():
         env.close()
     with pytest.raises(ValueError, match=r"Grasp-v0 has no 'hand_frame_axes' kwarg"):
         env_kwargs(PolicyTrainConfig(hand_frame_axes=True))
-    with pytest.raises(ValueError, match=r"hand_frame_axes must be True or False, got 'yes'"):
+    with pytest.raises(ValueError, match=r"hand_frame_axes must be True, False or None .*'yes'"):
         PolicyTrainConfig(env="ambigrasp/Lift-v0", algo="sac", hand_frame_axes="yes")  # type: ignore[arg-type]
