@@ -44,9 +44,9 @@ Observation (a flat ``Dict``, the same keys and shapes in every perception mode)
       after a half turn, hence the doubled angle; the entries are continuous, the same for q
       and -q, and 0 for a vertical axis (or when nothing was detected). They state, without
       a quaternion to decode, how far the hand must turn to close across each side of the
-      object. On by default (``hand_frame_axes=False`` leaves it out): with it the oracle
-      learns the lift on three seeds where the quaternion alone left the box's yaw unlearned
-      (README, *SAC + HER on Lift-v0*).
+      object. On by default (``hand_frame_axes=False`` leaves it out): with it SAC + HER
+      learned the box's grasp yaw, which the quaternion alone left unlearned (README, *SAC +
+      HER on Lift-v0*, for the seeds measured).
     ``achieved_goal`` (3,): the TRUE object position (how the task is scored, in every mode),
       clipped to +-2 m (only an object fallen off the table gets there);
     ``desired_goal`` (3,): the perceived object x, y at reset and z = 0.18 m above the table
