@@ -14,6 +14,7 @@ learning-curve evaluations.
 from __future__ import annotations
 
 import statistics
+import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -166,9 +167,14 @@ class EvalCurveCallback(BaseCallback):
     envs the count moves n at a time) and at the end.
 
     After each point ``path`` is rewritten atomically with ``{**meta, "eval_freq",
-    "eval_episodes", "eval_seed", "steps": [...], "success_rate": [...]}``; ``points`` are
-    those of an earlier part of the run (a resume), kept up to the step it resumes at. The
-    evaluation uses its own env and no training randomness, so it leaves training unchanged.
+    "eval_episodes", "eval_seed", "steps": [...], "success_rate": [...], "wall_s": [...]}``;
+    ``wall_s`` is the wall-clock seconds of the run up to each point (training and the curve's
+    own evaluations), summed over the parts of a resumed run: a part adds its time to the last
+    point it keeps, so steps redone after a cut-off count once. ``points`` are those of an
+    earlier part of the run (a resume), ``(steps, success_rate)`` or ``(steps, success_rate,
+    wall_s)``, kept up to the step it resumes at; an earlier part without times (a curve from
+    before ``wall_s``) leaves every later time ``None`` (JSON null) rather than a wrong total.
+    The evaluation uses its own env and no training randomness, so it leaves training unchanged.
     """
 
     def __init__(
@@ -179,7 +185,7 @@ class EvalCurveCallback(BaseCallback):
         eval_episodes: int,
         eval_seed: int,
         meta: Mapping[str, Any],
-        points: Sequence[tuple[int, float]] = (),
+        points: Sequence[tuple[int, float] | tuple[int, float, float | None]] = (),
     ):
         super().__init__()
         for name, value in (("eval_freq", eval_freq), ("eval_episodes", eval_episodes)):
@@ -191,13 +197,27 @@ class EvalCurveCallback(BaseCallback):
         self.eval_episodes = eval_episodes
         self.eval_seed = eval_seed
         self.meta = dict(meta)
-        self.points: list[tuple[int, float]] = [(int(s), float(r)) for s, r in points]
+        self.points: list[tuple[int, float, float | None]] = []
+        for point in points:
+            if len(point) not in (2, 3):
+                raise ValueError(
+                    f"a curve point is (steps, success_rate[, wall_s]), got {tuple(point)!r}"
+                )
+            wall = point[2] if len(point) == 3 else None
+            self.points.append(
+                (int(point[0]), float(point[1]), None if wall is None else float(wall))
+            )
         self._env: gym.Env | None = None
         self._next = 0
+        self._t0 = time.perf_counter()
+        self._wall0: float | None = 0.0
 
     def _on_training_start(self) -> None:
         steps = int(self.num_timesteps)
         self.points = [p for p in self.points if p[0] <= steps]
+        self._t0 = time.perf_counter()
+        # This part's time adds to the last kept point's; unknown stays unknown.
+        self._wall0 = self.points[-1][2] if self.points else 0.0
         self._env = self._make_env()
         if not self.points or self.points[-1][0] < steps:
             self._evaluate()
@@ -235,7 +255,8 @@ class EvalCurveCallback(BaseCallback):
             run_episode(self._env, act, self.eval_seed + i) for i in range(self.eval_episodes)
         )
         rate = wins / self.eval_episodes
-        self.points.append((int(self.num_timesteps), rate))
+        wall = None if self._wall0 is None else self._wall0 + time.perf_counter() - self._t0
+        self.points.append((int(self.num_timesteps), rate, wall))
         self.logger.record("eval/success_rate", rate)
         write_json_atomic(
             self.path,
@@ -244,7 +265,8 @@ class EvalCurveCallback(BaseCallback):
                 "eval_freq": self.eval_freq,
                 "eval_episodes": self.eval_episodes,
                 "eval_seed": self.eval_seed,
-                "steps": [s for s, _ in self.points],
-                "success_rate": [r for _, r in self.points],
+                "steps": [p[0] for p in self.points],
+                "success_rate": [p[1] for p in self.points],
+                "wall_s": [None if p[2] is None else round(p[2], 1) for p in self.points],
             },
         )

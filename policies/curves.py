@@ -3,7 +3,8 @@ PNG (mean and min-max band over seeds).
 
 ``rl_curves.json`` is ``{"runs": [{"env", "algo", "perception", "action_frame", "seed",
 "steps": [...], "success_rate": [...]}]}``, one entry per run (sorted by those keys), the
-steps increasing. The CSV has one row per point (``env, algo, perception, action_frame, seed,
+steps increasing; a run whose curve recorded its times also has ``"wall_s": [...]`` (the run's
+wall-clock seconds up to each point). The CSV has one row per point (``env, algo, perception, action_frame, seed,
 steps, success_rate``). The PNG has one panel per env and one line per (algo, perception,
 action frame): the mean over seeds at the steps every seed of the group has, within the band
 of their minimum and maximum. Every file is written atomically.
@@ -40,7 +41,8 @@ RUN_KEYS = (*GROUP_KEYS, "seed", "steps", "success_rate")
 
 def read_curve(path: str | Path) -> dict[str, Any]:
     """One run's curve (a run folder or its ``curve.json``) as an ``rl_curves.json`` run:
-    the :data:`RUN_KEYS`, validated (steps strictly increasing, rates in [0, 1])."""
+    the :data:`RUN_KEYS`, validated (steps strictly increasing, rates in [0, 1]), and
+    ``wall_s`` where the curve has any time."""
     import json
 
     path = Path(path)
@@ -65,6 +67,13 @@ def read_curve(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: steps must increase strictly, got {steps}")
     if not all(0.0 <= r <= 1.0 for r in rates):
         raise ValueError(f"{path}: success rates must lie in [0, 1], got {rates}")
+    walls = data.get("wall_s")
+    if walls is not None and any(w is not None for w in walls):
+        if len(walls) != len(steps):
+            raise ValueError(
+                f"{path}: wall_s must have one entry per step ({len(steps)}), got {len(walls)}"
+            )
+        run["wall_s"] = [None if w is None else float(w) for w in walls]
     return run
 
 

@@ -820,10 +820,11 @@ def training_callbacks(
     callbacks.append(stats)
     if cfg.eval_freq > 0:
         curve_path = run_dir / CURVE_NAME
-        points: list[tuple[int, float]] = []
+        points: list[tuple[int, float, float | None]] = []
         if resumed and curve_path.is_file():
             earlier = json.loads(curve_path.read_text())
-            points = list(zip(earlier["steps"], earlier["success_rate"], strict=True))
+            walls = earlier.get("wall_s") or [None] * len(earlier["steps"])
+            points = list(zip(earlier["steps"], earlier["success_rate"], walls, strict=True))
         callbacks.append(
             EvalCurveCallback(
                 functools.partial(_make_eval_env, cfg),

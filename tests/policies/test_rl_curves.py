@@ -100,7 +100,10 @@ def _check_curve_files(json_path: Path, seeds: list[int], total: int, freq: int)
     assert set(payload) == {"runs"}
     assert [r["seed"] for r in payload["runs"]] == seeds
     for run in payload["runs"]:
-        assert set(run) == set(RUN_KEYS)
+        assert set(run) == {*RUN_KEYS, "wall_s"}
+        walls = run["wall_s"]  # the run's seconds up to each point: positive, non-decreasing
+        assert len(walls) == len(run["steps"]) and walls[0] >= 0.0
+        assert all(b >= a for a, b in zip(walls, walls[1:], strict=False))
         assert (run["env"], run["algo"], run["perception"], run["action_frame"]) == (
             "ambigrasp/Grasp-v0", "ppo", "oracle", "world",
         )  # fmt: skip
@@ -172,12 +175,41 @@ def test_curve_evaluation_leaves_training_unchanged_and_resume_extends_the_curve
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
     assert read_curve(first.run_dir)["steps"] == [0, 32, 64]
     before = read_curve(first.run_dir)["success_rate"]
+    walls_before = read_curve(first.run_dir)["wall_s"]
     second = train(
         PolicyTrainConfig(total_timesteps=128, resume=True, out=str(tmp_path / "b"), **curve_cfg)
     )
     curve = read_curve(second.run_dir)
     assert curve["steps"] == [0, 32, 64, 96, 128]
     assert curve["success_rate"][:3] == before  # the earlier points are kept, not re-measured
+    # The resumed part adds its time to the kept points' (their times unchanged).
+    assert curve["wall_s"][:3] == walls_before
+    assert all(b >= a for a, b in zip(curve["wall_s"], curve["wall_s"][1:], strict=False))
+    assert curve["wall_s"][3] > walls_before[2]
+
+    # A curve from before wall_s: its parts' times are unknown, so every later one is too.
+    path = second.run_dir / "curve.json"
+    old = json.loads(path.read_text())
+    del old["wall_s"]
+    path.write_text(json.dumps(old))
+    third = train(
+        PolicyTrainConfig(total_timesteps=160, resume=True, out=str(tmp_path / "b"), **curve_cfg)
+    )
+    raw = json.loads((third.run_dir / "curve.json").read_text())
+    assert raw["steps"][-1] == 160 and raw["wall_s"] == [None] * len(raw["steps"])
+    assert "wall_s" not in read_curve(third.run_dir)
+
+
+def test_curve_points_are_two_or_three_numbers(tmp_path):
+    from ambigrasp.policies.callbacks import EvalCurveCallback
+
+    with pytest.raises(ValueError, match=r"\(steps, success_rate\[, wall_s\]\), got \(1,\)"):
+        EvalCurveCallback(dict, tmp_path / "c.json", 8, 2, 0, {}, points=[(1,)])
+    bad = _curve(tmp_path / "w", 0, [0, 64], [0.0, 0.5])
+    data = json.loads((bad / "curve.json").read_text())
+    (bad / "curve.json").write_text(json.dumps({**data, "wall_s": [1.0]}))
+    with pytest.raises(ValueError, match=r"wall_s must have one entry per step \(2\), got 1"):
+        read_curve(bad)
 
 
 def test_the_rl_curves_script_trains_an_arm_and_gathers(tmp_path):
