@@ -5,6 +5,7 @@ never learning: the runs are a few hundred steps."""
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import subprocess
@@ -103,7 +104,7 @@ def _check_curve_files(json_path: Path, seeds: list[int], total: int, freq: int)
         assert set(run) == {*RUN_KEYS, "wall_s"}
         walls = run["wall_s"]  # the run's seconds up to each point: positive, non-decreasing
         assert len(walls) == len(run["steps"]) and walls[0] >= 0.0
-        assert all(b >= a for a, b in zip(walls, walls[1:], strict=False))
+        assert all(b >= a for a, b in itertools.pairwise(walls))
         assert (run["env"], run["algo"], run["perception"], run["action_frame"]) == (
             "ambigrasp/Grasp-v0", "ppo", "oracle", "world",
         )  # fmt: skip
@@ -184,7 +185,7 @@ def test_curve_evaluation_leaves_training_unchanged_and_resume_extends_the_curve
     assert curve["success_rate"][:3] == before  # the earlier points are kept, not re-measured
     # The resumed part adds its time to the kept points' (their times unchanged).
     assert curve["wall_s"][:3] == walls_before
-    assert all(b >= a for a, b in zip(curve["wall_s"], curve["wall_s"][1:], strict=False))
+    assert all(b >= a for a, b in itertools.pairwise(curve["wall_s"]))
     assert curve["wall_s"][3] > walls_before[2]
 
     # A curve from before wall_s: its parts' times are unknown, so every later one is too.
