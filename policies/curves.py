@@ -4,8 +4,8 @@ PNG (mean and min-max band over seeds).
 ``rl_curves.json`` is ``{"runs": [{"env", "algo", "perception", "action_frame", "seed",
 "steps": [...], "success_rate": [...]}]}``, one entry per run (sorted by those keys), the
 steps increasing; a run whose curve recorded its times also has ``"wall_s": [...]`` (the run's
-wall-clock seconds up to each point). The CSV has one row per point (``env, algo, perception, action_frame, seed,
-steps, success_rate``). The PNG has one panel per env and one line per (algo, perception,
+wall-clock seconds up to each point). The CSV has one row per point (``env, algo, perception,
+action_frame, seed, steps, success_rate``). The PNG has one panel per env and one line per (algo, perception,
 action frame): the mean over seeds at the steps every seed of the group has, within the band
 of their minimum and maximum. Every file is written atomically.
 """
