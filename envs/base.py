@@ -37,6 +37,7 @@ from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.perception_modes import PerceptionConfig, PerceptionMode, oracle_pose_set
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
+from ambigrasp.envs.scene_poser import ScenePoser
 from ambigrasp.perception.poseset import PoseSet
 from ambigrasp.perception.rotations import geodesic_distance, matrix_to_quat, quat_to_matrix
 
@@ -221,6 +222,8 @@ class PerceivedObjectEnv(gym.Env):
         )
         self.renderer = SceneRenderer(self.scene.model, "perception", image_size, image_size)
         self._viewer: SceneRenderer | None = None
+        # The ground truth's scratch states for its candidate poses (made on first use).
+        self._gt_poser: ScenePoser | None = None
         self._perceiver = None
         if self.perception != "oracle":
             from ambigrasp.envs.estimator_perception import EstimatorPerceiver
@@ -329,6 +332,13 @@ class PerceivedObjectEnv(gym.Env):
         return None
 
     # ---------------------------------------------------------- perception
+    def _truth_poser(self) -> ScenePoser:
+        """The scratch states the ground truth draws its candidate poses in (kept: made once
+        per scene and renderer)."""
+        if self._gt_poser is None:
+            self._gt_poser = ScenePoser(self.scene, self.renderer)
+        return self._gt_poser
+
     def _perceive(self, at_rest: bool = True) -> None:
         """Perceive; ``at_rest``: the object lies on the table (reset, after a resettle)."""
         sc, name = self.scene, self._object
@@ -339,7 +349,9 @@ class PerceivedObjectEnv(gym.Env):
         cam = self.renderer.camera_pose(sc.data)
         K = self.renderer.K
         self._truth = (
-            view_ground_truth(sc, self.renderer, name) if self.compute_ground_truth else None
+            view_ground_truth(sc, self.renderer, name, self._truth_poser())
+            if self.compute_ground_truth
+            else None
         )
         if self._perceiver is None:
             t, q = sc.object_pose(name)

@@ -28,6 +28,7 @@ from ambigrasp.envs.ground_truth import view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
+from ambigrasp.envs.scene_poser import ScenePoser
 from ambigrasp.perception.rotations import (
     axis_angle_to_quat,
     matrix_to_quat,
@@ -124,6 +125,8 @@ class SceneSampler:
             config.image_size,
             window_px=max(config.roi_size, window_px),
         )
+        # The ground truth's scratch states for its candidate poses.
+        self._truth_poser = ScenePoser(self.scene, self.renderer)
         self.randomization = AppearanceRandomization(
             camera_jitter_m=config.camera_jitter_m, camera_jitter_rad=config.camera_jitter_rad
         )
@@ -251,7 +254,7 @@ class SceneSampler:
             cols["depths_m"].append(t_cam[2])
             cols["centers_px"].append(project(K, t_cam))
             if self.config.ground_truth:
-                gt = view_ground_truth(sc, self.renderer, name)
+                gt = view_ground_truth(sc, self.renderer, name, self._truth_poser)
                 R_cw = cam.R_world_cam.T
                 eq_cam = np.stack(
                     [matrix_to_quat(R_cw @ quat_to_matrix(q)) for q in gt.equivalent_quats]

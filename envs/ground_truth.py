@@ -9,7 +9,10 @@ and from what the camera sees:
 * objects with a feature (the cup's handle, the marked cylinder's mark): if the feature is
   visible in the segmentation render the pose is unique; otherwise every shape symmetry that
   keeps the feature hidden gives the same image (an arc for the cup, the whole turn and the
-  flip for the marked cylinder) — found by rendering each candidate.
+  flip for the marked cylinder) — found by rendering each candidate. The candidates are drawn
+  in scratch copies of the scene's state (:class:`~ambigrasp.envs.scene_poser.ScenePoser`),
+  each only in the window its bounding box projects to, side by side in the offscreen buffer
+  with one read-back for all of them; the current view is counted on a full render.
 
 Rotations are object -> world, quaternions w-x-y-z.
 """
@@ -23,10 +26,14 @@ import numpy as np
 from ambigrasp.envs.objects import ObjectModel
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import Scene
+from ambigrasp.envs.scene_poser import ScenePoser
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix, to_upper_hemisphere
 
 FEATURE_MIN_PIXELS = 3  # fewer visible feature pixels than this count as hidden
 CANDIDATE_STEP_RAD = np.deg2rad(10.0)  # discretisation of continuous shape symmetries
+CANDIDATE_MARGIN_PX = 2
+"""Pixels drawn around a candidate's projected bounding box: every pixel the object covers
+lies within the box, and one pixel more guards the narrowed projection's rounding."""
 
 
 @dataclass(frozen=True)
@@ -90,10 +97,14 @@ def count_feature_pixels(scene: Scene, renderer: SceneRenderer, name: str) -> in
     return int(np.isin(seg, ids).sum())
 
 
-def view_ground_truth(scene: Scene, renderer: SceneRenderer, name: str) -> ViewGroundTruth:
+def view_ground_truth(
+    scene: Scene, renderer: SceneRenderer, name: str, poser: ScenePoser | None = None
+) -> ViewGroundTruth:
     """Compute the ambiguity ground truth of object ``name`` in the renderer's current view.
 
-    The scene state is restored before returning.
+    ``scene.data`` is only read. ``poser``: a :class:`ScenePoser` of ``scene`` and
+    ``renderer`` whose scratch states draw the candidates (a caller that asks every episode
+    keeps one; default: a new one per call).
     """
     obj: ObjectModel = scene.objects[name]
     pos, quat = scene.object_pose(name)
@@ -101,7 +112,7 @@ def view_ground_truth(scene: Scene, renderer: SceneRenderer, name: str) -> ViewG
     if not obj.feature_parts:
         syms = obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD)
         rots = [S[:3, :3] for S in syms]
-        eq = np.stack([matrix_to_quat(R @ S) for S in rots])
+        eq = matrix_to_quat(R @ np.stack(rots))
         axis_obj = obj.continuous_axes[0] if obj.continuous_axes else common_axis(rots)
         axis = R @ axis_obj if axis_obj is not None and len(rots) > 1 else np.full(3, np.nan)
         return ViewGroundTruth(len(rots) > 1, to_upper_hemisphere(eq), axis, -1)
@@ -111,19 +122,27 @@ def view_ground_truth(scene: Scene, renderer: SceneRenderer, name: str) -> ViewG
         return ViewGroundTruth(False, to_upper_hemisphere(quat[None]), np.full(3, np.nan), visible)
 
     kept = [np.eye(3)]
-    try:
-        for S in obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD, shape=True)[1:]:
-            R_c = R @ S[:3, :3]
-            # The shape symmetry keeps the body's surface in place; the origin moves by R t.
-            t_c = pos + R @ S[:3, 3]
-            scene.set_object_pose(name, t_c, matrix_to_quat(R_c))
-            scene.forward()
-            if count_feature_pixels(scene, renderer, name) < FEATURE_MIN_PIXELS:
-                kept.append(S[:3, :3])
-    finally:
-        scene.set_object_pose(name, pos, quat)
-        scene.forward()
-    eq = np.stack([matrix_to_quat(R @ S) for S in kept])
+    candidates = obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD, shape=True)[1:]
+    if candidates:
+        if poser is None:
+            poser = ScenePoser(scene, renderer)
+        elif poser.scene is not scene or poser.renderer is not renderer:
+            raise ValueError(
+                "poser is of another scene or renderer; allowed: ScenePoser(scene, renderer)"
+            )
+        S_c = np.stack(candidates)
+        q_c = matrix_to_quat(R @ S_c[:, :3, :3])
+        # The shape symmetry keeps the body's surface in place; the origin moves by R t.
+        t_c = pos + S_c[:, :3, 3] @ R.T
+        masks = poser.windowed_silhouettes(
+            name, q_c, t_c, CANDIDATE_MARGIN_PX, feature_geom_ids(scene, name), movable_only=False
+        )
+        kept += [
+            S[:3, :3]
+            for S, m in zip(candidates, masks, strict=True)
+            if int(m.mask.sum()) < FEATURE_MIN_PIXELS
+        ]
+    eq = matrix_to_quat(R @ np.stack(kept))
     axis_obj = obj.shape_continuous_axes[0] if obj.shape_continuous_axes else common_axis(kept)
     ambiguous = len(kept) > 1
     axis = R @ axis_obj if (ambiguous and axis_obj is not None) else np.full(3, np.nan)

@@ -230,19 +230,40 @@ class ScenePoser:
         return ModeCheck(scores, similarity)
 
     def windowed_silhouettes(
-        self, name: str, q_world: np.ndarray, t_world: np.ndarray, margin_px: int
+        self,
+        name: str,
+        q_world: np.ndarray,
+        t_world: np.ndarray,
+        margin_px: int,
+        wanted: Sequence[int] | None = None,
+        movable_only: bool = True,
     ) -> list[ModeSilhouette]:
         """The silhouette of ``name`` (``movable_only``, see :meth:`silhouette`) at each world
         pose, each drawn only in the window of the image that its bounding box projects to,
         grown by ``margin_px`` and clipped to the image (the whole image for a pose not in
         front of the camera). A pixel is drawn when its centre is covered, and every covered
         centre lies within the projected points' bounds, so the silhouettes are those of
-        full-image renders (up to a pixel's edge rounding now and then)."""
+        full-image renders (up to a pixel's edge rounding now and then).
+
+        Args:
+            wanted: the model geoms whose seen pixels the masks hold (default: all of
+                ``name``'s visual geoms); they must belong to ``name``, whose projection
+                bounds the window, e.g. the parts of a view-dependent feature.
+            movable_only: draw only the geom groups of movable bodies (:meth:`silhouette`);
+                False draws everything the renderer shows, so the world's geoms occlude too.
+        """
         geoms, points, owner = self._object_points(name)
+        ids = geoms if wanted is None else [int(g) for g in wanted]
+        if not set(ids) <= set(geoms):
+            raise ValueError(
+                f"wanted geoms {sorted(set(ids) - set(geoms))} are not visual geoms of "
+                f"{name!r}; allowed: a subset of {geoms}"
+            )
         states = self.place_each(name, q_world, t_world)
         windows = self._projected_windows(states, geoms, points, owner, margin_px) if states else []
+        groups = self.silhouette_groups if movable_only else None
         # One state per pose: the renderer draws them all before it waits for the pixels.
-        masks = self.renderer.silhouette_windows(states, geoms, windows, self.silhouette_groups)
+        masks = self.renderer.silhouette_windows(states, ids, windows, groups)
         return [ModeSilhouette(w, m) for w, m in zip(windows, masks, strict=True)]
 
     def _object_points(self, name: str) -> tuple[list[int], np.ndarray, np.ndarray]:

@@ -89,6 +89,75 @@ def test_cup_handle_visible_is_unambiguous_hidden_is_an_arc(scene, renderer):
     assert float(np.min(geodesic_distance(q[None], gt.equivalent_quats))) < 1e-6
 
 
+def _place_flipped(scene: Scene, name: str, xy, yaw: float) -> None:
+    """Upside down (turned half about x), resting on what was its top."""
+    from ambigrasp.perception.rotations import quat_multiply
+
+    info = scene.objects[name].model_info
+    scene.reset()
+    q = quat_multiply(
+        axis_angle_to_quat(np.array([0.0, 0.0, 1.0]), yaw),
+        axis_angle_to_quat(np.array([1.0, 0.0, 0.0]), np.pi),
+    )
+    scene.set_object_pose(name, np.array([xy[0], xy[1], info["min_z"] + info["size_z"]]), q)
+    scene.forward()
+
+
+@pytest.mark.parametrize(
+    ("name", "yaw", "place"),
+    [("cup", np.pi / 2, _place_upright), ("marked_cylinder", 0.4, _place_flipped)],
+)
+def test_hidden_feature_candidates_match_full_renders(scene, renderer, name, yaw, place):
+    """The ground truth draws its candidate poses in windows of scratch states; the kept set
+    is the one that full-image segmentation renders of each candidate give, and the scene's
+    own state is never written."""
+    from ambigrasp.envs.ground_truth import CANDIDATE_STEP_RAD, FEATURE_MIN_PIXELS
+    from ambigrasp.envs.scene_poser import ScenePoser
+    from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix
+
+    obj = scene.objects[name]
+    ids = [scene.handles[name].visual_geom_ids[p] for p in obj.feature_parts]
+    poser = ScenePoser(scene, renderer)
+    for k in range(4):
+        place(scene, name, (0.01 * k, -0.01 * k), yaw + 1.3 * k)
+        if np.isin(renderer.segmentation(scene.data), ids).sum() >= FEATURE_MIN_PIXELS:
+            continue  # the feature shows: no candidates are drawn
+        qpos, xpos = scene.data.qpos.copy(), scene.data.xpos.copy()
+        gt = view_ground_truth(scene, renderer, name, poser)
+        np.testing.assert_array_equal(scene.data.qpos, qpos)
+        np.testing.assert_array_equal(scene.data.xpos, xpos)
+        pos, quat = scene.object_pose(name)
+        R = quat_to_matrix(quat)
+        ref, near = [0], []
+        syms = obj.symmetry_transforms(max_step_rad=CANDIDATE_STEP_RAD, shape=True)
+        for j, S in enumerate(syms[1:], start=1):
+            d = poser.place(name, matrix_to_quat(R @ S[:3, :3]), pos + R @ S[:3, 3])
+            n = int(np.isin(renderer.segmentation(d), ids).sum())
+            if n < FEATURE_MIN_PIXELS:
+                ref.append(j)
+            if abs(n - FEATURE_MIN_PIXELS) <= 1:
+                near.append(j)  # a pixel's edge rounding may flip these
+        want = {j for j in ref if j not in near}
+        got = {
+            j
+            for j, S in enumerate(syms)
+            if np.min(geodesic_distance(matrix_to_quat(R @ S[:3, :3])[None], gt.equivalent_quats))
+            < 1e-6
+        }
+        assert want <= got <= set(ref) | set(near)
+        assert gt.ambiguous == (len(got) > 1)
+        assert len(ref) > 1  # the hidden feature leaves look-alike poses
+        break
+    else:
+        pytest.fail(f"no view of {name} hides its feature")
+    other = SceneRenderer(scene.model, "perception", 64, 64)
+    try:
+        with pytest.raises(ValueError, match="poser is of another scene or renderer"):
+            view_ground_truth(scene, renderer, name, ScenePoser(scene, other))
+    finally:
+        other.close()
+
+
 def test_cube_always_ambiguous_control_never(scene, renderer):
     _place_upright(scene, "cube", (0.0, 0.0), 0.2)
     gt = view_ground_truth(scene, renderer, "cube")

@@ -81,7 +81,17 @@ def test_placement_moves_the_object_in_scratch_data_and_leaves_the_scene_untouch
     assert len(states) == 2 and all(s is not env.scene.data and s is not poser.data for s in states)
     np.testing.assert_allclose(states[1].xpos[body], t2, atol=1e-12)
     poser.renders("cup", np.stack([q, q2]), np.stack([t, t2]))
-    poser.windowed_silhouettes("cup", np.stack([q, q2]), np.stack([t, t2]), 5)
+    whole = poser.windowed_silhouettes("cup", np.stack([q, q2]), np.stack([t, t2]), 5)
+    # Only the handle's pixels, everything shown drawn: within the whole cup's, same windows.
+    handle = env.scene.handles["cup"].visual_geom_ids["handle"]
+    part = poser.windowed_silhouettes(
+        "cup", np.stack([q, q2]), np.stack([t, t2]), 5, [handle], movable_only=False
+    )
+    for w, p in zip(whole, part, strict=True):
+        assert p.window == w.window and not (p.mask & ~w.mask).any()
+    assert any((w.mask & ~p.mask).any() for w, p in zip(whole, part, strict=True))
+    with pytest.raises(ValueError, match="are not visual geoms of 'cup'"):  # geom 0: the world's
+        poser.windowed_silhouettes("cup", q[None], t[None], 5, [0])
     with poser.camera_at(env.scene.model.cam_pos[env.scene.camera_id] + 0.1, (1.0, 0.0, 0.0, 0.0)):
         poser.silhouette("cup", poser.place("cup", q2, t2))
     q_c0 = quat_multiply(matrix_to_quat(cam.R_world_cam.T), q)
