@@ -119,14 +119,13 @@ def measure(name: str, views: int, seed: int) -> dict[str, Any]:
 def env_rates(episodes: int, repeats: int, seed: int) -> dict[str, Any]:
     """Median reset + step rates of the default ``Grasp-v0`` (its 8 objects, random actions)
     under ``oracle`` and ``multi``, with the shipped ground truth and the reference; the four
-    arms interleaved, each repeat on the same scenes."""
+    arms interleaved, each repeat on the same scenes with the same actions."""
     import gymnasium as gym
 
     import ambigrasp  # noqa: F401  (registers the envs)
     from ambigrasp.envs.scene_poser import ScenePoser
 
     rates: dict[str, list[float]] = {}
-    rng = np.random.default_rng(0)
     for mode in ("oracle", "multi"):
         env = gym.make("ambigrasp/Grasp-v0", perception=mode)
         base = env.unwrapped
@@ -139,8 +138,12 @@ def env_rates(episodes: int, repeats: int, seed: int) -> dict[str, Any]:
                 base._gt_poser = poser
                 t0 = time.perf_counter()
                 for e in range(episodes):
-                    env.reset(seed=seed + r * episodes + e)
-                    env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+                    k = seed + r * episodes + e
+                    env.reset(seed=k)
+                    # The same action for the same scene in every arm: the grasp's length
+                    # (physics steps) depends on it.
+                    action = np.random.default_rng(k).uniform(-1, 1, 4).astype(np.float32)
+                    env.step(action)
                 if r:
                     rate = episodes / (time.perf_counter() - t0)
                     rates.setdefault(f"{mode}_{which}", []).append(rate)

@@ -34,6 +34,10 @@ CANDIDATE_STEP_RAD = np.deg2rad(10.0)  # discretisation of continuous shape symm
 CANDIDATE_MARGIN_PX = 2
 """Pixels drawn around a candidate's projected bounding box: every pixel the object covers
 lies within the box, and one pixel more guards the narrowed projection's rounding."""
+CANDIDATE_BATCH = 16
+"""Candidates drawn per read-back, each in its own scratch state (~0.7 MB resident each): about
+what the offscreen buffer holds of their windows, so the marked cylinder's 71 cost 5 waits and
+16 states rather than 1 wait and 71 states."""
 
 
 @dataclass(frozen=True)
@@ -134,14 +138,17 @@ def view_ground_truth(
         q_c = matrix_to_quat(R @ S_c[:, :3, :3])
         # The shape symmetry keeps the body's surface in place; the origin moves by R t.
         t_c = pos + S_c[:, :3, 3] @ R.T
-        masks = poser.windowed_silhouettes(
-            name, q_c, t_c, CANDIDATE_MARGIN_PX, feature_geom_ids(scene, name), movable_only=False
-        )
-        kept += [
-            S[:3, :3]
-            for S, m in zip(candidates, masks, strict=True)
-            if int(m.mask.sum()) < FEATURE_MIN_PIXELS
-        ]
+        ids = feature_geom_ids(scene, name)
+        for a in range(0, len(candidates), CANDIDATE_BATCH):
+            b = a + CANDIDATE_BATCH
+            masks = poser.windowed_silhouettes(
+                name, q_c[a:b], t_c[a:b], CANDIDATE_MARGIN_PX, ids, movable_only=False
+            )
+            kept += [
+                S[:3, :3]
+                for S, m in zip(candidates[a:b], masks, strict=True)
+                if int(m.mask.sum()) < FEATURE_MIN_PIXELS
+            ]
     eq = matrix_to_quat(R @ np.stack(kept))
     axis_obj = obj.shape_continuous_axes[0] if obj.shape_continuous_axes else common_axis(kept)
     ambiguous = len(kept) > 1
