@@ -101,3 +101,43 @@ def test_silhouette_of_chosen_geom_groups():
             env.renderer.silhouette(env.scene.data, box, (1, 7))
     finally:
         env.close()
+
+
+_LP_PROBE = (
+    "import os, hashlib, numpy as np\n"
+    "import ambigrasp\n"
+    "from ambigrasp.envs.grasp import GraspEnv\n"
+    "env = GraspEnv(object='cup')\n"
+    "env.reset(seed=3)\n"
+    "img = env.renderer.rgb(env.scene.data)\n"
+    "win = env.renderer.rgb_windows(env.scene.data, np.array([[30.0, 30, 70, 70]]), 96)\n"
+    "print(os.environ['LP_NUM_THREADS'], hashlib.sha256(img.tobytes() + win.tobytes()).hexdigest())\n"
+)
+
+
+def _lp_probe(lp: str | None) -> tuple[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    env["MUJOCO_GL"] = "egl"
+    if lp is not None:
+        env["LP_NUM_THREADS"] = lp
+    r = subprocess.run(
+        [sys.executable, "-c", _LP_PROBE],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd="/",
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    value, digest = r.stdout.split()
+    return value, digest
+
+
+def test_software_rasteriser_threads_default_to_the_calling_thread_and_keep_the_pixels():
+    """Importing ambigrasp sets LP_NUM_THREADS=0 (llvmpipe rasterises in the calling thread)
+    unless the user set it; the rasteriser's thread count never changes a pixel."""
+    default, d0 = _lp_probe(None)
+    kept, d2 = _lp_probe("2")
+    assert default == "0"
+    assert kept == "2"
+    assert d0 == d2
