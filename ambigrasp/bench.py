@@ -95,6 +95,8 @@ def machine_description() -> dict[str, Any]:
         "gymnasium": gymnasium.__version__,
         "stable_baselines3": stable_baselines3.__version__,
         "mujoco_gl": os.environ.get("MUJOCO_GL", ""),
+        # llvmpipe's rasteriser threads (ambigrasp's default 0: the calling thread).
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS", ""),
     }
 
 

@@ -125,8 +125,9 @@ class SceneSampler:
             config.image_size,
             window_px=max(config.roi_size, window_px),
         )
-        # The ground truth's scratch states for its candidate poses.
-        self._truth_poser = ScenePoser(self.scene, self.renderer)
+        # The ground truth's scratch states for its candidate poses (train shards carry no
+        # ground truth and need none).
+        self._truth_poser = ScenePoser(self.scene, self.renderer) if config.ground_truth else None
         self.randomization = AppearanceRandomization(
             camera_jitter_m=config.camera_jitter_m, camera_jitter_rad=config.camera_jitter_rad
         )
@@ -254,6 +255,7 @@ class SceneSampler:
             cols["depths_m"].append(t_cam[2])
             cols["centers_px"].append(project(K, t_cam))
             if self.config.ground_truth:
+                assert self._truth_poser is not None  # made when ground_truth is on
                 gt = view_ground_truth(sc, self.renderer, name, self._truth_poser)
                 R_cw = cam.R_world_cam.T
                 eq_cam = np.stack(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 
 import pytest
 
@@ -72,6 +73,8 @@ def test_run_bench_reports_every_figure_with_units_and_targets(
     assert float(by_name["perception_ms_per_frame"]["value"]) == 15.5
     assert by_name["lift_steps_per_s"]["unit"] == "env steps/s"
     assert "cores" in by_name["lift_steps_per_s"]["machine"]
+    # The figures say how llvmpipe drew (import ambigrasp defaults it to the calling thread).
+    assert B.machine_description()["lp_num_threads"] == os.environ.get("LP_NUM_THREADS", "")
     assert not list(path.parent.glob(".*tmp"))  # written atomically, nothing left behind
 
 
