@@ -249,7 +249,11 @@ def _cmd_train_pose_stage(args: argparse.Namespace) -> int:
                 "pose_stage_val": last["val"],
                 "pose_stage_train_config": cfg.__dict__,
                 "pose_stage_data": {
-                    "train": _shard_summary(args.data),
+                    "train": (
+                        _shard_summary(args.data[0])
+                        if len(args.data) == 1
+                        else [_shard_summary(d) for d in args.data]
+                    ),
                     "val": _shard_summary(args.val),
                 },
             },
@@ -288,7 +292,13 @@ def add_train_pose_stage(sub: argparse._SubParsersAction) -> None:
         help="train the object-centric crop pose stage (M hypotheses per class) and export it "
         "with a detector",
     )
-    p.add_argument("--data", required=True, help="training shards (render-dataset)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        help="training shards (render-dataset): one directory, or several trained on as one "
+        "set (the same classes and --roi-* settings)",
+    )
     p.add_argument("--val", required=True, help="validation shards with ground truth")
     p.add_argument("--out", default="runs/pose_stage", help="run folder (metrics, checkpoints)")
     p.add_argument(

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambigrasp.envs.camera import project
-from ambigrasp.envs.ground_truth import view_ground_truth
+from ambigrasp.envs.ground_truth import feature_geom_ids, view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
@@ -240,6 +240,7 @@ class SceneSampler:
             k: [] for k in ("boxes", "classes", "quaternions", "depths_m", "centers_px")
         }
         extra: dict[str, list[Any]] = {k: [] for k in ("ambiguous", "axes", "masks", "eq")}
+        feature_pixels: list[int] = []
         for name in names:
             ids = list(sc.handles[name].visual_geom_ids.values())
             mask = np.isin(seg, ids)
@@ -254,6 +255,8 @@ class SceneSampler:
             cols["quaternions"].append(matrix_to_quat(R_cam))
             cols["depths_m"].append(t_cam[2])
             cols["centers_px"].append(project(K, t_cam))
+            feature = feature_geom_ids(sc, name)
+            feature_pixels.append(int(np.isin(seg, feature).sum()) if feature else -1)
             if self.config.ground_truth:
                 assert self._truth_poser is not None  # made when ground_truth is on
                 gt = view_ground_truth(sc, self.renderer, name, self._truth_poser)
@@ -275,6 +278,7 @@ class SceneSampler:
             "quaternions": np.asarray(cols["quaternions"], np.float32).reshape(n, 4),
             "depths_m": np.asarray(cols["depths_m"], np.float32).reshape(n),
             "centers_px": np.asarray(cols["centers_px"], np.float32).reshape(n, 2),
+            "feature_pixels": np.asarray(feature_pixels, np.int32).reshape(n),
         }
         if self.config.roi_size:
             import torch

@@ -27,9 +27,9 @@ from ambigrasp.envs.objects import ObjectModel
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import Scene
 from ambigrasp.envs.scene_poser import ScenePoser
+from ambigrasp.perception.data import FEATURE_MIN_PIXELS
 from ambigrasp.perception.rotations import matrix_to_quat, quat_to_matrix, to_upper_hemisphere
 
-FEATURE_MIN_PIXELS = 3  # fewer visible feature pixels than this count as hidden
 CANDIDATE_STEP_RAD = np.deg2rad(10.0)  # discretisation of continuous shape symmetries
 CANDIDATE_MARGIN_PX = 2
 """Pixels drawn around a candidate's projected bounding box: every pixel the object covers

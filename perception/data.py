@@ -20,6 +20,9 @@ key                       dtype, shape            meaning
                                                   truth, objects concatenated, with
 ``equivalent_offsets``    int64 (N + 1,)          object i owns rows [off[i], off[i+1])
 ``masks``                 bool (N, H, W)          optional, visible masks
+``feature_pixels``        int32 (N,)              optional, visible pixels of the object's
+                                                  feature parts (cup handle, mark); -1 for
+                                                  objects without feature parts
 ========================  ======================  ==============================================
 
 A *shard* is one ``.npz`` (``numpy.savez_compressed``, read with ``allow_pickle=False``) holding
@@ -48,6 +51,7 @@ from .atomic_write import atomic_write, atomic_write_bytes
 from .loss import Target
 
 __all__ = [
+    "FEATURE_MIN_PIXELS",
     "FORMAT_VERSION",
     "Batch",
     "OnTheFlyDataset",
@@ -63,6 +67,10 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+FEATURE_MIN_PIXELS = 3
+"""A feature part (the cup's handle, the mark) on fewer visible pixels than this counts as
+hidden: the ground truth's threshold (:mod:`ambigrasp.envs.ground_truth`) and the one
+``feature_pixels`` is read against in training."""
 META_FILE = "meta.json"
 
 
@@ -109,6 +117,10 @@ class Sample(_SampleRequired, total=False):
     stage with ``roi_size`` S; ``DatasetConfig.roi_size``)."""
     roi_windows: np.ndarray
     """float32 (N, 4) the window of each ``roi_images`` render, x0, y0, x1, y1 image pixels."""
+    feature_pixels: np.ndarray
+    """int32 (N,) visible pixels of each object's feature parts (the cup's handle, the marked
+    cylinder's mark) in ``image``; -1 for objects without feature parts. Train and evaluation
+    data alike (one segmentation render already made for the boxes)."""
 
 
 class SampleSequence(Protocol):
@@ -134,6 +146,7 @@ _OPTIONAL_PER_OBJECT: dict[str, Any] = {
     "masks": np.bool_,
     "roi_images": np.uint8,
     "roi_windows": np.float32,
+    "feature_pixels": np.int32,
 }
 
 

@@ -55,7 +55,7 @@ import torch.nn.functional as F
 from .checkpoint import latest_training_state, load_training_state, save_training_state
 from .collapse import collapse_stats, summarize_collapse
 from .config_flags import check_choices, field_docs
-from .data import ShardDataset
+from .data import FEATURE_MIN_PIXELS, ShardDataset
 from .device import (
     AmpMode,
     autocast,
@@ -95,6 +95,7 @@ __all__ = [
     "object_sampling_probabilities",
     "parse_class_weights",
     "slot_spread",
+    "train_dirs",
     "train_pose_stage",
 ]
 
@@ -124,12 +125,19 @@ def parse_class_weights(text: str) -> dict[str, float]:
 
 
 def object_sampling_probabilities(
-    classes: np.ndarray, class_names: Sequence[str], class_weights: str
+    classes: np.ndarray,
+    class_names: Sequence[str],
+    class_weights: str,
+    feature_pixels: np.ndarray | None = None,
+    feature_weight: float = 1.0,
 ) -> np.ndarray | None:
-    """Per training object, its probability of being drawn under ``class_weights``
-    (:class:`PoseStageTrainConfig`); None when every object is equally likely (no weights),
-    which keeps the uniform draw of the runs made before the option. ValueError names a
-    weighted class the data does not have."""
+    """Per training object, its probability of being drawn under ``class_weights`` and
+    ``feature_weight`` (:class:`PoseStageTrainConfig`; the two multiply); None when every
+    object is equally likely (no weights), which keeps the uniform draw of the runs made
+    before the options. ``feature_pixels``: the objects' visible feature pixels
+    (:class:`~ambigrasp.perception.data.Sample`'s ``feature_pixels``), needed when
+    ``feature_weight`` != 1. ValueError names a weighted class the data does not have, or
+    a feature weight the data cannot apply."""
     weights = parse_class_weights(class_weights)
     unknown = sorted(set(weights) - set(class_names))
     if unknown:
@@ -137,10 +145,19 @@ def object_sampling_probabilities(
             f"class_weights names {unknown}, not classes of the training data; allowed: "
             f"{list(class_names)}"
         )
-    if not weights:
+    if not weights and feature_weight == 1.0:
         return None
     per_class = np.array([weights.get(n, 1.0) for n in class_names], dtype=np.float64)
     p = per_class[np.asarray(classes, dtype=np.int64)]
+    if feature_weight != 1.0:
+        if feature_pixels is None:
+            raise ValueError(
+                f"feature_weight={feature_weight!r} needs training shards with "
+                "'feature_pixels' (rendered by this version's render-dataset); allowed: 1 "
+                "for shards without them"
+            )
+        seen = np.asarray(feature_pixels) >= FEATURE_MIN_PIXELS
+        p = np.where(seen, p * feature_weight, p)
     return p / p.sum()
 
 
@@ -203,6 +220,13 @@ class PoseStageTrainConfig:
     """Relative sampling weights of classes, ``"name=w,name=w"`` (unnamed classes 1): each
     object of a class of weight w is drawn w times as often, for objects whose pose hangs on a
     small cue (the marked cylinder's mark). Empty: every training object equally likely."""
+    feature_weight: float = 1.0
+    """Relative sampling weight of the views whose feature part (the cup's handle, the marked
+    cylinder's mark) shows on at least ``FEATURE_MIN_PIXELS`` (3) pixels of the image, the
+    ground truth's own threshold for "seen" (multiplies ``class_weights``): those views are the
+    unambiguous ones of objects that are otherwise symmetric, and where the feature is a sliver
+    they are rare and the pose hangs on a few pixels. Needs shards with ``feature_pixels``. 1:
+    off."""
     consistency_weight: float = 0.0
     """Weight of the motion-consistency term (needs training shards rendered in pairs,
     ``render-dataset --pair-turn-deg``): half of each batch are pairs of crops of one object
@@ -268,6 +292,7 @@ class PoseStageTrainConfig:
             ("dropout_p", 0.0 <= self.dropout_p < 1.0, "[0, 1)"),
             ("lam", self.lam >= 0.0, ">= 0"),
             ("score_weight", self.score_weight >= 0.0, ">= 0"),
+            ("feature_weight", 0.0 < self.feature_weight <= 100.0, "(0, 100]"),
             ("consistency_weight", self.consistency_weight >= 0.0, ">= 0"),
             ("consistency_scale_deg", 0.0 < self.consistency_scale_deg <= 180.0, "(0, 180]"),
             ("consistency_gate_deg", self.consistency_gate_deg >= 0.0, ">= 0"),
@@ -333,6 +358,7 @@ class CropSet:
         eq: list[np.ndarray] = []
         rois: list[np.ndarray] = []
         windows: list[np.ndarray] = []
+        features: list[np.ndarray] = []
         has_gt = True
         count = 0
         for i in range(len(data)):
@@ -351,6 +377,8 @@ class CropSet:
             if "roi_images" in s:
                 rois.append(np.asarray(s["roi_images"]))
                 windows.append(np.asarray(s["roi_windows"], np.float32))
+            if "feature_pixels" in s:
+                features.append(np.asarray(s["feature_pixels"], np.int32))
             if "ambiguous" in s and "equivalent_quaternions" in s:
                 off = s["equivalent_offsets"]
                 amb.extend(bool(a) for a in s["ambiguous"])
@@ -381,6 +409,10 @@ class CropSet:
                 )
             self.roi_images = np.concatenate(rois)
             self.roi_windows = np.concatenate(windows)
+        # Shards rendered before the label have none: then None (feature_weight refuses them).
+        self.feature_pixels: np.ndarray | None = (
+            np.concatenate(features) if len(features) == len(images) else None
+        )
         self.has_ground_truth = has_gt and bool(eq)
         if self.has_ground_truth:
             self.ambiguous = np.asarray(amb, dtype=bool)
@@ -422,12 +454,71 @@ class CropSet:
             setattr(self, key, getattr(self, key)[:n])
         if self.roi_images is not None and self.roi_windows is not None:
             self.roi_images, self.roi_windows = self.roi_images[:n], self.roi_windows[:n]
+        if self.feature_pixels is not None:
+            self.feature_pixels = self.feature_pixels[:n]
         partner = self.partner[:n]
         self.partner = np.where((partner >= 0) & (partner < n), partner, -1)
         self.pair_first = self.pair_first[:n] & (self.partner >= 0)
         if self.has_ground_truth:
             self.ambiguous = self.ambiguous[:n]
             self.eq_offsets = self.eq_offsets[: n + 1]
+
+    @classmethod
+    def concatenate(cls, sets: Sequence[CropSet]) -> CropSet:
+        """One set holding the objects of ``sets`` in order (several shard directories trained
+        on as one: e.g. the main shards and a render of the objects whose cue is rare).
+        ValueError names what differs: class names or the windows' settings; pairs stay
+        pairs; ``feature_pixels`` is kept only when every set has it, ground truth likewise."""
+        if not sets:
+            raise ValueError("no crop sets to concatenate; allowed: one or more")
+        first = sets[0]
+        if len(sets) == 1:
+            return first
+        for other in sets[1:]:
+            for key in ("class_names", "roi_size", "roi_context", "roi_margin"):
+                if getattr(other, key) != getattr(first, key):
+                    raise ValueError(
+                        f"training shard directories differ in {key}: "
+                        f"{getattr(first, key)!r} and {getattr(other, key)!r}; allowed: "
+                        "directories rendered with the same classes and window settings"
+                    )
+        out = cls.__new__(cls)
+        out.class_names = list(first.class_names)
+        out.pair_turn_deg = max(s.pair_turn_deg for s in sets)
+        out.roi_size, out.roi_context, out.roi_margin = (
+            first.roi_size,
+            first.roi_context,
+            first.roi_margin,
+        )
+        image_base = np.cumsum([0] + [len(s.images) for s in sets[:-1]])
+        object_base = np.cumsum([0] + [len(s) for s in sets[:-1]])
+        out.images = np.concatenate([s.images for s in sets])
+        out.K = np.concatenate([s.K for s in sets])
+        out.image = np.concatenate([s.image + b for s, b in zip(sets, image_base, strict=True)])
+        for key in ("classes", "boxes", "centers_px", "quaternions", "depths_m", "pair_first"):
+            setattr(out, key, np.concatenate([getattr(s, key) for s in sets]))
+        out.partner = np.concatenate(
+            [
+                np.where(s.partner >= 0, s.partner + b, -1)
+                for s, b in zip(sets, object_base, strict=True)
+            ]
+        )
+        out.roi_images = out.roi_windows = None
+        rois = [(s.roi_images, s.roi_windows) for s in sets]
+        if first.roi_size:
+            out.roi_images = np.concatenate([r for r, _ in rois if r is not None])
+            out.roi_windows = np.concatenate([w for _, w in rois if w is not None])
+        features = [s.feature_pixels for s in sets if s.feature_pixels is not None]
+        out.feature_pixels = np.concatenate(features) if len(features) == len(sets) else None
+        out.has_ground_truth = all(s.has_ground_truth for s in sets)
+        if out.has_ground_truth:
+            out.ambiguous = np.concatenate([s.ambiguous for s in sets])
+            out.equivalent = np.concatenate([s.equivalent for s in sets])
+            eq_base = np.cumsum([0] + [s.eq_offsets[-1] for s in sets[:-1]])
+            out.eq_offsets = np.concatenate(
+                [[0]] + [s.eq_offsets[1:] + b for s, b in zip(sets, eq_base, strict=True)]
+            )
+        return out
 
     def __len__(self) -> int:
         return int(self.classes.shape[0])
@@ -676,8 +767,17 @@ def _lr_at(cfg: PoseStageTrainConfig, step: int) -> float:
     return cosine_lr(cfg.lr, step, cfg.steps)
 
 
+def train_dirs(train_dir: str | Path | Sequence[str | Path]) -> list[Path]:
+    """The training shard directories of ``train_pose_stage``'s ``train_dir`` (one or a
+    sequence); ValueError on an empty sequence."""
+    dirs = [Path(train_dir)] if isinstance(train_dir, str | Path) else [Path(d) for d in train_dir]
+    if not dirs:
+        raise ValueError("train_dir is an empty sequence; allowed: one or more directories")
+    return dirs
+
+
 def train_pose_stage(
-    train_dir: str | Path,
+    train_dir: str | Path | Sequence[str | Path],
     val_dir: str | Path,
     out_dir: str | Path,
     cfg: PoseStageTrainConfig,
@@ -686,6 +786,9 @@ def train_pose_stage(
     stop_after: int | None = None,
 ) -> tuple[CropPoseNet, dict[str, Any]]:
     """Train (or resume) a pose stage; writes ``out_dir/metrics.jsonl`` and checkpoints.
+
+    ``train_dir``: a shard directory, or several whose objects are trained on as one set
+    (:meth:`CropSet.concatenate`; the same classes and window settings).
 
     ``stop_after`` ends this call after that many steps (checkpointed), as an interruption
     would; calling again resumes. Under ``torchrun`` see the module docstring.
@@ -714,7 +817,7 @@ def train_pose_stage(
 
 
 def _train_pose_stage(
-    train_dir: str | Path,
+    train_dir: str | Path | Sequence[str | Path],
     val_dir: str | Path,
     out: Path,
     cfg: PoseStageTrainConfig,
@@ -726,7 +829,7 @@ def _train_pose_stage(
     device: torch.device,
 ) -> tuple[CropPoseNet, dict[str, Any]]:
     amp_dtype = resolve_amp(cfg.amp, device)
-    train = CropSet(train_dir)
+    train = CropSet.concatenate([CropSet(d) for d in train_dirs(train_dir)])
     val = CropSet(val_dir, max_objects=cfg.val_objects)
     if train.class_names != val.class_names:
         raise ValueError(
@@ -741,7 +844,11 @@ def _train_pose_stage(
         )
     pool = np.flatnonzero(train.pair_first) if pairs else np.arange(len(train))
     draw_p = object_sampling_probabilities(
-        train.classes[pool], train.class_names, cfg.class_weights
+        train.classes[pool],
+        train.class_names,
+        cfg.class_weights,
+        None if train.feature_pixels is None else train.feature_pixels[pool],
+        cfg.feature_weight,
     )
     arch = arch or PoseStageConfig(
         num_classes=len(train.class_names),

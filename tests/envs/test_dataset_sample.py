@@ -27,8 +27,10 @@ _DOCUMENTED = {
     "equivalent_offsets": (np.int64, ("N+1",)),
     "roi_images": (np.uint8, ("N", "S", "S", 3)),
     "roi_windows": (np.float32, ("N", 4)),
+    "feature_pixels": (np.int32, ("N",)),
 }
 _ROI_KEYS = {"roi_images", "roi_windows"}
+_GROUND_TRUTH_KEYS = {"ambiguous", "axes", "masks", "equivalent_quaternions", "equivalent_offsets"}
 _ROI = 32
 
 
@@ -60,9 +62,11 @@ def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_tr
         sampler.close()
     want = (
         set(Sample.__required_keys__)
-        | (set(Sample.__optional_keys__) - _ROI_KEYS if ground_truth else set())
+        | {"feature_pixels"}  # every split carries it (train shards weight views by it)
+        | (_GROUND_TRUTH_KEYS if ground_truth else set())
         | (_ROI_KEYS if roi else set())
     )
+    assert set(Sample.__optional_keys__) == _GROUND_TRUTH_KEYS | _ROI_KEYS | {"feature_pixels"}
     for s in samples:
         assert set(s) == want
         validate_sample(s, 64)
@@ -74,3 +78,28 @@ def test_scene_samples_have_the_typed_keys_dtypes_and_shapes(tmp_path, ground_tr
         _check(b, 64)
         for key in s:
             np.testing.assert_array_equal(b[key], s[key])
+
+
+def test_feature_pixels_count_the_feature_parts_in_the_image_and_are_minus_one_without_them():
+    from ambigrasp.envs.ground_truth import feature_geom_ids
+
+    # The shipped image size: at 64 px the mark is rarely 3 pixels.
+    sampler = SceneSampler(DatasetConfig(max_objects=3, ground_truth=True))
+    seen = {"cup": 0, "marked_cylinder": 0}
+    try:
+        for i in range(100):
+            s = sampler.sample(0, "val", i)
+            seg = sampler.renderer.segmentation(sampler.scene.data)
+            for c, fp, amb in zip(s["classes"], s["feature_pixels"], s["ambiguous"], strict=True):
+                name = sampler.class_names[c]
+                ids = feature_geom_ids(sampler.scene, name)
+                if not ids:
+                    assert fp == -1, name
+                    continue
+                assert fp == int(np.isin(seg, ids).sum()), name
+                seen[name] += int(fp >= data.FEATURE_MIN_PIXELS)
+                if fp >= data.FEATURE_MIN_PIXELS:
+                    assert not amb, (name, fp)  # a seen feature makes the view unambiguous
+    finally:
+        sampler.close()
+    assert seen["cup"] > 0 and seen["marked_cylinder"] > 0, seen

@@ -59,3 +59,37 @@ def test_render_dataset_writes_pairs_and_refuses_odd_counts(tmp_path: Path) -> N
     assert crops.pair_turn_deg == 10.0
     np.testing.assert_array_equal(crops.partner, [1, 0, 3, 2])
     np.testing.assert_array_equal(crops.pair_first, [True, False, True, False])
+
+
+def test_crop_sets_of_several_directories_concatenate_with_their_pairs(tmp_path: Path) -> None:
+    from ambigrasp.perception.train_pose_stage import CropSet
+
+    cfg = DatasetConfig(objects=("marked_cylinder", "cup"), max_objects=2, pair_turn_deg=10.0)
+    render_dataset(tmp_path / "a", "train", 4, 0, cfg, shard_size=2, progress=False)
+    render_dataset(tmp_path / "b", "train", 2, 1, cfg, shard_size=2, progress=False)
+    a, b = CropSet(tmp_path / "a"), CropSet(tmp_path / "b")
+    both = CropSet.concatenate([a, b])
+    assert len(both) == len(a) + len(b)
+    assert both.images.shape[0] == a.images.shape[0] + b.images.shape[0]
+    np.testing.assert_array_equal(both.image, np.concatenate([a.image, b.image + len(a.images)]))
+    np.testing.assert_array_equal(both.partner[: len(a)], a.partner)
+    np.testing.assert_array_equal(both.partner[len(a) :], b.partner + len(a))
+    # Every object's partner is the same object in the other image of its pair.
+    assert (both.partner >= 0).all()
+    np.testing.assert_array_equal(both.partner[both.partner], np.arange(len(both)))
+    np.testing.assert_array_equal(both.classes[both.partner], both.classes)
+    assert a.feature_pixels is not None and b.feature_pixels is not None
+    assert both.feature_pixels is not None
+    np.testing.assert_array_equal(
+        both.feature_pixels, np.concatenate([a.feature_pixels, b.feature_pixels])
+    )
+    np.testing.assert_array_equal(both.quaternions[len(a) :], b.quaternions)
+    assert CropSet.concatenate([a]) is a
+    render_dataset(
+        tmp_path / "roi", "train", 2, 2, DatasetConfig(**{**cfg.__dict__, "roi_size": 32}),
+        shard_size=2, progress=False,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="differ in roi_size: 0 and 32"):
+        CropSet.concatenate([a, CropSet(tmp_path / "roi")])
+    with pytest.raises(ValueError, match="no crop sets"):
+        CropSet.concatenate([])

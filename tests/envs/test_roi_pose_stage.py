@@ -262,3 +262,28 @@ def test_train_pose_stage_export_names_its_data(shards, tmp_path, capsys):
     assert (data["val"]["split"], data["val"]["count"], data["val"]["ground_truth"]) == (
         "val", 4, True,
     )  # fmt: skip
+
+
+def test_train_pose_stage_trains_on_several_directories_and_names_each(shards, tmp_path, capsys):
+    import json
+
+    from ambigrasp.cli import main
+
+    stem = tmp_path / "export"
+    rc = main(
+        [
+            "train-pose-stage", "--data", str(shards / "train"), str(shards / "val"),
+            "--val", str(shards / "val"), "--out", str(tmp_path / "run"),
+            "--num-hypotheses", "1", "--steps", "2", "--batch-size", "4", "--eval-interval", "2",
+            "--checkpoint-interval", "2", "--threads", "1", "--roi-size", str(ROI),
+            "--roi-margin", "0.15", "--feature-weight", "3", "--export", str(stem), "--quiet",
+        ]
+    )  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    data = json.loads(stem.with_suffix(".json").read_text())["metrics"]["pose_stage_data"]
+    assert [(d["dir"], d["split"], d["count"]) for d in data["train"]] == [
+        (str(shards / "train"), "train", 6),
+        (str(shards / "val"), "val", 4),
+    ]
+    record = json.loads(stem.with_suffix(".json").read_text())["metrics"]
+    assert record["pose_stage_train_config"]["feature_weight"] == 3.0

@@ -518,6 +518,20 @@ def test_class_weights_draw_a_class_more_often(tmp_path: Path) -> None:
     np.testing.assert_allclose(p, [1 / 6, 1 / 6, 1 / 6, 3 / 6])
     with pytest.raises(ValueError, match=r"names \['c'\], not classes of the training data"):
         object_sampling_probabilities(classes, ("a", "b"), "c=2")
+    # The feature weight multiplies the class weight on the views whose feature is seen
+    # (>= 3 pixels, the ground truth's threshold); objects without features (-1) are not.
+    fp = np.array([-1, 2, 3, 40])
+    p = object_sampling_probabilities(classes, ("a", "b"), "b=3", fp, 4.0)
+    assert p is not None
+    np.testing.assert_allclose(p, np.array([1, 1, 4, 12]) / 18)
+    p = object_sampling_probabilities(classes, ("a", "b"), "", fp, 2.0)
+    assert p is not None
+    np.testing.assert_allclose(p, np.array([1, 1, 2, 2]) / 6)
+    assert object_sampling_probabilities(classes, ("a", "b"), "", None, 1.0) is None
+    with pytest.raises(ValueError, match=r"feature_weight=2\.0 needs training shards with"):
+        object_sampling_probabilities(classes, ("a", "b"), "", None, 2.0)
+    with pytest.raises(ValueError, match=r"feature_weight=0\.0; allowed: \(0, 100\]"):
+        PoseStageTrainConfig(feature_weight=0.0)
     # A training run refuses a class its data lacks before it starts.
     _toy_shards(tmp_path / "train", 4, 0)
     _toy_shards(tmp_path / "val", 4, 1)
@@ -527,6 +541,16 @@ def test_class_weights_draw_a_class_more_often(tmp_path: Path) -> None:
             tmp_path / "val",
             tmp_path / "run",
             PoseStageTrainConfig(num_hypotheses=1, steps=1, class_weights="teapot=2"),
+            log=lambda _m: None,
+        )
+    assert not (tmp_path / "run" / "metrics.jsonl").exists()
+    # ... and a feature weight on shards rendered without feature_pixels (the toy shards).
+    with pytest.raises(ValueError, match="needs training shards with 'feature_pixels'"):
+        train_pose_stage(
+            tmp_path / "train",
+            tmp_path / "val",
+            tmp_path / "run",
+            PoseStageTrainConfig(num_hypotheses=1, steps=1, feature_weight=3.0),
             log=lambda _m: None,
         )
     assert not (tmp_path / "run" / "metrics.jsonl").exists()
