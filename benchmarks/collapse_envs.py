@@ -72,6 +72,20 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "sigma2_median": float(np.median([r["sigma2"] for r in sel])),
             "flag_accuracy": float(np.mean([r["flag"] == keep for r in sel])),
         }
+    seen = [r for r in rows if not r["gt_ambiguous"] and r.get("feature_pixels", -1) >= 0]
+    if seen:  # the feature-seen views of the cup / marked cylinder, by the feature's pixels
+        out["feature_seen"] = {
+            name: {
+                "views": len(sel),
+                "valid_fraction": float(np.median([r["valid_fraction"] for r in sel])),
+                "flag_accuracy": float(np.mean([not r["flag"] for r in sel])),
+            }
+            for name, sel in (
+                ("3-9 px", [r for r in seen if r["feature_pixels"] < 10]),
+                (">= 10 px", [r for r in seen if r["feature_pixels"] >= 10]),
+            )
+            if sel
+        }
     out["sigma2_roc_auc"] = roc_auc([r["sigma2"] for r in rows], [r["gt_ambiguous"] for r in rows])
     return out
 
@@ -80,6 +94,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import gymnasium as gym
 
     import ambigrasp
+    from ambigrasp.envs.ground_truth import count_feature_pixels
     from ambigrasp.envs.objects import OBJECT_NAMES
     from ambigrasp.fileio import write_json_atomic
 
@@ -116,7 +131,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             eq = info["gt_equivalent_quats"][info["gt_equivalent_mask"]]
             row = view_stats(q, eq)
             row.update(
-                gt_ambiguous=bool(info["gt_ambiguous"]), flag=bool(obs["ambiguity"][0] > 0.5)
+                gt_ambiguous=bool(info["gt_ambiguous"]),
+                flag=bool(obs["ambiguity"][0] > 0.5),
+                # visible pixels of the handle / mark in the 128 px image (-1 without one)
+                feature_pixels=count_feature_pixels(
+                    env.unwrapped.scene, env.unwrapped.renderer, name
+                ),
             )
             rows.append(row)
         env.close()
