@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ambigrasp.envs.camera import project
-from ambigrasp.envs.ground_truth import feature_geom_ids, view_ground_truth
+from ambigrasp.envs.ground_truth import count_feature_pixels, view_ground_truth
 from ambigrasp.envs.objects import OBJECT_NAMES, load_object
 from ambigrasp.envs.rendering import SceneRenderer
 from ambigrasp.envs.scene import AppearanceRandomization, Scene, sample_resting_pose
@@ -255,8 +255,7 @@ class SceneSampler:
             cols["quaternions"].append(matrix_to_quat(R_cam))
             cols["depths_m"].append(t_cam[2])
             cols["centers_px"].append(project(K, t_cam))
-            feature = feature_geom_ids(sc, name)
-            feature_pixels.append(int(np.isin(seg, feature).sum()) if feature else -1)
+            feature_pixels.append(count_feature_pixels(sc, self.renderer, name, seg))
             if self.config.ground_truth:
                 assert self._truth_poser is not None  # made when ground_truth is on
                 gt = view_ground_truth(sc, self.renderer, name, self._truth_poser)

@@ -92,12 +92,17 @@ def feature_geom_ids(scene: Scene, name: str) -> list[int]:
     return [handles.visual_geom_ids[p] for p in obj.feature_parts]
 
 
-def count_feature_pixels(scene: Scene, renderer: SceneRenderer, name: str) -> int:
-    """Visible pixels of ``name``'s feature parts in the current state (-1 if it has none)."""
+def count_feature_pixels(
+    scene: Scene, renderer: SceneRenderer, name: str, seg: np.ndarray | None = None
+) -> int:
+    """Visible pixels of ``name``'s feature parts in the current state (-1 if it has none).
+    ``seg``: the renderer's segmentation of that state when the caller has it already (else
+    one is rendered)."""
     ids = feature_geom_ids(scene, name)
     if not ids:
         return -1
-    seg = renderer.segmentation(scene.data)
+    if seg is None:
+        seg = renderer.segmentation(scene.data)
     return int(np.isin(seg, ids).sum())
 
 

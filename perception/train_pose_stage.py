@@ -504,10 +504,13 @@ class CropSet:
             ]
         )
         out.roi_images = out.roi_windows = None
-        rois = [(s.roi_images, s.roi_windows) for s in sets]
-        if first.roi_size:
-            out.roi_images = np.concatenate([r for r, _ in rois if r is not None])
-            out.roi_windows = np.concatenate([w for _, w in rois if w is not None])
+        if first.roi_size:  # every set has its renders (CropSet refuses shards without them)
+            out.roi_images = np.concatenate(
+                [s.roi_images for s in sets if s.roi_images is not None]
+            )
+            out.roi_windows = np.concatenate(
+                [s.roi_windows for s in sets if s.roi_windows is not None]
+            )
         features = [s.feature_pixels for s in sets if s.feature_pixels is not None]
         out.feature_pixels = np.concatenate(features) if len(features) == len(sets) else None
         out.has_ground_truth = all(s.has_ground_truth for s in sets)
